@@ -1,0 +1,23 @@
+"""Thin console scripts: parse, call library functions, turn DriftError into exit code 2."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+
+def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None = None) -> int:
+    """Run a CLI body; user errors print one line to stderr and exit 2, no traceback."""
+    from drift.errors import DriftError
+
+    try:
+        return int(main(argv) or 0)
+    except DriftError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(
+            "interrupted: completed shards are kept; rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return 130

@@ -1,0 +1,1 @@
+"""Scene model, scene cache and sources. Knows nothing of models or training."""

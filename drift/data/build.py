@@ -1,0 +1,142 @@
+"""Build a scene cache from any registered source: planned shards, a process pool, resume.
+
+The same request always yields the same content hash, whatever the worker count: each shard
+is an independent, seeded job, written atomically, and skipped on rerun once its marker exists.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from drift.data.atomic import atomic_write_json
+from drift.data.cache import CacheWriter, SceneCache
+from drift.errors import DriftError
+from drift.registry import SOURCES
+
+
+def _run_job(source_name: str, job: Any, out: str) -> int:
+    """Worker: build one shard and write it (each worker writes its own files atomically)."""
+    source = SOURCES.create(source_name)
+    scenes, images = source.build_shard(job)
+    CacheWriter(out).write_shard(job.index, scenes, images)
+    return len(scenes)
+
+
+def build_cache(
+    source_name: str,
+    split: str,
+    count: int,
+    seed: int,
+    out: str | Path,
+    image_width: int,
+    source_config: dict[str, Any],
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Build (or resume, or confirm) the cache at ``out``; returns its manifest."""
+    if count < 1:
+        raise DriftError(f"--scenes {count}: need at least 1 scene")
+    if workers < 1:
+        raise DriftError(f"--workers {workers}: need at least 1")
+    source = SOURCES.create(source_name)
+    out = Path(out)
+    request = {
+        "source": source_name,
+        "split": split,
+        "seed": seed,
+        "requested": count,
+        "image_width": image_width,
+        "source_config": source_config,
+    }
+    request_path = out / "build.json"
+    if request_path.exists():
+        try:
+            previous = json.loads(request_path.read_text())
+        except ValueError:
+            previous = None
+        if previous != request:
+            raise DriftError(
+                f"{out}: holds a build of another request ({_diff(previous, request)}); "
+                "use another --out or delete the directory"
+            )
+        if (out / "manifest.json").exists():
+            return SceneCache(out).manifest
+    elif out.exists() and any(out.iterdir()):
+        raise DriftError(f"{out}: exists and is not a scene cache build; choose an empty --out")
+    jobs = source.plan(split, count, seed, image_width, source_config)
+    atomic_write_json(request_path, request)
+    writer = CacheWriter(out)
+    for name in sorted({job.network for job in jobs}):
+        if not (out / "maps" / f"{name}.pkl").exists():
+            writer.write_map(source.map_layers(name))
+    pending = [job for job in jobs if not writer.shard_done(job.index)]
+    done_scenes = sum(job.count for job in jobs) - sum(job.count for job in pending)
+    bar = tqdm(total=count, initial=done_scenes, desc=f"build {split}", unit="scene", disable=not progress)
+    try:
+        if workers == 1 or len(pending) <= 1:
+            for job in pending:
+                bar.update(_run_job(source_name, job, str(out)))
+        else:
+            _run_pool(source_name, pending, str(out), workers, bar)
+    finally:
+        bar.close()
+    header = {k: request[k] for k in ("source", "split", "seed", "image_width", "source_config")}
+    return writer.finalize(header, len(jobs))
+
+
+def _run_pool(source_name: str, jobs: list, out: str, workers: int, bar: tqdm) -> None:
+    # spawn: libsumo runs one simulation per process and must not inherit a forked one
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+        futures = {pool.submit(_run_job, source_name, job, out) for job in jobs}
+        try:
+            while futures:
+                finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    bar.update(future.result())
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def _diff(previous: dict | None, request: dict) -> str:
+    if not isinstance(previous, dict):
+        return "unreadable build.json"
+    keys = [k for k in request if previous.get(k) != request.get(k)]
+    return ", ".join(f"{k}: {previous.get(k)!r} vs {request.get(k)!r}" for k in keys if k != "source_config") or (
+        "source config differs"
+    )
+
+
+def split_dir(data_root: str | Path, source: str, split: str, profile: str = "cpu") -> Path:
+    """``data/synth/test`` for the default profile, ``data/synth/smoke-test`` for another."""
+    return Path(data_root) / source / (split if profile == "cpu" else f"{profile}-{split}")
+
+
+def data_root(cli_value: str | None, config_value: str) -> Path:
+    """--data-dir beats DRIFT_DATA beats the config's data.root (ARCHITECTURE.md profiles)."""
+    return Path(cli_value or os.environ.get("DRIFT_DATA") or config_value)
+
+
+def ensure_splits(cfg: Any, root: Path, workers: int = 1, progress: bool = True) -> dict[str, Path]:
+    """Build every split the profile names that is not yet in the data directory."""
+    from omegaconf import OmegaConf
+
+    source_config = OmegaConf.to_container(getattr(cfg.data, cfg.data.source), resolve=True)
+    paths = {}
+    for spec in cfg.data.splits:
+        path = split_dir(root, cfg.data.source, spec.split, cfg.profile)
+        build_cache(
+            cfg.data.source, spec.split, spec.scenes, spec.seed, path, cfg.data.image_width,
+            source_config, workers, progress,
+        )  # fmt: skip
+        paths[spec.split] = path
+    return paths

@@ -1,0 +1,1 @@
+"""Registered scene sources (registry SOURCES)."""

@@ -1,0 +1,33 @@
+"""Registers the embedded SUMO benchmark as source `synth`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from drift.data.map import MapLayers
+from drift.data.scene import Scene
+from drift.registry import SOURCES
+
+
+@SOURCES.register("synth")
+class SynthSource:
+    """SUMO traffic on the real city networks of the eclipse-sumo wheel (sumo.md)."""
+
+    name = "synth"
+
+    def plan(self, split: str, count: int, seed: int, image_width: int, config: dict[str, Any]) -> list:
+        from drift.data.synth.source import plan
+
+        return plan(split, count, seed, image_width, config)
+
+    def build_shard(self, job: Any) -> tuple[list[Scene], np.ndarray]:
+        from drift.data.synth.source import build_shard
+
+        return build_shard(job)
+
+    def map_layers(self, name: str) -> MapLayers:
+        from drift.data.synth.source import network_index
+
+        return network_index(name).layers

@@ -1,0 +1,200 @@
+"""Run one seeded SUMO simulation with libsumo and record every agent at 10 Hz (sumo.md)."""
+
+from __future__ import annotations
+
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drift.data.synth.demand import TYPE_BY_ID, DemandConfig, write_demand
+from drift.data.synth.networks import network_path
+from drift.errors import DriftError
+
+STEP_LENGTH = 0.1  # s: 10 Hz, the scorer's state interval
+KIND_VEHICLE, KIND_PEDESTRIAN = 0, 1
+PEDESTRIAN_DIMS = (0.5, 0.6, 1.75)  # length, width, height of a walking person
+
+
+@dataclass
+class SimLog:
+    """Every agent state of one simulation; rows are in step order."""
+
+    network: str
+    agent_names: list[str]  # SUMO ids
+    agent_kind: np.ndarray  # (A,) int8 KIND_*
+    agent_vtype: list[str]
+    agent_dims: np.ndarray  # (A, 3) length, width, height
+    agent_route: list[list[str]]  # route edges (vehicles), [] for pedestrians
+    row_step: np.ndarray  # (R,) int32
+    row_agent: np.ndarray  # (R,) int32
+    row_state: np.ndarray  # (R, 6) float64 front-bumper x, y, yaw (rad, CCW from +x), speed, lateral speed, accel
+    row_lane: np.ndarray  # (R,) int32 index into lane_names, −1 off-lane
+    lane_names: list[str]
+    step_start: np.ndarray  # (S + 1,) rows of step s are row_step[step_start[s]:step_start[s+1]]
+    tl_ids: list[str]
+    tl_states: list[list[str]]  # per step, per tls: SUMO red-yellow-green state string
+    teleported: set[str]
+
+
+def _yaw(angle_deg: float) -> float:
+    """SUMO angle: degrees clockwise from north → yaw CCW from +x (sumo.md pitfalls)."""
+    return float(np.pi / 2 - np.radians(angle_deg))
+
+
+def simulate(
+    network: str,
+    seed: int,
+    region_edges: list[str],
+    all_edges: list[str],
+    walk_edges: list[str],
+    edge_length: dict[str, float],
+    first_lane: dict[str, str],
+    demand: DemandConfig,
+    warmup_s: float,
+) -> SimLog:
+    """Simulate ``warmup_s + demand.duration_s`` seconds and record every step."""
+    import libsumo
+    from libsumo import constants as tc
+
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory(prefix="drift-sumo-") as tmp:
+        files = write_demand(Path(tmp), rng, region_edges, all_edges, walk_edges, edge_length, first_lane, demand)
+        files[0] = _route_trips(network, files[0], seed)
+        end = warmup_s + demand.duration_s
+        libsumo.start(
+            [
+                "sumo",
+                "-n", str(network_path(network)),
+                "-r", ",".join(str(f) for f in files),
+                "--step-length", str(STEP_LENGTH),
+                "--lateral-resolution", "0.8",  # sublane model: smooth lane changes (sumo.md)
+                "--time-to-teleport", "-1",  # no teleports (sumo.md)
+                "--seed", str(seed % 2**31),
+                "--begin", "0",
+                "--end", str(end),
+                "--collision.action", "warn",
+                "--max-depart-delay", "30",
+                "--ignore-route-errors", "true",
+                "--no-step-log", "true",
+                "--no-warnings", "true",
+                "--xml-validation", "never",
+                "--device.rerouting.probability", "0",
+                "--threads", "1",
+            ]
+        )  # fmt: skip
+        try:
+            return _record(libsumo, tc, network, int(round(end / STEP_LENGTH)))
+        finally:
+            libsumo.close()
+
+
+def _route_trips(network: str, trips: Path, seed: int) -> Path:
+    """Route the trips with duarouter; unroutable ones are dropped (SUMO would insert them with a
+    broken two-edge route that blocks a lane forever once teleports are off)."""
+    from drift.data.synth.networks import sumo_home
+
+    routes = trips.with_name("routes.rou.xml")
+    result = subprocess.run(
+        [
+            str(sumo_home() / "bin" / "duarouter"),
+            "-n", str(network_path(network)),
+            "-r", str(trips),
+            "-o", str(routes),
+            "--ignore-errors", "true",
+            "--no-step-log", "true",
+            "--no-warnings", "true",
+            "--seed", str(seed % 2**31),
+            "--xml-validation", "never",
+            "--write-trips", "false",
+        ],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    if result.returncode != 0 or not routes.exists():
+        raise DriftError(f"duarouter failed on {network}: {result.stderr.strip().splitlines()[-1:]}")
+    return routes
+
+
+def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 (libsumo module)
+    vehicle_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SPEED_LAT, tc.VAR_ACCELERATION, tc.VAR_LANE_ID]
+    person_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    agent_index: dict[str, int] = {}
+    names, kinds, vtypes, dims, routes = [], [], [], [], []
+    lane_index: dict[str, int] = {}
+    lane_names: list[str] = []
+    steps, agents, states, lanes = [], [], [], []
+    step_start = [0]
+    tl_ids = list(libsumo.trafficlight.getIDList())
+    tl_states: list[list[str]] = []
+    teleported: set[str] = set()
+
+    def add_agent(sumo_id: str, kind: int) -> None:
+        agent_index[sumo_id] = len(names)
+        names.append(sumo_id)
+        kinds.append(kind)
+        if kind == KIND_VEHICLE:
+            vtype = libsumo.vehicle.getTypeID(sumo_id)
+            known = TYPE_BY_ID.get(vtype)
+            dims.append(
+                (known.length, known.width, known.height)
+                if known
+                else (libsumo.vehicle.getLength(sumo_id), libsumo.vehicle.getWidth(sumo_id), 1.5)
+            )
+            routes.append(list(libsumo.vehicle.getRoute(sumo_id)))
+            vtypes.append(vtype)
+        else:
+            dims.append(PEDESTRIAN_DIMS)
+            routes.append([])
+            vtypes.append("pedestrian")
+
+    for step in range(n_steps):
+        libsumo.simulationStep()
+        for vid in libsumo.simulation.getDepartedIDList():
+            libsumo.vehicle.subscribe(vid, vehicle_vars)
+            add_agent(vid, KIND_VEHICLE)
+        for pid in libsumo.simulation.getDepartedPersonIDList():
+            libsumo.person.subscribe(pid, person_vars)
+            add_agent(pid, KIND_PEDESTRIAN)
+        teleported.update(libsumo.simulation.getStartingTeleportIDList())
+        for vid, values in libsumo.vehicle.getAllSubscriptionResults().items():
+            lane = values[tc.VAR_LANE_ID]
+            code = lane_index.get(lane)
+            if code is None:
+                code = lane_index[lane] = len(lane_names)
+                lane_names.append(lane)
+            x, y = values[tc.VAR_POSITION]
+            steps.append(step)
+            agents.append(agent_index[vid])
+            states.append(
+                (x, y, _yaw(values[tc.VAR_ANGLE]), values[tc.VAR_SPEED], values[tc.VAR_SPEED_LAT], values[tc.VAR_ACCELERATION])
+            )
+            lanes.append(code)
+        for pid, values in libsumo.person.getAllSubscriptionResults().items():
+            x, y = values[tc.VAR_POSITION]
+            steps.append(step)
+            agents.append(agent_index[pid])
+            states.append((x, y, _yaw(values[tc.VAR_ANGLE]), values[tc.VAR_SPEED], 0.0, 0.0))
+            lanes.append(-1)
+        step_start.append(len(steps))
+        tl_states.append([libsumo.trafficlight.getRedYellowGreenState(t) for t in tl_ids])
+
+    return SimLog(
+        network=network,
+        agent_names=names,
+        agent_kind=np.asarray(kinds, dtype=np.int8),
+        agent_vtype=vtypes,
+        agent_dims=np.asarray(dims, dtype=np.float64).reshape(-1, 3),
+        agent_route=routes,
+        row_step=np.asarray(steps, dtype=np.int32),
+        row_agent=np.asarray(agents, dtype=np.int32),
+        row_state=np.asarray(states, dtype=np.float64).reshape(-1, 6),
+        row_lane=np.asarray(lanes, dtype=np.int32),
+        lane_names=lane_names,
+        step_start=np.asarray(step_start, dtype=np.int64),
+        tl_ids=tl_ids,
+        tl_states=tl_states,
+        teleported=teleported,
+    )

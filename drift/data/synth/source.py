@@ -1,0 +1,183 @@
+"""The `synth` source: plan shards over networks and build each one from a SUMO simulation."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from drift.data.scene import CURRENT_FRAME, NUM_HISTORY_FRAMES, NUM_PAST_STATES, Scene, scene_token
+from drift.data.synth.demand import DemandConfig
+from drift.data.synth.regions import SPLITS, Regions, build_regions
+from drift.data.synth.scenes import FRAME_STEPS, SceneCutter
+from drift.data.synth.simulate import simulate
+from drift.data.synth.sumo_map import NetworkIndex, build_network_index
+from drift.errors import DriftError
+
+STATIONARY_SPEED = 0.5  # m/s: an ego below this at the current frame counts as standing
+MAX_SIMULATIONS = 6  # a shard whose region yields too few scenes simulates again, new seed
+
+
+@dataclass(frozen=True)
+class ShardJob:
+    index: int
+    split: str
+    seed: int
+    network: str
+    demand_seed: int
+    first_index: int  # global scene index of the shard's first scene (tokens)
+    count: int
+    image_width: int
+    synth: dict  # SynthConfig fields
+
+
+def _seed_of(*parts: object) -> int:
+    return int(hashlib.sha256("|".join(map(str, parts)).encode()).hexdigest()[:12], 16)
+
+
+@lru_cache(maxsize=8)
+def network_index(name: str) -> NetworkIndex:
+    return build_network_index(name)
+
+
+@lru_cache(maxsize=32)
+def network_regions(name: str, cell: float, fractions: tuple[float, float, float]) -> Regions:
+    ix = network_index(name)
+    return build_regions(ix.layers, ix.junction_xy, cell, fractions)
+
+
+def region_edges(name: str, split: str, synth: dict) -> list[str]:
+    ix = network_index(name)
+    regions = network_regions(name, synth["region_cell_m"], tuple(synth["split_fractions"]))
+    return [e for e, rb in ix.roadblock_of_edge.items() if regions.lanes[ix.layers.roadblocks[rb].lane_ids[0]] == split]
+
+
+def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> list[ShardJob]:
+    """Shards of ``synth['shard_size']`` scenes, each on one network chosen by in-split road km."""
+    if split not in SPLITS:
+        raise DriftError(f"unknown split {split!r} for source synth; valid splits: {', '.join(SPLITS)}")
+    networks = list(synth["networks"])
+    km = np.array([sum(network_index(n).edge_length[e] for e in region_edges(n, split, synth)) for n in networks])
+    if km.sum() == 0:
+        raise DriftError(f"no road of split {split!r} in networks {networks}; add networks or change region_cell_m")
+    rng = np.random.default_rng(_seed_of("plan", split, seed))
+    size = int(synth["shard_size"])
+    jobs = []
+    for index, first in enumerate(range(0, count, size)):
+        network = networks[int(rng.choice(len(networks), p=km / km.sum()))]
+        jobs.append(
+            ShardJob(
+                index=index,
+                split=split,
+                seed=seed,
+                network=network,
+                demand_seed=_seed_of("demand", split, seed, index),
+                first_index=first,
+                count=min(size, count - first),
+                image_width=image_width,
+                synth=dict(synth),
+            )
+        )
+    return jobs
+
+
+def _select(cutter: SceneCutter, candidates: list, rng: np.random.Generator, n_runs: int, synth: dict, taken: dict):
+    """Greedy, seeded, balanced choice of runs: at most ``straight_max_fraction`` straight and
+    ``stationary_max_fraction`` standing still; deferred runs fill up when turns run out."""
+    order = rng.permutation(len(candidates))
+    chosen, deferred, straight, stationary = [], [], 0, 0
+    gap = int(round(synth["min_run_gap_s"] * 10))
+    for i in order:
+        if len(chosen) >= n_runs:
+            break
+        cand = candidates[i]
+        starts = taken.setdefault(cand.agent, [])
+        if len(starts) >= synth["max_runs_per_vehicle"] or any(abs(cand.step - s) < gap for s in starts):
+            continue
+        rows = cand.rows[: NUM_PAST_STATES + 51]
+        pose = cutter.ego_states(cand.agent, rows[NUM_PAST_STATES - 1 : NUM_PAST_STATES + 2])[1, :3]
+        blocks, lanes = cutter.route(cand.agent, rows)
+        command, _ = cutter.command_at(rows[NUM_PAST_STATES], pose, blocks, lanes)
+        standing = cutter.log.row_state[rows[NUM_PAST_STATES], 3] < STATIONARY_SPEED
+        if (command == 1 and straight >= synth["straight_max_fraction"] * n_runs) or (
+            standing and stationary >= synth["stationary_max_fraction"] * n_runs
+        ):
+            deferred.append(cand)
+            continue
+        straight += command == 1
+        stationary += standing
+        starts.append(cand.step)
+        chosen.append(cand)
+    for cand in deferred:  # not enough turning scenes: fill with straight ones
+        if len(chosen) >= n_runs:
+            break
+        starts = taken[cand.agent]
+        if len(starts) < synth["max_runs_per_vehicle"] and all(abs(cand.step - s) >= gap for s in starts):
+            starts.append(cand.step)
+            chosen.append(cand)
+    return chosen
+
+
+def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
+    """Simulate, select and cut ``job.count`` scenes; returns them and their camera frames."""
+    from drift.data.synth.camera import CameraModel, render_front_camera
+
+    synth = job.synth
+    ix = network_index(job.network)
+    regions = network_regions(job.network, synth["region_cell_m"], tuple(synth["split_fractions"]))
+    edges = region_edges(job.network, job.split, synth)
+    walk = [  # walkers start and end on sidewalks inside the split's region
+        e
+        for e in ix.pedestrian_edges
+        if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
+    ]
+    first_lane = {e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name for e in ix.roadblock_of_edge}
+    demand = DemandConfig(
+        duration_s=synth["sim_duration_s"],
+        trips_per_km_hour=synth["trips_per_km_hour"],
+        through_fraction=synth["through_fraction"],
+        stop_probability=synth["stop_probability"],
+        pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
+    )
+    run_length = int(synth["scenes_per_run"])
+    n_runs = -(-job.count // run_length)
+    rng = np.random.default_rng(job.demand_seed)
+    camera = CameraModel.cam_f0(job.image_width)
+    scenes: list[Scene] = []
+    images: list[np.ndarray] = []
+    for attempt in range(MAX_SIMULATIONS):
+        sim_seed = _seed_of(job.demand_seed, attempt)
+        log = simulate(job.network, sim_seed, edges, ix.passenger_edges, walk, ix.edge_length, first_lane, demand, synth["warmup_s"])
+        cutter = SceneCutter(log, ix, regions.lanes, job.split, synth["warmup_s"])
+        log_name = f"synth-{job.network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
+        runs = _select(cutter, cutter.candidates(run_length), rng, n_runs - len(scenes) // run_length, synth, {})
+        for cand in runs:
+            predecessor = ""
+            for offset in range(run_length):
+                if len(scenes) >= job.count:
+                    break
+                index = job.first_index + len(scenes)
+                token = scene_token("synth", job.split, job.seed, index)
+                scene, extra = cutter.cut(cand, offset, token, predecessor, log_name, synth["agent_radius_m"])
+                images.append(_render(cutter, scene, extra["patch"], camera, cand, offset, render_front_camera))
+                scenes.append(scene)
+                predecessor = token
+        if len(scenes) >= job.count:
+            return scenes, np.stack(images)
+    raise DriftError(
+        f"shard {job.index} ({job.network}, split {job.split}): only {len(scenes)} of {job.count} scenes "
+        f"after {MAX_SIMULATIONS} simulations; raise data.synth.trips_per_km_hour or sim_duration_s"
+    )
+
+
+def _render(cutter: SceneCutter, scene: Scene, patch, camera, cand, offset: int, render) -> np.ndarray:
+    frames = []
+    for f in range(NUM_HISTORY_FRAMES):
+        boxes, _, types, tracks = scene.agents_at(f)
+        ids = np.array([int(scene.agent_tokens[t][:8], 16) for t in tracks], dtype=np.int64)
+        state_index = NUM_PAST_STATES + (f - CURRENT_FRAME) * FRAME_STEPS
+        signals = cutter.signal_heads(scene.tl_connector_ids, scene.tl_state[state_index])
+        frames.append(render(camera, scene.ego_poses[f], patch, boxes, types, ids, signals))
+    return np.stack(frames)

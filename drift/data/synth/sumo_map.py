@@ -1,0 +1,288 @@
+"""A SUMO network as NAVSIM map layers (sumo.md "Mapping a SUMO net onto NAVSIM's map semantics").
+
+| NAVSIM layer        | SUMO source                                                      |
+|---------------------|------------------------------------------------------------------|
+| LANE                | passenger lane of a normal edge: shape buffered by width/2, flat caps |
+| LANE_CONNECTOR      | one connection (from lane → to lane) with its internal lane(s)  |
+| ROADBLOCK           | normal edge: union of its lanes' polygons                        |
+| ROADBLOCK_CONNECTOR | the connectors joining one incoming edge to one outgoing edge    |
+| INTERSECTION        | junction shape ∪ its connectors (see note)                       |
+| WALKWAY             | sidewalk lanes (pedestrian only), for the camera and pedestrians |
+
+Note (deliberate deviation, documented): NAVSIM's drivable set has no connector polygons, so a
+junction whose SUMO shape does not cover its internal lanes would make the human leave the
+drivable area inside every such junction. The INTERSECTION polygon is therefore the union of the
+junction shape and its connector polygons.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, MultiPolygon, Polygon
+
+from drift.data.map import (
+    CROSSWALK,
+    INTERSECTION,
+    LANE,
+    LANE_CONNECTOR,
+    ROADBLOCK,
+    ROADBLOCK_CONNECTOR,
+    WALKWAY,
+    Area,
+    Lane,
+    MapLayers,
+    Roadblock,
+)
+from drift.data.synth.networks import network_path
+
+MIN_CONNECTOR_LENGTH = 0.2  # m: a connection without an internal lane still gets a connector
+
+
+@dataclass
+class NetworkIndex:
+    """MapLayers of one network plus the SUMO-id lookups the simulation needs."""
+
+    layers: MapLayers
+    lane_of_sumo: dict[str, str]  # SUMO lane id (normal or internal) → map lane / connector id
+    connector_of: dict[tuple[str, str], str]  # (from SUMO lane, to SUMO lane) → connector id
+    roadblock_of_edge: dict[str, str]  # SUMO edge id → roadblock id
+    roadblock_connector_of: dict[tuple[str, str], str]  # (from edge, to edge) → connector id
+    tl_links: dict[str, list[list[str]]] = field(default_factory=dict)  # tls → link idx → connector ids
+    passenger_edges: list[str] = field(default_factory=list)
+    pedestrian_edges: list[str] = field(default_factory=list)
+    edge_length: dict[str, float] = field(default_factory=dict)
+    edge_midpoint: dict[str, tuple[float, float]] = field(default_factory=dict)
+    junction_xy: dict[str, tuple[float, float]] = field(default_factory=dict)  # connector id → junction
+
+
+def _ring(geometry: shapely.Geometry) -> np.ndarray:
+    """Exterior ring (P, 2) of a polygon, without the closing vertex."""
+    coords = np.asarray(geometry.exterior.coords, dtype=np.float64)
+    return coords[:-1]
+
+
+def _polygon_parts(geometry: shapely.Geometry) -> list[Polygon]:
+    geometry = geometry.buffer(0)
+    if isinstance(geometry, Polygon):
+        return [geometry] if not geometry.is_empty else []
+    if isinstance(geometry, MultiPolygon):
+        return [g for g in geometry.geoms if g.area > 0.5]
+    return [g for g in getattr(geometry, "geoms", []) if isinstance(g, Polygon) and g.area > 0.5]
+
+
+def _single_polygon(parts: list[shapely.Geometry]) -> Polygon:
+    """Union of adjacent pieces as one polygon; closes float slivers, else the convex hull."""
+    merged = shapely.union_all(parts).buffer(0.05, join_style="mitre").buffer(-0.05, join_style="mitre")
+    if isinstance(merged, Polygon) and not merged.is_empty:
+        return Polygon(merged.exterior)
+    return shapely.union_all(parts).convex_hull
+
+
+def _lane_polygon(shape: np.ndarray, width: float) -> Polygon:
+    line = LineString(shape)
+    poly = line.buffer(width / 2, cap_style="flat", join_style="mitre", mitre_limit=3.0)
+    parts = _polygon_parts(poly)
+    return max(parts, key=lambda p: p.area) if parts else line.buffer(width / 2)
+
+
+def build_network_index(name: str) -> NetworkIndex:
+    """Read a named network with sumolib and convert it (about 1 s for DRT)."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(network_path(name)), withInternal=True)
+    ids = iter(range(1, 10**9))  # decimal string ids like nuPlan's integer fids
+    lanes: dict[str, Lane] = {}
+    roadblocks: dict[str, Roadblock] = {}
+    areas: dict[str, Area] = {}
+    lane_of_sumo: dict[str, str] = {}
+    roadblock_of_edge: dict[str, str] = {}
+    edge_length: dict[str, float] = {}
+    edge_midpoint: dict[str, tuple[float, float]] = {}
+    passenger_edges, pedestrian_edges = [], []
+
+    normal_edges = sorted((e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID())
+    # ---- roadblocks and lanes ---------------------------------------------------------------
+    for edge in normal_edges:
+        edge_length[edge.getID()] = edge.getLength()
+        mid = LineString(edge.getLanes()[0].getShape()).interpolate(0.5, normalized=True)
+        edge_midpoint[edge.getID()] = (mid.x, mid.y)
+        if edge.allows("pedestrian") and not edge.allows("passenger"):
+            pedestrian_edges.append(edge.getID())
+        drive = [lane for lane in edge.getLanes() if lane.allows("passenger")]
+        for lane in edge.getLanes():
+            if lane.allows("pedestrian") and not lane.allows("passenger") and not lane.allows("bicycle"):
+                shape = np.asarray(lane.getShape(), dtype=np.float64)
+                if len(shape) >= 2:
+                    area_id = str(next(ids))
+                    areas[area_id] = Area(area_id, lane.getID(), WALKWAY, _ring(_lane_polygon(shape, lane.getWidth())))
+        if not drive:
+            continue
+        passenger_edges.append(edge.getID())
+        roadblock_id = str(next(ids))
+        roadblock_of_edge[edge.getID()] = roadblock_id
+        polys, lane_ids = [], []
+        for lane in drive:
+            shape = np.asarray(lane.getShape(), dtype=np.float64)
+            poly = _lane_polygon(shape, lane.getWidth())
+            lane_id = str(next(ids))
+            lane_of_sumo[lane.getID()] = lane_id
+            lanes[lane_id] = Lane(
+                id=lane_id,
+                name=lane.getID(),
+                layer=LANE,
+                roadblock_id=roadblock_id,
+                polygon=_ring(poly),
+                centerline=shape,
+                speed_limit_mps=float(lane.getSpeed()),
+                width=float(lane.getWidth()),
+            )
+            polys.append(poly)
+            lane_ids.append(lane_id)
+        # SUMO index 0 is the rightmost lane; neighbours for lane markings
+        for right, left in zip(lane_ids[:-1], lane_ids[1:], strict=True):
+            lanes[right].left_neighbor = left
+            lanes[left].right_neighbor = right
+        roadblocks[roadblock_id] = Roadblock(
+            roadblock_id, edge.getID(), ROADBLOCK, _ring(_single_polygon(polys)), lane_ids
+        )
+
+    # ---- lane connectors and roadblock connectors ----------------------------------------
+    connector_of: dict[tuple[str, str], str] = {}
+    roadblock_connector_of: dict[tuple[str, str], str] = {}
+    junction_parts: dict[str, list[Polygon]] = {}
+    junction_xy: dict[str, tuple[float, float]] = {}
+    rbc_parts: dict[str, list[Polygon]] = {}
+    for edge in normal_edges:
+        if edge.getID() not in roadblock_of_edge:
+            continue
+        for lane in edge.getLanes():
+            if lane.getID() not in lane_of_sumo:
+                continue
+            for conn in sorted(lane.getOutgoing(), key=lambda c: c.getToLane().getID()):
+                to_lane = conn.getToLane()
+                if to_lane.getID() not in lane_of_sumo:
+                    continue
+                to_edge = to_lane.getEdge().getID()
+                shapes, via_ids = [], []
+                via = conn.getViaLaneID()
+                while via:  # an internal lane may chain into another one (internal junctions)
+                    internal = net.getLane(via)
+                    shapes.append(np.asarray(internal.getShape(), dtype=np.float64))
+                    via_ids.append(via)
+                    nxt = [c for c in internal.getOutgoing() if c.getViaLaneID()]
+                    via = nxt[0].getViaLaneID() if nxt else ""
+                if shapes:
+                    shape = np.concatenate([shapes[0]] + [s[1:] for s in shapes[1:]])
+                    width = net.getLane(via_ids[0]).getWidth()
+                else:
+                    shape = np.array([lane.getShape()[-1], to_lane.getShape()[0]], dtype=np.float64)
+                    width = lane.getWidth()
+                if np.linalg.norm(shape[-1] - shape[0]) < MIN_CONNECTOR_LENGTH and len(shape) <= 2:
+                    heading = np.asarray(lane.getShape()[-1]) - np.asarray(lane.getShape()[-2])
+                    heading = heading / max(np.linalg.norm(heading), 1e-9)
+                    shape = np.array([shape[0], shape[0] + MIN_CONNECTOR_LENGTH * heading])
+                key = (edge.getID(), to_edge)
+                if key not in roadblock_connector_of:
+                    rbc_id = str(next(ids))
+                    roadblock_connector_of[key] = rbc_id
+                    roadblocks[rbc_id] = Roadblock(
+                        rbc_id,
+                        f"{edge.getID()}->{to_edge}",
+                        ROADBLOCK_CONNECTOR,
+                        np.zeros((0, 2)),
+                        [],
+                        incoming=[roadblock_of_edge[edge.getID()]],
+                        outgoing=[roadblock_of_edge[to_edge]],
+                        intersection_id=edge.getToNode().getID(),
+                    )
+                    roadblocks[roadblock_of_edge[edge.getID()]].outgoing.append(rbc_id)
+                    roadblocks[roadblock_of_edge[to_edge]].incoming.append(rbc_id)
+                rbc_id = roadblock_connector_of[key]
+                connector_id = str(next(ids))
+                poly = _lane_polygon(shape, width)
+                from_id, to_id = lane_of_sumo[lane.getID()], lane_of_sumo[to_lane.getID()]
+                lanes[connector_id] = Lane(
+                    id=connector_id,
+                    name=via_ids[0] if via_ids else f"{lane.getID()}->{to_lane.getID()}",
+                    layer=LANE_CONNECTOR,
+                    roadblock_id=rbc_id,
+                    polygon=_ring(poly),
+                    centerline=shape,
+                    speed_limit_mps=float(min(lane.getSpeed(), to_lane.getSpeed())),
+                    width=float(width),
+                    incoming=[from_id],
+                    outgoing=[to_id],
+                )
+                lanes[from_id].outgoing.append(connector_id)
+                lanes[to_id].incoming.append(connector_id)
+                roadblocks[rbc_id].lane_ids.append(connector_id)
+                connector_of[(lane.getID(), to_lane.getID())] = connector_id
+                for via_id in via_ids:
+                    lane_of_sumo.setdefault(via_id, connector_id)
+                rbc_parts.setdefault(rbc_id, []).append(poly)
+                junction = edge.getToNode()
+                junction_parts.setdefault(junction.getID(), []).append(poly)
+                junction_xy[connector_id] = tuple(np.asarray(junction.getCoord()[:2], dtype=float))
+
+    for rbc_id, parts in rbc_parts.items():
+        roadblocks[rbc_id].polygon = _ring(_single_polygon(parts))
+
+    # ---- intersections: junction shape ∪ its connectors ---------------------------------------
+    for junction in sorted(net.getNodes(), key=lambda n: n.getID()):
+        parts = list(junction_parts.get(junction.getID(), []))
+        shape = junction.getShape()
+        if shape and len(shape) >= 3:
+            jpoly = Polygon(np.asarray(shape)[:, :2]).buffer(0)
+            if jpoly.area > 0.5 and parts:
+                parts.append(jpoly)
+        if not parts:
+            continue
+        for k, part in enumerate(_polygon_parts(shapely.union_all(parts))):
+            area_id = str(next(ids))
+            area_name = junction.getID() if k == 0 else f"{junction.getID()}#{k}"
+            areas[area_id] = Area(area_id, area_name, INTERSECTION, _ring(Polygon(part.exterior)))
+
+    for edge in net.getEdges():
+        if edge.getFunction() == "crossing":
+            for lane in edge.getLanes():
+                shape = np.asarray(lane.getShape(), dtype=np.float64)
+                area_id = str(next(ids))
+                areas[area_id] = Area(area_id, lane.getID(), CROSSWALK, _ring(_lane_polygon(shape, lane.getWidth())))
+
+    # ---- traffic lights: link index → connectors ---------------------------------------------
+    tl_links: dict[str, list[list[str]]] = {}
+    for tls in net.getTrafficLights():
+        links: dict[int, list[str]] = {}
+        for in_lane, out_lane, index in tls.getConnections():
+            cid = connector_of.get((in_lane.getID(), out_lane.getID()))
+            if cid is not None:
+                links.setdefault(index, []).append(cid)
+        if links:
+            size = max(links) + 1
+            tl_links[tls.getID()] = [links.get(i, []) for i in range(size)]
+
+    offset = net.getLocationOffset()
+    layers = MapLayers(
+        name=name,
+        lanes=lanes,
+        roadblocks=roadblocks,
+        areas=areas,
+        crs=net._location.get("projParameter", ""),
+        origin_offset=(-float(offset[0]), -float(offset[1])),
+    )
+    return NetworkIndex(
+        layers=layers,
+        lane_of_sumo=lane_of_sumo,
+        connector_of=connector_of,
+        roadblock_of_edge=roadblock_of_edge,
+        roadblock_connector_of=roadblock_connector_of,
+        tl_links=tl_links,
+        passenger_edges=passenger_edges,
+        pedestrian_edges=pedestrian_edges,
+        edge_length=edge_length,
+        edge_midpoint=edge_midpoint,
+        junction_xy=junction_xy,
+    )

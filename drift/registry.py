@@ -1,0 +1,104 @@
+"""The one Registry class and its instances (timm's decorator style, mmengine's strictness).
+
+``register(name)`` raises on a duplicate; ``create(name, ...)`` and ``get(name)`` raise on an
+unknown name with the sorted list of valid names. Registries are filled by the modules in
+``components/`` (and ``drift.data`` for sources); :func:`load_components` imports them all.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import importlib
+import pkgutil
+from collections.abc import Callable
+from typing import Any
+
+from drift.errors import ConfigError
+
+
+class Registry:
+    """A strict name → factory table whose docstring states the call contract."""
+
+    def __init__(self, kind: str, contract: str) -> None:
+        self.kind = kind
+        self.__doc__ = contract
+        self._entries: dict[str, Callable[..., Any]] = {}
+
+    def register(self, name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+        """Decorator: ``@ENCODERS.register("cnn")`` on a class or factory function."""
+
+        def decorator(factory: Callable[..., Any]) -> Callable[..., Any]:
+            if name in self._entries:
+                raise KeyError(f"{self.kind} {name!r} is already registered")
+            self._entries[name] = factory
+            return factory
+
+        return decorator
+
+    def get(self, name: str) -> Callable[..., Any]:
+        load_components()
+        if name not in self._entries:
+            valid = ", ".join(self.names()) or "(none registered)"
+            raise ConfigError(f"unknown {self.kind} {name!r}; valid names: {valid}")
+        return self._entries[name]
+
+    def create(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        return self.get(name)(*args, **kwargs)
+
+    def names(self, pattern: str = "*") -> list[str]:
+        """Sorted registered names, optionally filtered by a wildcard (``"vjepa*"``)."""
+        load_components()
+        return sorted(n for n in self._entries if fnmatch.fnmatch(n, pattern))
+
+    def __contains__(self, name: str) -> bool:
+        load_components()
+        return name in self._entries
+
+    def __repr__(self) -> str:
+        return f"Registry({self.kind!r}, {sorted(self._entries)})"
+
+
+ENCODERS = Registry(
+    "encoder",
+    "Encoder: camera history (B, 4, 3, H, W) float → scene tokens (B, S, D).",
+)
+GENERATORS = Registry(
+    "generator",
+    "Generator: (scene tokens (B, S, D), nav token (B, D), ego token (B, D), alpha per proposal "
+    "(B, K)) → hidden proposal features h (B, K, D), PCA coefficients x (B, K, d), decoded "
+    "positions p (B, K, 8, 2).",
+)
+AGGREGATORS = Registry(
+    "aggregator",
+    "Aggregator: (h (B, K, D), x (B, K, d), p (B, K, 8, 2), alpha (B, K), scene tokens (B, S, D), "
+    "nav and ego tokens) → final trajectory (B, 8, 3) rear-axle local poses.",
+)
+LOSSES = Registry(
+    "loss",
+    "Loss: (model outputs, batch) → scalar tensor plus a dict of logged floats.",
+)
+AGENTS = Registry(
+    "agent",
+    "Agent: scene → planned trajectory (8, 3) float32, local rear-axle poses at 0.5 … 4.0 s.",
+)
+SOURCES = Registry(
+    "source",
+    "Source: (split, n scenes, seed, source config) → a build plan of shards; each shard job "
+    "returns a list of Scene records and their camera frames (n, 4, H, W, 3) uint8.",
+)
+
+# Modules that register entries. `drift` never imports a concrete component by name elsewhere.
+_COMPONENT_PACKAGES = ("components", "drift.data.sources")
+_loaded = False
+
+
+def load_components() -> None:
+    """Import every module of the component packages once, so that their decorators run."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for package_name in _COMPONENT_PACKAGES:
+        package = importlib.import_module(package_name)
+        for info in pkgutil.walk_packages(package.__path__, prefix=f"{package_name}."):
+            importlib.import_module(info.name)

@@ -1,0 +1,47 @@
+"""Shared fixtures: small real scene caches built with SUMO (a few seconds each)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from drift.config import load_config
+from drift.data.build import build_cache
+from drift.data.cache import SceneCache
+
+
+def tiny_synth_config(**changes) -> dict:
+    """The smoke profile's synth config on one small network, shortened for tests."""
+    cfg = load_config("smoke")
+    synth = OmegaConf.to_container(cfg.data.synth, resolve=True)
+    synth.update(
+        {"networks": ["bs3d"], "shard_size": 10, "sim_duration_s": 120.0, "warmup_s": 30.0}
+    )
+    synth.update(changes)
+    return synth
+
+
+def build_tiny(
+    out: Path, split: str = "test", count: int = 20, seed: int = 0, workers: int = 1, **changes
+) -> dict:
+    return build_cache(
+        "synth", split, count, seed, out, 64, tiny_synth_config(**changes), workers, progress=False
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(tmp_path_factory: pytest.TempPathFactory) -> SceneCache:
+    """20 test-split scenes of Braunschweig (bs3d), two shards."""
+    out = tmp_path_factory.mktemp("cache") / "test"
+    build_tiny(out)
+    return SceneCache(out)
+
+
+@pytest.fixture(scope="session")
+def drt_cache(tmp_path_factory: pytest.TempPathFactory) -> SceneCache:
+    """30 train-split scenes of Berlin (DRT): multi-lane roads, traffic lights."""
+    out = tmp_path_factory.mktemp("cache") / "train"
+    build_tiny(out, split="train", count=30, networks=["DRT"], shard_size=30, sim_duration_s=150.0)
+    return SceneCache(out)

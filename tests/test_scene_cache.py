@@ -1,0 +1,142 @@
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drift.data.cache import CacheWriter, SceneCache
+from drift.data.scene import scene_token
+from drift.errors import CacheError, DriftError
+from tests.conftest import build_tiny
+
+
+def test_tokens_are_16_hex_and_stable() -> None:
+    token = scene_token("synth", "test", 0, 7)
+    assert len(token) == 16 and int(token, 16) >= 0
+    assert token == scene_token("synth", "test", 0, 7)
+    assert (
+        len(
+            {
+                scene_token("synth", s, seed, i)
+                for s in ("train", "test")
+                for seed in (0, 1)
+                for i in range(50)
+            }
+        )
+        == 200
+    )
+
+
+def test_cache_roundtrip_and_memory_mapped_images(tiny_cache: SceneCache) -> None:
+    assert len(tiny_cache) == 20
+    assert tiny_cache.manifest["split"] == "test"
+    token = tiny_cache.tokens[5]
+    scene = tiny_cache.scene(token)
+    assert scene.token == token
+    frames = tiny_cache.images(token)
+    assert isinstance(frames.base, np.memmap) or isinstance(frames, np.memmap)
+    assert frames.shape == (4, 36, 64, 3) and frames.dtype == np.uint8
+    assert frames.std() > 5  # a rendered picture, not a blank
+    assert tiny_cache.verify() == []
+
+
+def test_same_request_twice_gives_the_same_content_hash(
+    tmp_path: Path, tiny_cache: SceneCache
+) -> None:
+    manifest = build_tiny(tmp_path / "again", workers=2)
+    assert (
+        manifest["content_hash"] == tiny_cache.content_hash
+    )  # and independent of the worker count
+
+
+def test_other_seed_other_content(tmp_path: Path, tiny_cache: SceneCache) -> None:
+    manifest = build_tiny(tmp_path / "seed1", count=10, seed=1)
+    assert manifest["content_hash"] != tiny_cache.content_hash
+    assert not set(SceneCache(tmp_path / "seed1").tokens) & set(tiny_cache.tokens)
+
+
+def test_rebuild_into_a_dir_of_another_request_is_refused(tmp_path: Path) -> None:
+    build_tiny(tmp_path / "c", count=10)
+    before = (tmp_path / "c" / "manifest.json").read_bytes()
+    with pytest.raises(DriftError, match="holds a build of another request"):
+        build_tiny(tmp_path / "c", count=10, seed=3)
+    assert (tmp_path / "c" / "manifest.json").read_bytes() == before
+
+
+def _damage(path: Path, mode: str) -> None:
+    data = path.read_bytes()
+    path.write_bytes(
+        data[: len(data) // 2] if mode == "truncate" else data[:50] + b"\x00" * (len(data) - 50)
+    )
+
+
+@pytest.mark.parametrize("mode", ["truncate", "garbage"])
+def test_corrupt_scene_shard_is_reported_by_file_name(tmp_path: Path, mode: str) -> None:
+    build_tiny(tmp_path / "c", count=10)
+    shard = tmp_path / "c" / "shards" / "shard_00000.pkl"
+    _damage(shard, mode)
+    cache = SceneCache(tmp_path / "c")
+    with pytest.raises(CacheError, match=r"shard_00000\.pkl.*(truncated|corrupt)"):
+        cache.scene(cache.tokens[0])
+    assert any("shard_00000.pkl" in p for p in cache.verify())
+
+
+def test_corrupt_image_shard_is_reported_by_file_name(tmp_path: Path) -> None:
+    build_tiny(tmp_path / "c", count=10)
+    _damage(tmp_path / "c" / "shards" / "shard_00000.images.npy", "truncate")
+    cache = SceneCache(tmp_path / "c")
+    with pytest.raises(CacheError, match=r"shard_00000\.images\.npy.*truncated"):
+        cache.images(cache.tokens[0])
+
+
+def test_missing_manifest_says_resume(tmp_path: Path) -> None:
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "build.json").write_text("{}")
+    with pytest.raises(CacheError, match="interrupted: rerun it to resume"):
+        SceneCache(tmp_path / "c")
+
+
+def test_failed_write_leaves_no_partial_shard(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    writer = CacheWriter(tmp_path / "c")
+
+    def disk_full(*args, **kwargs):  # noqa: ANN002, ANN003
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)
+    with pytest.raises(DriftError, match="disk full"):
+        writer.write_shard(0, [], np.zeros((0, 4, 9, 16, 3), np.uint8))
+    assert list((tmp_path / "c" / "shards").iterdir()) == []
+    assert not writer.shard_done(0)
+
+
+def test_killed_build_resumes_to_identical_content(tmp_path: Path, tiny_cache: SceneCache) -> None:
+    """kill -9 a real build after its first shard, rerun it: same content as an uninterrupted build."""
+    out = tmp_path / "killed"
+    root = str(Path(__file__).parents[1])
+    code = (
+        f"import sys; sys.path.insert(0, {root!r})\n"
+        "from tests.conftest import build_tiny\n"
+        f"build_tiny(__import__('pathlib').Path({str(out)!r}))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    marker = out / "shards" / "shard_00000.json"
+    deadline = time.time() + 120
+    while not marker.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert marker.exists() and not (out / "manifest.json").exists()
+    first = json.loads(marker.read_text())
+    manifest = build_tiny(out)
+    assert manifest["content_hash"] == tiny_cache.content_hash
+    assert json.loads(marker.read_text()) == first  # the finished shard was kept, not rebuilt
+    assert not list(out.rglob(".*.tmp-*"))
