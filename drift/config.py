@@ -48,6 +48,7 @@ class SynthConfig:
     min_run_gap_s: float = 8.0  # two runs of one ego are at least this far apart
     straight_max_fraction: float = 0.5  # command balance: at most this share of straight scenes
     stationary_max_fraction: float = 0.15  # at most this share of scenes with the ego standing
+    allow_turnarounds: bool = False  # keep windows in which the ego makes a U-turn
     agent_radius_m: float = 80.0  # annotated agents within this radius of the ego, per frame
 
 

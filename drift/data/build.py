@@ -78,7 +78,9 @@ def build_cache(
             writer.write_map(source.map_layers(name))
     pending = [job for job in jobs if not writer.shard_done(job.index)]
     done_scenes = sum(job.count for job in jobs) - sum(job.count for job in pending)
-    bar = tqdm(total=count, initial=done_scenes, desc=f"build {split}", unit="scene", disable=not progress)
+    bar = tqdm(
+        total=count, initial=done_scenes, desc=f"build {split}", unit="scene", disable=not progress
+    )
     try:
         if workers == 1 or len(pending) <= 1:
             for job in pending:
@@ -111,9 +113,9 @@ def _diff(previous: dict | None, request: dict) -> str:
     if not isinstance(previous, dict):
         return "unreadable build.json"
     keys = [k for k in request if previous.get(k) != request.get(k)]
-    return ", ".join(f"{k}: {previous.get(k)!r} vs {request.get(k)!r}" for k in keys if k != "source_config") or (
-        "source config differs"
-    )
+    return ", ".join(
+        f"{k}: {previous.get(k)!r} vs {request.get(k)!r}" for k in keys if k != "source_config"
+    ) or ("source config differs")
 
 
 def split_dir(data_root: str | Path, source: str, split: str, profile: str = "cpu") -> Path:

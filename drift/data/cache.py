@@ -88,7 +88,11 @@ class CacheWriter:
             "index": index,
             "count": len(scenes),
             "tokens": [s.token for s in scenes],
-            "scenes": {"file": f"{stem}.pkl", "bytes": len(scene_bytes), "sha256": _sha256(scene_bytes)},
+            "scenes": {
+                "file": f"{stem}.pkl",
+                "bytes": len(scene_bytes),
+                "sha256": _sha256(scene_bytes),
+            },
             "images": {
                 "file": f"{stem}.images.npy",
                 "bytes": len(image_bytes),
@@ -120,9 +124,7 @@ class CacheWriter:
             "schema_version": SCHEMA_VERSION,
             "count": sum(s["count"] for s in shards),
             "maps": maps,
-            "shards": [
-                {k: s[k] for k in ("index", "count", "scenes", "images")} for s in shards
-            ],
+            "shards": [{k: s[k] for k in ("index", "count", "scenes", "images")} for s in shards],
             "content_hash": digest.hexdigest(),
         }
         atomic_write_json(self.root / "manifest.json", manifest)
@@ -136,12 +138,18 @@ class SceneCache:
         self.root = Path(root)
         manifest_path = self.root / "manifest.json"
         if not manifest_path.exists():
-            hint = " (the build was interrupted: rerun it to resume)" if (self.root / "build.json").exists() else ""
+            hint = (
+                " (the build was interrupted: rerun it to resume)"
+                if (self.root / "build.json").exists()
+                else ""
+            )
             raise CacheError(f"{self.root}: not a scene cache, no manifest.json{hint}")
         try:
             self.manifest = json.loads(manifest_path.read_text())
         except ValueError as exc:
-            raise CacheError(f"{manifest_path}: corrupt manifest ({exc}); rebuild the cache") from None
+            raise CacheError(
+                f"{manifest_path}: corrupt manifest ({exc}); rebuild the cache"
+            ) from None
         if self.manifest.get("schema_version") != SCHEMA_VERSION:
             raise CacheError(
                 f"{manifest_path}: schema version {self.manifest.get('schema_version')}, "
@@ -154,7 +162,9 @@ class SceneCache:
             try:
                 tokens = json.loads(marker.read_text())["tokens"]
             except (OSError, ValueError, KeyError) as exc:
-                raise CacheError(f"{marker}: unreadable shard marker ({exc}); rebuild this shard") from None
+                raise CacheError(
+                    f"{marker}: unreadable shard marker ({exc}); rebuild this shard"
+                ) from None
             for j, token in enumerate(tokens):
                 self._location[token] = (shard["index"], j)
                 self._order.append(token)
@@ -189,7 +199,9 @@ class SceneCache:
         try:
             size = path.stat().st_size
         except FileNotFoundError:
-            raise CacheError(f"{path}: shard file missing; rerun the build to recreate it") from None
+            raise CacheError(
+                f"{path}: shard file missing; rerun the build to recreate it"
+            ) from None
         if size != expected:
             raise CacheError(
                 f"{path}: truncated or corrupt shard ({size} bytes, manifest says {expected}); "
@@ -283,5 +295,7 @@ def _load_map(path: str) -> MapLayers:
     except FileNotFoundError:
         raise CacheError(f"{path}: map file missing; rebuild the cache") from None
     except Exception as exc:
-        raise CacheError(f"{path}: corrupt map file ({type(exc).__name__}); rebuild the cache") from None
+        raise CacheError(
+            f"{path}: corrupt map file ({type(exc).__name__}); rebuild the cache"
+        ) from None
     return layers

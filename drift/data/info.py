@@ -52,11 +52,16 @@ def cache_info(path: str | Path) -> str:
     ]
     for name in COMMANDS:
         count = s["commands"].get(name, 0)
-        lines.append(f"  {name:<9}{count:>7}  {100 * count / n:5.1f}%  " + "#" * int(round(40 * count / n)))
+        lines.append(
+            f"  {name:<9}{count:>7}  {100 * count / n:5.1f}%  " + "#" * int(round(40 * count / n))
+        )
     hist, _ = np.histogram(s["speeds"], bins=SPEED_BINS)
     lines.append("ego speed at the current frame (m/s):")
     for lo, hi, count in zip(SPEED_BINS[:-1], SPEED_BINS[1:], hist, strict=True):
-        lines.append(f"  {lo:4.1f}-{hi:4.1f}{count:>7}  {100 * count / n:5.1f}%  " + "#" * int(round(40 * count / n)))
+        lines.append(
+            f"  {lo:4.1f}-{hi:4.1f}{count:>7}  {100 * count / n:5.1f}%  "
+            + "#" * int(round(40 * count / n))
+        )
     if s["count"]:
         speeds = s["speeds"]
         lines.append(

@@ -36,7 +36,10 @@ def route_centerline(
     costs = {start_lane: 0.0}
     parent: dict[str, str] = {}
     heap = [(0.0, start_lane)]
-    best_end, best_key = start_lane, (block_index.get(layers.lanes[start_lane].roadblock_id, -1), 0.0)
+    best_end, best_key = (
+        start_lane,
+        (block_index.get(layers.lanes[start_lane].roadblock_id, -1), 0.0),
+    )
     while heap:
         cost, lane_id = heapq.heappop(heap)
         if cost > costs.get(lane_id, np.inf):

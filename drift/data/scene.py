@@ -74,7 +74,9 @@ class Scene:
     ego_poses: np.ndarray  # (14, 3) float64 global rear-axle (x, y, heading) at the 2 Hz frames
     ego_velocity: np.ndarray  # (14, 2) float32 (vx, vy) in the vehicle frame
     ego_acceleration: np.ndarray  # (14, 2) float32 (ax, ay) in the vehicle frame
-    driving_command: np.ndarray  # (4, 4) int8 one-hot per history frame (left, straight, right, unknown)
+    driving_command: (
+        np.ndarray
+    )  # (4, 4) int8 one-hot per history frame (left, straight, right, unknown)
     ego_states: np.ndarray  # (66, 7) float64 10 Hz, t = −1.5 … 5.0: x, y, heading, vx, vy, ax, ay
     # --- agents at the 2 Hz frames (flat, like NAVSIM's per-frame annotations) --------------
     agent_frame: np.ndarray  # (M,) int8 frame index 0 … 13

@@ -73,26 +73,64 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
             _poly(ax, rb.polygon, origin, facecolor=COLORS["road"], edgecolor="none", zorder=2)
     for area in patch.areas.values():
         if area.layer == INTERSECTION:
-            _poly(ax, area.polygon, origin, facecolor=COLORS["road"], edgecolor="#b0b5bb", lw=0.4, zorder=2)
+            _poly(
+                ax,
+                area.polygon,
+                origin,
+                facecolor=COLORS["road"],
+                edgecolor="#b0b5bb",
+                lw=0.4,
+                zorder=2,
+            )
         elif area.layer == CROSSWALK:
-            _poly(ax, area.polygon, origin, facecolor="white", edgecolor="none", alpha=0.8, zorder=3)
+            _poly(
+                ax, area.polygon, origin, facecolor="white", edgecolor="none", alpha=0.8, zorder=3
+            )
     route = set(scene.route_lane_ids)
     for lane in patch.lanes.values():
         if lane.id in route and lane.layer == LANE:
-            _poly(ax, lane.polygon, origin, facecolor=COLORS["route"], edgecolor="none", alpha=0.45, zorder=3)
+            _poly(
+                ax,
+                lane.polygon,
+                origin,
+                facecolor=COLORS["route"],
+                edgecolor="none",
+                alpha=0.45,
+                zorder=3,
+            )
         if lane.layer == LANE:
-            _poly(ax, lane.polygon, origin, fill=False, edgecolor=COLORS["lane_edge"], lw=0.4, zorder=4)
+            _poly(
+                ax,
+                lane.polygon,
+                origin,
+                fill=False,
+                edgecolor=COLORS["lane_edge"],
+                lw=0.4,
+                zorder=4,
+            )
         line = _xy(lane.centerline, origin)
-        style = dict(lw=0.3, color="#ffffff", zorder=4) if lane.layer == LANE_CONNECTOR else dict(lw=0.4, color="#f4f4f4", ls=(0, (4, 4)), zorder=4)
+        style = (
+            dict(lw=0.3, color="#ffffff", zorder=4)
+            if lane.layer == LANE_CONNECTOR
+            else dict(lw=0.4, color="#f4f4f4", ls=(0, (4, 4)), zorder=4)
+        )
         ax.plot(line[:, 0], line[:, 1], **style)
     # red / yellow lane connectors at t = 0
     for cid, state in zip(scene.tl_connector_ids, scene.tl_state[CURRENT_STATE], strict=True):
         if state in (TL_RED, TL_YELLOW) and cid in patch.lanes:
             line = _xy(patch.lanes[cid].centerline, origin)
             color = COLORS["red"] if state == TL_RED else COLORS["yellow"]
-            ax.plot(line[:, 0], line[:, 1], color=color, lw=1.6, alpha=0.9, zorder=5)
+            ax.plot(line[:, 0], line[:, 1], color=color, lw=1.0, alpha=0.75, zorder=5)
+    ax.plot([], [], color=COLORS["red"], lw=1.0, label="red lane connector")
     centerline = _xy(scene.route_centerline, origin)
-    ax.plot(centerline[:, 0], centerline[:, 1], color=COLORS["centerline"], lw=1.2, zorder=6, label="route centerline")
+    ax.plot(
+        centerline[:, 0],
+        centerline[:, 1],
+        color=COLORS["centerline"],
+        lw=1.2,
+        zorder=6,
+        label="route centerline",
+    )
 
     # agents: past frames faded, current frame solid, with a heading tick
     for f in range(NUM_HISTORY_FRAMES):
@@ -101,18 +139,55 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
         for box, kind in zip(boxes, types, strict=True):
             color = COLORS["pedestrian"] if kind == 1 else COLORS["vehicle"]
             corners = box_corners(box[None])[0]
-            _poly(ax, corners, origin, facecolor=color, edgecolor="black" if f == CURRENT_FRAME else "none", lw=0.4, alpha=alpha, zorder=7)
+            _poly(
+                ax,
+                corners,
+                origin,
+                facecolor=color,
+                edgecolor="black" if f == CURRENT_FRAME else "none",
+                lw=0.4,
+                alpha=alpha,
+                zorder=7,
+            )
             if f == CURRENT_FRAME and kind != 1:
                 nose = _xy(np.array([box[:2], (corners[0] + corners[1]) / 2]), origin)
                 ax.plot(nose[:, 0], nose[:, 1], color="white", lw=0.8, zorder=8)
     # ego (Pacifica footprint around the rear axle) and its past / future
-    ego = np.array([[(EGO_FRONT_LENGTH - EGO_REAR_LENGTH) / 2, 0.0, 0.0, EGO_FRONT_LENGTH + EGO_REAR_LENGTH, EGO_WIDTH]])
+    ego = np.array(
+        [
+            [
+                (EGO_FRONT_LENGTH - EGO_REAR_LENGTH) / 2,
+                0.0,
+                0.0,
+                EGO_FRONT_LENGTH + EGO_REAR_LENGTH,
+                EGO_WIDTH,
+            ]
+        ]
+    )
     corners = box_corners(ego)[0]
-    ax.add_patch(PolygonPatch(np.column_stack([-corners[:, 1], corners[:, 0]]), facecolor=COLORS["ego"], edgecolor="black", lw=0.6, zorder=9))
+    ax.add_patch(
+        PolygonPatch(
+            np.column_stack([-corners[:, 1], corners[:, 0]]),
+            facecolor=COLORS["ego"],
+            edgecolor="black",
+            lw=0.6,
+            zorder=9,
+        )
+    )
     past = scene.past_trajectory()
     ax.plot(-past[:, 1], past[:, 0], color=COLORS["ego"], lw=1.0, alpha=0.6, zorder=9)
     human = scene.human_trajectory()
-    ax.plot(-human[:, 1], human[:, 0], color=COLORS["human"], lw=1.6, ls="--", marker="o", ms=2.5, zorder=10, label="human 4 s")
+    ax.plot(
+        -human[:, 1],
+        human[:, 0],
+        color=COLORS["human"],
+        lw=1.6,
+        ls="--",
+        marker="o",
+        ms=2.5,
+        zorder=10,
+        label="human 4 s",
+    )
     x0, x1, y0, y1 = VIEW_M
     ax.set_xlim(-y1, -y0)
     ax.set_ylim(x0, x1)
@@ -129,7 +204,9 @@ def show_scene(path: str | Path, token: str | None, out: str | Path) -> str:
         raise CacheError(f"{path}: empty cache")
     token = token or cache.tokens[0]
     if token not in cache:
-        raise CacheError(f"{path}: no scene with token {token!r}; `drift-data info {path}` lists the cache")
+        raise CacheError(
+            f"{path}: no scene with token {token!r}; `drift-data info {path}` lists the cache"
+        )
     scene = cache.scene(token)
     frames = np.asarray(cache.images(token))
     fig = plt.figure(figsize=(13, 6.2), dpi=130)

@@ -17,7 +17,9 @@ class SynthSource:
 
     name = "synth"
 
-    def plan(self, split: str, count: int, seed: int, image_width: int, config: dict[str, Any]) -> list:
+    def plan(
+        self, split: str, count: int, seed: int, image_width: int, config: dict[str, Any]
+    ) -> list:
         from drift.data.synth.source import plan
 
         return plan(split, count, seed, image_width, config)

@@ -30,7 +30,9 @@ class VehicleType:
 # The ego type is the NAVSIM Pacifica (navsim.md §3.3), so the scorer's footprint is the
 # simulated vehicle's; every other type varies size and speed.
 VEHICLE_TYPES = (
-    VehicleType(EGO_TYPE, "passenger", EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT, 0.40, "normc(1.0,0.12,0.6,1.3)"),
+    VehicleType(
+        EGO_TYPE, "passenger", EGO_LENGTH, EGO_WIDTH, EGO_HEIGHT, 0.40, "normc(1.0,0.12,0.6,1.3)"
+    ),
     VehicleType("car_small", "passenger", 3.7, 1.65, 1.5, 0.14, "normc(1.0,0.12,0.6,1.3)"),
     VehicleType("car", "passenger", 4.5, 1.8, 1.45, 0.18, "normc(1.0,0.12,0.6,1.3)"),
     VehicleType("suv", "passenger", 4.9, 1.95, 1.75, 0.10, "normc(1.0,0.10,0.6,1.3)"),
@@ -73,7 +75,9 @@ def write_demand(
             f'lcSublane="1.0" maxSpeedLat="1.2"/>'
         )
     probabilities = np.array([t.probability for t in VEHICLE_TYPES])
-    type_choice = rng.choice(len(VEHICLE_TYPES), size=n_trips, p=probabilities / probabilities.sum())
+    type_choice = rng.choice(
+        len(VEHICLE_TYPES), size=n_trips, p=probabilities / probabilities.sum()
+    )
     region = np.array(region_edges)
     anywhere = np.array(all_edges)
     for i in range(n_trips):

@@ -19,14 +19,18 @@ def sumo_home() -> Path:
     try:
         import sumo
     except ImportError:  # pragma: no cover - declared dependency
-        raise ConfigError("eclipse-sumo is not installed; run: pip install eclipse-sumo libsumo") from None
+        raise ConfigError(
+            "eclipse-sumo is not installed; run: pip install eclipse-sumo libsumo"
+        ) from None
     return Path(sumo.SUMO_HOME)
 
 
 def network_path(name: str) -> Path:
     """Path of a named network's .net.xml; unknown names fail with the valid list."""
     if name not in NETWORKS:
-        raise ConfigError(f"unknown network {name!r}; valid networks: {', '.join(sorted(NETWORKS))}")
+        raise ConfigError(
+            f"unknown network {name!r}; valid networks: {', '.join(sorted(NETWORKS))}"
+        )
     path = sumo_home() / "tools" / "game" / NETWORKS[name]
     if not path.exists():
         raise ConfigError(f"network {name!r} not found at {path}; reinstall eclipse-sumo")

@@ -71,7 +71,9 @@ def build_regions(
     km: dict[tuple[int, int], float] = {}
     for lane_id, cell in anchor_cell.items():
         if layers.lanes[lane_id].layer == LANE:
-            km[cell] = km.get(cell, 0.0) + float(polyline_arc_length(layers.lanes[lane_id].centerline)[-1])
+            km[cell] = km.get(cell, 0.0) + float(
+                polyline_arc_length(layers.lanes[lane_id].centerline)[-1]
+            )
     for cell in anchor_cell.values():
         km.setdefault(cell, 0.0)
     order = sorted(km, key=lambda c: _cell_order(layers.name, c))
@@ -80,7 +82,9 @@ def build_regions(
     done = 0.0
     for cell in order:
         position = (done + km[cell] / 2) / total  # a cell goes where its middle falls
-        regions.cells[cell] = SPLITS[int(np.searchsorted(bounds, position, side="right").clip(0, 2))]
+        regions.cells[cell] = SPLITS[
+            int(np.searchsorted(bounds, position, side="right").clip(0, 2))
+        ]
         done += km[cell]
     regions.lanes = {lane_id: regions.cells[cell] for lane_id, cell in anchor_cell.items()}
     return regions

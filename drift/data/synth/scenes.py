@@ -18,7 +18,6 @@ from drift.data.map import MapLayers
 from drift.data.route import driving_command, route_centerline, starting_lane
 from drift.data.scene import (
     CURRENT_FRAME,
-    CURRENT_STATE,
     EGO_FRONT_LENGTH,
     EGO_REAR_LENGTH,
     NUM_FRAMES,
@@ -57,15 +56,32 @@ class Candidate:
 class SceneCutter:
     """Turns (ego, step) candidates of one SimLog into Scene records."""
 
-    def __init__(self, log: SimLog, index: NetworkIndex, regions: dict[str, str], split: str, warmup_s: float):
+    def __init__(
+        self,
+        log: SimLog,
+        index: NetworkIndex,
+        regions: dict[str, str],
+        split: str,
+        warmup_s: float,
+        allow_turnarounds: bool = False,
+    ):
         self.log = log
         self.index = index
         self.layers: MapLayers = index.layers
         self.split = split
         self.warmup_steps = int(round(warmup_s / STEP_LENGTH))
         # SUMO lane name → map lane id and its region
-        self.lane_map = np.array([index.lane_of_sumo.get(n, "") for n in log.lane_names] + [""], dtype=object)
-        in_split = [bool(m) and regions.get(m) == split for m in self.lane_map[:-1]]
+        self.lane_map = np.array(
+            [index.lane_of_sumo.get(n, "") for n in log.lane_names] + [""], dtype=object
+        )
+        # a window is usable if every ego lane is in the split's region (and, unless allowed, no
+        # U-turn: random trips on dead-end streets make SUMO turn around far more than people do)
+        in_split = [
+            bool(m)
+            and regions.get(m) == split
+            and (allow_turnarounds or m not in index.turnarounds)
+            for m in self.lane_map[:-1]
+        ]
         self.lane_in_split = np.array(in_split + [False], dtype=bool)  # index −1 → off-map
         order = np.lexsort((log.row_step, log.row_agent))
         self.agent_rows: dict[int, np.ndarray] = {}
@@ -115,7 +131,9 @@ class SceneCutter:
             state = self.log.row_state[self.agent_rows[agent]]
             front = state[:, :2]
             rear = np.empty_like(front)
-            rear[0] = front[0] - EGO_FRONT_LENGTH * np.array([np.cos(state[0, 2]), np.sin(state[0, 2])])
+            rear[0] = front[0] - EGO_FRONT_LENGTH * np.array(
+                [np.cos(state[0, 2]), np.sin(state[0, 2])]
+            )
             for i in range(1, len(front)):
                 pull = front[i] - rear[i - 1]
                 rear[i] = front[i] - EGO_FRONT_LENGTH * pull / max(np.linalg.norm(pull), 1e-9)
@@ -128,9 +146,22 @@ class SceneCutter:
         offset = self._row_offset(agent, rows[0])
         track = self.rear_axle_track(agent)[offset : offset + len(rows)]
         state = self.log.row_state[rows]
-        yaw_rate = np.gradient(np.unwrap(track[:, 2]), STEP_LENGTH) if len(rows) > 1 else np.zeros(len(rows))
+        yaw_rate = (
+            np.gradient(np.unwrap(track[:, 2]), STEP_LENGTH)
+            if len(rows) > 1
+            else np.zeros(len(rows))
+        )
         # vx: SUMO's speed; vy: sublane lateral speed; ax: SUMO's acceleration; ay = v · yaw rate
-        return np.column_stack([track[:, :2], wrap_angle(track[:, 2]), state[:, 3], state[:, 4], state[:, 5], state[:, 3] * yaw_rate])
+        return np.column_stack(
+            [
+                track[:, :2],
+                wrap_angle(track[:, 2]),
+                state[:, 3],
+                state[:, 4],
+                state[:, 5],
+                state[:, 3] * yaw_rate,
+            ]
+        )
 
     def _row_offset(self, agent: int, row: int) -> int:
         rows = self.agent_rows[agent]
@@ -167,7 +198,9 @@ class SceneCutter:
         lanes = [lane for rb in blocks for lane in self.layers.roadblocks[rb].lane_ids]
         return blocks, lanes
 
-    def command_at(self, row: int, ego_pose: np.ndarray, blocks: list[str], lanes: list[str]) -> tuple[int, np.ndarray]:
+    def command_at(
+        self, row: int, ego_pose: np.ndarray, blocks: list[str], lanes: list[str]
+    ) -> tuple[int, np.ndarray]:
         start = starting_lane(self.layers, ego_pose, self.start_lane(row), lanes)
         centerline = route_centerline(self.layers, start, blocks, lanes)
         return driving_command(centerline, ego_pose), centerline
@@ -178,7 +211,9 @@ class SceneCutter:
         lo, hi = log.step_start[step], log.step_start[step + 1]
         agents = log.row_agent[lo:hi]
         state = log.row_state[lo:hi]
-        keep = (agents != ego_agent) & (np.hypot(state[:, 0] - ego_xy[0], state[:, 1] - ego_xy[1]) < radius)
+        keep = (agents != ego_agent) & (
+            np.hypot(state[:, 0] - ego_xy[0], state[:, 1] - ego_xy[1]) < radius
+        )
         agents, state = agents[keep], state[keep]
         dims = log.agent_dims[agents]
         yaw = state[:, 2]
@@ -261,7 +296,9 @@ class SceneCutter:
             agent_velocity.append(velocity)
 
         pose = ego_poses[CURRENT_FRAME]
-        centre = pose[:2] + (EGO_FRONT_LENGTH - EGO_REAR_LENGTH) / 2 * np.array([np.cos(pose[2]), np.sin(pose[2])])
+        centre = pose[:2] + (EGO_FRONT_LENGTH - EGO_REAR_LENGTH) / 2 * np.array(
+            [np.cos(pose[2]), np.sin(pose[2])]
+        )
         patch = self.layers.patch(centre)
         tl_ids = sorted((c for c in patch.lanes if c in self.tl_of_connector), key=int)
         state_steps = step - NUM_PAST_STATES + np.arange(NUM_STATES)

@@ -30,7 +30,9 @@ class SimLog:
     agent_route: list[list[str]]  # route edges (vehicles), [] for pedestrians
     row_step: np.ndarray  # (R,) int32
     row_agent: np.ndarray  # (R,) int32
-    row_state: np.ndarray  # (R, 6) float64 front-bumper x, y, yaw (rad, CCW from +x), speed, lateral speed, accel
+    row_state: (
+        np.ndarray
+    )  # (R, 6) float64 front-bumper x, y, yaw (rad, CCW from +x), speed, lateral speed, accel
     row_lane: np.ndarray  # (R,) int32 index into lane_names, −1 off-lane
     lane_names: list[str]
     step_start: np.ndarray  # (S + 1,) rows of step s are row_step[step_start[s]:step_start[s+1]]
@@ -61,7 +63,9 @@ def simulate(
 
     rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory(prefix="drift-sumo-") as tmp:
-        files = write_demand(Path(tmp), rng, region_edges, all_edges, walk_edges, edge_length, first_lane, demand)
+        files = write_demand(
+            Path(tmp), rng, region_edges, all_edges, walk_edges, edge_length, first_lane, demand
+        )
         files[0] = _route_trips(network, files[0], seed)
         end = warmup_s + demand.duration_s
         libsumo.start(
@@ -114,12 +118,21 @@ def _route_trips(network: str, trips: Path, seed: int) -> Path:
         text=True,
     )  # fmt: skip
     if result.returncode != 0 or not routes.exists():
-        raise DriftError(f"duarouter failed on {network}: {result.stderr.strip().splitlines()[-1:]}")
+        raise DriftError(
+            f"duarouter failed on {network}: {result.stderr.strip().splitlines()[-1:]}"
+        )
     return routes
 
 
 def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 (libsumo module)
-    vehicle_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SPEED_LAT, tc.VAR_ACCELERATION, tc.VAR_LANE_ID]
+    vehicle_vars = [
+        tc.VAR_POSITION,
+        tc.VAR_ANGLE,
+        tc.VAR_SPEED,
+        tc.VAR_SPEED_LAT,
+        tc.VAR_ACCELERATION,
+        tc.VAR_LANE_ID,
+    ]
     person_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
     agent_index: dict[str, int] = {}
     names, kinds, vtypes, dims, routes = [], [], [], [], []
@@ -169,7 +182,14 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
             steps.append(step)
             agents.append(agent_index[vid])
             states.append(
-                (x, y, _yaw(values[tc.VAR_ANGLE]), values[tc.VAR_SPEED], values[tc.VAR_SPEED_LAT], values[tc.VAR_ACCELERATION])
+                (
+                    x,
+                    y,
+                    _yaw(values[tc.VAR_ANGLE]),
+                    values[tc.VAR_SPEED],
+                    values[tc.VAR_SPEED_LAT],
+                    values[tc.VAR_ACCELERATION],
+                )
             )
             lanes.append(code)
         for pid, values in libsumo.person.getAllSubscriptionResults().items():

@@ -8,7 +8,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from drift.data.map import MapLayers
 from drift.data.scene import CURRENT_FRAME, NUM_HISTORY_FRAMES, NUM_PAST_STATES, Scene, scene_token
+from drift.data.synth.camera import CameraModel, render_front_camera
 from drift.data.synth.demand import DemandConfig
 from drift.data.synth.regions import SPLITS, Regions, build_regions
 from drift.data.synth.scenes import FRAME_STEPS, SceneCutter
@@ -51,17 +53,30 @@ def network_regions(name: str, cell: float, fractions: tuple[float, float, float
 def region_edges(name: str, split: str, synth: dict) -> list[str]:
     ix = network_index(name)
     regions = network_regions(name, synth["region_cell_m"], tuple(synth["split_fractions"]))
-    return [e for e, rb in ix.roadblock_of_edge.items() if regions.lanes[ix.layers.roadblocks[rb].lane_ids[0]] == split]
+    return [
+        e
+        for e, rb in ix.roadblock_of_edge.items()
+        if regions.lanes[ix.layers.roadblocks[rb].lane_ids[0]] == split
+    ]
 
 
 def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> list[ShardJob]:
     """Shards of ``synth['shard_size']`` scenes, each on one network chosen by in-split road km."""
     if split not in SPLITS:
-        raise DriftError(f"unknown split {split!r} for source synth; valid splits: {', '.join(SPLITS)}")
+        raise DriftError(
+            f"unknown split {split!r} for source synth; valid splits: {', '.join(SPLITS)}"
+        )
     networks = list(synth["networks"])
-    km = np.array([sum(network_index(n).edge_length[e] for e in region_edges(n, split, synth)) for n in networks])
+    km = np.array(
+        [
+            sum(network_index(n).edge_length[e] for e in region_edges(n, split, synth))
+            for n in networks
+        ]
+    )
     if km.sum() == 0:
-        raise DriftError(f"no road of split {split!r} in networks {networks}; add networks or change region_cell_m")
+        raise DriftError(
+            f"no road of split {split!r} in networks {networks}; add networks or change region_cell_m"
+        )
     rng = np.random.default_rng(_seed_of("plan", split, seed))
     size = int(synth["shard_size"])
     jobs = []
@@ -83,7 +98,14 @@ def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> li
     return jobs
 
 
-def _select(cutter: SceneCutter, candidates: list, rng: np.random.Generator, n_runs: int, synth: dict, taken: dict):
+def _select(
+    cutter: SceneCutter,
+    candidates: list,
+    rng: np.random.Generator,
+    n_runs: int,
+    synth: dict,
+    taken: dict,
+):
     """Greedy, seeded, balanced choice of runs: at most ``straight_max_fraction`` straight and
     ``stationary_max_fraction`` standing still; deferred runs fill up when turns run out."""
     order = rng.permutation(len(candidates))
@@ -94,7 +116,9 @@ def _select(cutter: SceneCutter, candidates: list, rng: np.random.Generator, n_r
             break
         cand = candidates[i]
         starts = taken.setdefault(cand.agent, [])
-        if len(starts) >= synth["max_runs_per_vehicle"] or any(abs(cand.step - s) < gap for s in starts):
+        if len(starts) >= synth["max_runs_per_vehicle"] or any(
+            abs(cand.step - s) < gap for s in starts
+        ):
             continue
         rows = cand.rows[: NUM_PAST_STATES + 51]
         pose = cutter.ego_states(cand.agent, rows[NUM_PAST_STATES - 1 : NUM_PAST_STATES + 2])[1, :3]
@@ -114,7 +138,9 @@ def _select(cutter: SceneCutter, candidates: list, rng: np.random.Generator, n_r
         if len(chosen) >= n_runs:
             break
         starts = taken[cand.agent]
-        if len(starts) < synth["max_runs_per_vehicle"] and all(abs(cand.step - s) >= gap for s in starts):
+        if len(starts) < synth["max_runs_per_vehicle"] and all(
+            abs(cand.step - s) >= gap for s in starts
+        ):
             starts.append(cand.step)
             chosen.append(cand)
     return chosen
@@ -122,8 +148,6 @@ def _select(cutter: SceneCutter, candidates: list, rng: np.random.Generator, n_r
 
 def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
     """Simulate, select and cut ``job.count`` scenes; returns them and their camera frames."""
-    from drift.data.synth.camera import CameraModel, render_front_camera
-
     synth = job.synth
     ix = network_index(job.network)
     regions = network_regions(job.network, synth["region_cell_m"], tuple(synth["split_fractions"]))
@@ -133,7 +157,10 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
         for e in ix.pedestrian_edges
         if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
     ]
-    first_lane = {e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name for e in ix.roadblock_of_edge}
+    first_lane = {
+        e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
+        for e in ix.roadblock_of_edge
+    }
     demand = DemandConfig(
         duration_s=synth["sim_duration_s"],
         trips_per_km_hour=synth["trips_per_km_hour"],
@@ -149,10 +176,29 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
     images: list[np.ndarray] = []
     for attempt in range(MAX_SIMULATIONS):
         sim_seed = _seed_of(job.demand_seed, attempt)
-        log = simulate(job.network, sim_seed, edges, ix.passenger_edges, walk, ix.edge_length, first_lane, demand, synth["warmup_s"])
-        cutter = SceneCutter(log, ix, regions.lanes, job.split, synth["warmup_s"])
+        log = simulate(
+            job.network,
+            sim_seed,
+            edges,
+            ix.passenger_edges,
+            walk,
+            ix.edge_length,
+            first_lane,
+            demand,
+            synth["warmup_s"],
+        )
+        cutter = SceneCutter(
+            log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
+        )
         log_name = f"synth-{job.network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
-        runs = _select(cutter, cutter.candidates(run_length), rng, n_runs - len(scenes) // run_length, synth, {})
+        runs = _select(
+            cutter,
+            cutter.candidates(run_length),
+            rng,
+            n_runs - len(scenes) // run_length,
+            synth,
+            {},
+        )
         for cand in runs:
             predecessor = ""
             for offset in range(run_length):
@@ -160,8 +206,10 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
                     break
                 index = job.first_index + len(scenes)
                 token = scene_token("synth", job.split, job.seed, index)
-                scene, extra = cutter.cut(cand, offset, token, predecessor, log_name, synth["agent_radius_m"])
-                images.append(_render(cutter, scene, extra["patch"], camera, cand, offset, render_front_camera))
+                scene, extra = cutter.cut(
+                    cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
+                )
+                images.append(_render(cutter, scene, extra["patch"], camera))
                 scenes.append(scene)
                 predecessor = token
         if len(scenes) >= job.count:
@@ -172,12 +220,15 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
     )
 
 
-def _render(cutter: SceneCutter, scene: Scene, patch, camera, cand, offset: int, render) -> np.ndarray:
+def _render(cutter: SceneCutter, scene: Scene, patch: MapLayers, camera: CameraModel) -> np.ndarray:
+    """(4, H, W, 3) uint8 front-camera frames of the history, each from that frame's ego pose."""
     frames = []
     for f in range(NUM_HISTORY_FRAMES):
         boxes, _, types, tracks = scene.agents_at(f)
         ids = np.array([int(scene.agent_tokens[t][:8], 16) for t in tracks], dtype=np.int64)
         state_index = NUM_PAST_STATES + (f - CURRENT_FRAME) * FRAME_STEPS
         signals = cutter.signal_heads(scene.tl_connector_ids, scene.tl_state[state_index])
-        frames.append(render(camera, scene.ego_poses[f], patch, boxes, types, ids, signals))
+        frames.append(
+            render_front_camera(camera, scene.ego_poses[f], patch, boxes, types, ids, signals)
+        )
     return np.stack(frames)

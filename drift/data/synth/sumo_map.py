@@ -50,12 +50,17 @@ class NetworkIndex:
     connector_of: dict[tuple[str, str], str]  # (from SUMO lane, to SUMO lane) → connector id
     roadblock_of_edge: dict[str, str]  # SUMO edge id → roadblock id
     roadblock_connector_of: dict[tuple[str, str], str]  # (from edge, to edge) → connector id
-    tl_links: dict[str, list[list[str]]] = field(default_factory=dict)  # tls → link idx → connector ids
+    tl_links: dict[str, list[list[str]]] = field(
+        default_factory=dict
+    )  # tls → link idx → connector ids
     passenger_edges: list[str] = field(default_factory=list)
     pedestrian_edges: list[str] = field(default_factory=list)
     edge_length: dict[str, float] = field(default_factory=dict)
     edge_midpoint: dict[str, tuple[float, float]] = field(default_factory=dict)
-    junction_xy: dict[str, tuple[float, float]] = field(default_factory=dict)  # connector id → junction
+    junction_xy: dict[str, tuple[float, float]] = field(
+        default_factory=dict
+    )  # connector id → junction
+    turnarounds: set[str] = field(default_factory=set)  # connectors of U-turn connections ('t')
 
 
 def _ring(geometry: shapely.Geometry) -> np.ndarray:
@@ -75,7 +80,9 @@ def _polygon_parts(geometry: shapely.Geometry) -> list[Polygon]:
 
 def _single_polygon(parts: list[shapely.Geometry]) -> Polygon:
     """Union of adjacent pieces as one polygon; closes float slivers, else the convex hull."""
-    merged = shapely.union_all(parts).buffer(0.05, join_style="mitre").buffer(-0.05, join_style="mitre")
+    merged = (
+        shapely.union_all(parts).buffer(0.05, join_style="mitre").buffer(-0.05, join_style="mitre")
+    )
     if isinstance(merged, Polygon) and not merged.is_empty:
         return Polygon(merged.exterior)
     return shapely.union_all(parts).convex_hull
@@ -103,7 +110,9 @@ def build_network_index(name: str) -> NetworkIndex:
     edge_midpoint: dict[str, tuple[float, float]] = {}
     passenger_edges, pedestrian_edges = [], []
 
-    normal_edges = sorted((e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID())
+    normal_edges = sorted(
+        (e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID()
+    )
     # ---- roadblocks and lanes ---------------------------------------------------------------
     for edge in normal_edges:
         edge_length[edge.getID()] = edge.getLength()
@@ -113,11 +122,17 @@ def build_network_index(name: str) -> NetworkIndex:
             pedestrian_edges.append(edge.getID())
         drive = [lane for lane in edge.getLanes() if lane.allows("passenger")]
         for lane in edge.getLanes():
-            if lane.allows("pedestrian") and not lane.allows("passenger") and not lane.allows("bicycle"):
+            if (
+                lane.allows("pedestrian")
+                and not lane.allows("passenger")
+                and not lane.allows("bicycle")
+            ):
                 shape = np.asarray(lane.getShape(), dtype=np.float64)
                 if len(shape) >= 2:
                     area_id = str(next(ids))
-                    areas[area_id] = Area(area_id, lane.getID(), WALKWAY, _ring(_lane_polygon(shape, lane.getWidth())))
+                    areas[area_id] = Area(
+                        area_id, lane.getID(), WALKWAY, _ring(_lane_polygon(shape, lane.getWidth()))
+                    )
         if not drive:
             continue
         passenger_edges.append(edge.getID())
@@ -151,6 +166,7 @@ def build_network_index(name: str) -> NetworkIndex:
 
     # ---- lane connectors and roadblock connectors ----------------------------------------
     connector_of: dict[tuple[str, str], str] = {}
+    turnarounds: set[str] = set()
     roadblock_connector_of: dict[tuple[str, str], str] = {}
     junction_parts: dict[str, list[Polygon]] = {}
     junction_xy: dict[str, tuple[float, float]] = {}
@@ -220,6 +236,8 @@ def build_network_index(name: str) -> NetworkIndex:
                 lanes[to_id].incoming.append(connector_id)
                 roadblocks[rbc_id].lane_ids.append(connector_id)
                 connector_of[(lane.getID(), to_lane.getID())] = connector_id
+                if conn.getDirection() == "t":
+                    turnarounds.add(connector_id)
                 for via_id in via_ids:
                     lane_of_sumo.setdefault(via_id, connector_id)
                 rbc_parts.setdefault(rbc_id, []).append(poly)
@@ -250,7 +268,9 @@ def build_network_index(name: str) -> NetworkIndex:
             for lane in edge.getLanes():
                 shape = np.asarray(lane.getShape(), dtype=np.float64)
                 area_id = str(next(ids))
-                areas[area_id] = Area(area_id, lane.getID(), CROSSWALK, _ring(_lane_polygon(shape, lane.getWidth())))
+                areas[area_id] = Area(
+                    area_id, lane.getID(), CROSSWALK, _ring(_lane_polygon(shape, lane.getWidth()))
+                )
 
     # ---- traffic lights: link index → connectors ---------------------------------------------
     tl_links: dict[str, list[list[str]]] = {}
@@ -285,4 +305,5 @@ def build_network_index(name: str) -> NetworkIndex:
         edge_length=edge_length,
         edge_midpoint=edge_midpoint,
         junction_xy=junction_xy,
+        turnarounds=turnarounds,
     )
