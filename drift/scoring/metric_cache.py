@@ -1,0 +1,248 @@
+"""What the scorer reads per scene: NAVSIM's metric cache (navsim.md §3.5), built by our code.
+
+:func:`from_scene` computes it from a scene-cache record (2 Hz boxes → 10 Hz observation, the
+drivable map in NAVSIM's order, PDM-Closed's reference); :func:`from_golden` reads the same
+fields from the official metric-cache block of a golden file, so the scorer can be checked in
+isolation against NAVSIM's own intermediate data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import interp1d
+
+from drift.data.geometry import box_corners, wrap_angle
+from drift.data.map import (
+    CARPARK_AREA,
+    INTERSECTION,
+    LANE,
+    LANE_CONNECTOR,
+    ROADBLOCK,
+    ROADBLOCK_CONNECTOR,
+    MapLayers,
+)
+from drift.scoring.constants import (
+    ANGULAR_ACCELERATION,
+    ANGULAR_VELOCITY,
+    AX,
+    AY,
+    HEADING,
+    REAR_AXLE_TO_CENTER,
+    STATE_SIZE,
+    STEERING_ANGLE,
+    STEERING_RATE,
+    VX,
+    VY,
+    X,
+    Y,
+)
+
+AGENT_CLASSES = ("vehicle", "pedestrian", "bicycle")  # navsim.md §1.6: nuPlan AGENT_TYPES
+RED_LIGHT_PREFIX = "red_light_"  # navsim.md §4.1: red-light tokens
+V1_OBSERVATION_FRAMES = 11  # navsim.md §3.5: 2 Hz frames 0 … 5.0 s → 51 maps
+V2_OBSERVATION_FRAMES = 9  # navsim.md §3.5: 0 … 4.0 s → 41 maps
+
+
+@dataclass
+class Observation:
+    """Boxes per 10 Hz step; type, agent flag, heading and speed of each track's first sighting."""
+
+    tokens: list[str]  # (T,) track tokens
+    types: list[str]  # (T,) class names of the first sighting
+    is_agent: np.ndarray  # (T,) bool
+    first_heading: np.ndarray  # (T,)
+    first_speed: np.ndarray  # (T,) hypot of the first sighting's velocity (0 for static objects)
+    steps: list[tuple[np.ndarray, np.ndarray]]  # per step: (track indices (n,), corners (n, 4, 2))
+    red_lights: list[tuple[list[str], list[np.ndarray]]] = field(
+        default_factory=list
+    )  # v2, per step
+
+    @property
+    def num_steps(self) -> int:
+        return len(self.steps)
+
+
+@dataclass
+class MetricCache:
+    token: str
+    time_us: int
+    ego_state: np.ndarray  # (11,) rear-axle state at t = 0 (navsim.md §3.3 state vector)
+    observation: Observation
+    map_ids: list[str]  # drivable-map polygons in NAVSIM's order (navsim.md §2)
+    map_types: list[str]
+    map_polygons: list[np.ndarray]  # (P_i, 2) each
+    route_lane_ids: list[str]  # after route correction
+    centerline: np.ndarray  # (K, 3) PDM-Closed centerline x, y, unwrapped heading
+    pdm_times_us: np.ndarray  # (51,) int64
+    pdm_states: np.ndarray  # (51, 11) PDM-Closed trajectory (velocities 0, navsim.md §3.14 step 7)
+    past_times_us: np.ndarray | None = None  # (4,) v2: human ego states at −1.5 … 0 s
+    past_states: np.ndarray | None = None  # (4, 11)
+    human_trajectory: np.ndarray | None = None  # (8, 3) local, for the v2 human filter
+    log_name: str = ""
+
+
+def ego_state_vector(
+    rear_axle,
+    velocity,
+    acceleration,
+    steering=0.0,
+    steering_rate=0.0,
+    angular_velocity=0.0,
+    angular_acceleration=0.0,
+) -> np.ndarray:  # noqa: ANN001
+    state = np.zeros(STATE_SIZE)
+    state[[X, Y, HEADING]] = rear_axle
+    state[[VX, VY]] = velocity
+    state[[AX, AY]] = acceleration
+    state[STEERING_ANGLE], state[STEERING_RATE] = steering, steering_rate
+    state[ANGULAR_VELOCITY], state[ANGULAR_ACCELERATION] = angular_velocity, angular_acceleration
+    return state
+
+
+def _state_from_json(entry: dict) -> np.ndarray:
+    return ego_state_vector(
+        entry["rear_axle"],
+        entry["rear_axle_velocity_2d"],
+        entry["rear_axle_acceleration_2d"],
+        entry["tire_steering_angle"],
+        entry["tire_steering_rate"],
+        entry["angular_velocity"],
+        entry["angular_acceleration"],
+    )
+
+
+def _observation_from_tracks(
+    per_step: list[list[dict]], red_lights: list | None = None
+) -> Observation:
+    """Per 10 Hz step a list of boxes {token, type, is_agent, x, y, heading, length, width, vx, vy}."""
+    index: dict[str, int] = {}
+    tokens, types, is_agent, first_heading, first_speed = [], [], [], [], []
+    steps = []
+    for boxes in per_step:
+        ids = []
+        for box in boxes:
+            if box["token"] not in index:  # navsim.md §3.5: unique_objects = first occurrence
+                index[box["token"]] = len(tokens)
+                tokens.append(box["token"])
+                types.append(box["type"])
+                is_agent.append(bool(box["is_agent"]))
+                first_heading.append(box["heading"])
+                vx, vy = box.get("vx") or 0.0, box.get("vy") or 0.0
+                first_speed.append(float(np.hypot(vx, vy)) if box["is_agent"] else 0.0)
+            ids.append(index[box["token"]])
+        arr = np.array(
+            [[b["x"], b["y"], b["heading"], b["length"], b["width"]] for b in boxes]
+        ).reshape(-1, 5)
+        steps.append(
+            (np.asarray(ids, dtype=np.int64), box_corners(arr) if len(arr) else np.zeros((0, 4, 2)))
+        )
+    return Observation(
+        tokens,
+        types,
+        np.asarray(is_agent, dtype=bool),
+        np.asarray(first_heading, dtype=float),
+        np.asarray(first_speed, dtype=float),
+        steps,
+        red_lights or [],
+    )
+
+
+def from_golden(scene: dict, version: str = "v1", prev: bool = False) -> MetricCache:
+    """The official metric-cache block of a golden scene (oracle README §5) as a MetricCache."""
+    block = scene["metric_cache_prev" if prev else "metric_cache"]
+    red = None
+    if version == "v2":
+        red = [
+            ([tok for tok, _ in step], [np.asarray(poly) for _, poly in step])
+            for step in block["observation_red_lights"]
+        ]
+    observation = _observation_from_tracks(block["observation_10hz_tracks"], red)
+    drivable = block["drivable_area_map"]
+    pdm = block["pdm_closed_trajectory"]
+    past = block.get("past_human_trajectory")
+    return MetricCache(
+        token=scene.get("token_prev" if prev else "token_now", scene["name"]),
+        time_us=int(block["ego_state"]["time_us"]),
+        ego_state=_state_from_json(block["ego_state"]),
+        observation=observation,
+        map_ids=[d["token"] for d in drivable],
+        map_types=[d["type"] for d in drivable],
+        map_polygons=[np.asarray(d["polygon"], dtype=float) for d in drivable],
+        route_lane_ids=list(block["route_lane_ids"]),
+        centerline=np.asarray(block["centerline"], dtype=float),
+        pdm_times_us=np.array([p["time_us"] for p in pdm], dtype=np.int64),
+        pdm_states=np.stack([_state_from_json(p) for p in pdm]),
+        past_times_us=np.array([p["time_us"] for p in past], dtype=np.int64) if past else None,
+        past_states=np.stack([_state_from_json(p) for p in past]) if past else None,
+        human_trajectory=np.asarray(block["human_trajectory"], dtype=float)
+        if block.get("human_trajectory")
+        else None,
+    )
+
+
+# ---- from the project's own scene cache ------------------------------------------------------
+def drivable_map(
+    layers: MapLayers, ego_centre: np.ndarray, radius: float = 100.0
+) -> tuple[list, list, list]:
+    """NAVSIM's PDMDrivableMap order (navsim.md §2): roadblocks; interior lanes of each roadblock
+    and interior connectors of each roadblock connector; intersections; carparks."""
+    patch = layers.patch(ego_centre, radius)
+    ids, types, polygons = [], [], []
+    blocks = [rb for rb in patch.roadblocks.values() if rb.layer == ROADBLOCK]
+    connectors = [rb for rb in patch.roadblocks.values() if rb.layer == ROADBLOCK_CONNECTOR]
+    for rb in blocks:
+        ids.append(rb.id), types.append(ROADBLOCK), polygons.append(rb.polygon)
+    for rb in blocks + connectors:
+        for lane_id in rb.lane_ids:
+            lane = layers.lanes[lane_id]
+            ids.append(lane.id), types.append(LANE if lane.layer == LANE else LANE_CONNECTOR)
+            polygons.append(lane.polygon)
+    for layer in (INTERSECTION, CARPARK_AREA):
+        for area in patch.areas_of(layer):
+            ids.append(area.id), types.append(layer), polygons.append(area.polygon)
+    return ids, types, polygons
+
+
+def interpolate_tracks(
+    frames: list[list[dict]], num_steps: int, step_s: float = 0.1
+) -> list[list[dict]]:
+    """navsim.md §3.5 GT interpolation: 2 Hz frames → 10 Hz; heading unwrapped and interpolated
+    linearly; a track exists only within [first, last] seen; a track seen in one frame only is
+    copied into every step; size and metadata from the first observation."""
+    per_track: dict[str, list[tuple[float, dict]]] = {}
+    for f, boxes in enumerate(frames):
+        for box in boxes:
+            per_track.setdefault(box["token"], []).append((f * 0.5, box))
+    times = np.arange(num_steps) * step_s
+    out: list[list[dict]] = [[] for _ in range(num_steps)]
+    for token, seen in per_track.items():
+        first = seen[0][1]
+        if len(seen) == 1:
+            for step in out:
+                step.append(dict(first))
+            continue
+        t = np.array([s[0] for s in seen])
+        values = np.array(
+            [
+                [b["x"], b["y"], b["heading"], b.get("vx") or 0.0, b.get("vy") or 0.0]
+                for _, b in seen
+            ]
+        )
+        values[:, 2] = np.unwrap(values[:, 2])
+        f = interp1d(t, values, axis=0)
+        inside = (times >= t[0] - 1e-9) & (times <= t[-1] + 1e-9)
+        sampled = f(np.clip(times[inside], t[0], t[-1]))
+        for k, row in zip(np.flatnonzero(inside), sampled, strict=True):
+            box = dict(first)
+            box.update(x=row[0], y=row[1], heading=float(wrap_angle(row[2])), vx=row[3], vy=row[4])
+            out[k].append(box)
+    return out
+
+
+def centre_of(rear_axle: np.ndarray) -> np.ndarray:
+    """Footprint centre of a rear-axle pose (navsim.md §3.4: 1.461 m ahead)."""
+    return rear_axle[:2] + REAR_AXLE_TO_CENTER * np.array(
+        [np.cos(rear_axle[2]), np.sin(rear_axle[2])]
+    )

@@ -1,0 +1,251 @@
+"""Score one agent trajectory on one scene: NAVSIM v1 PDMS and v2 EPDMS (navsim.md §3.1, §4).
+
+The agent is always co-scored with the cached PDM-Closed trajectory (proposal 0), which only
+serves to normalise ego progress (navsim.md §3.1 step 5 and §7 item 3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from drift.scoring import metrics as M
+from drift.scoring.comfort import comfort, extended_comfort, history_comfort, history_states
+from drift.scoring.constants import HEADING, X, Y
+from drift.scoring.ego import ego_centres, ego_corners
+from drift.scoring.metric_cache import MetricCache, Observation
+from drift.scoring.simulation import (
+    agent_proposal_states,
+    local_to_global_poses,
+    reference_proposal_states,
+    simulate_proposals,
+)
+
+PROGRESS_THRESHOLD_M = 5.0  # navsim.md §3.11 / §4.3: progress_distance_threshold
+TRAJECTORY_INTERVAL_S = 0.5  # navsim.md §1.4: 8 poses at 0.5 s
+V1_WEIGHTS = {
+    "ego_progress": 5.0,
+    "time_to_collision_within_bound": 5.0,
+    "comfort": 2.0,
+    "driving_direction_compliance": 0.0,
+}  # navsim.md §3.13
+V2_WEIGHTS = {
+    "ego_progress": 5.0,
+    "time_to_collision_within_bound": 5.0,
+    "lane_keeping": 2.0,
+    "history_comfort": 2.0,
+}  # navsim.md §4.1
+EC_WEIGHT = 2.0  # navsim.md §4.1: two_frame_extended_comfort
+V1_TTC_LAST_STEP = 40  # navsim.md §3.10 [v1]
+V2_TTC_LAST_STEP = 31  # navsim.md §3.10 [v2]: 40 − 9
+V1_KEYS = tuple(V1_WEIGHTS) + ("no_at_fault_collisions", "drivable_area_compliance")
+V2_MULTIPLIERS = (
+    "no_at_fault_collisions",
+    "drivable_area_compliance",
+    "driving_direction_compliance",
+    "traffic_light_compliance",
+)
+V2_FILTERED = V2_MULTIPLIERS + (
+    "ego_progress",
+    "time_to_collision_within_bound",
+    "lane_keeping",
+    "history_comfort",
+)
+
+
+@dataclass
+class Result:
+    """One scored trajectory: NAVSIM's columns, plus what figures and EC need."""
+
+    metrics: dict[str, float]
+    score: float
+    simulated: np.ndarray  # (41, 11) the agent's simulated states (EC input)
+    raw_progress_m: float = math.nan
+    collision_time_idx: int = -1
+    ttc_time_idx: int = -1
+
+
+def _simulate(
+    cache: MetricCache, poses_local: np.ndarray, with_reference: bool = True
+) -> np.ndarray:
+    origin = cache.ego_state[[X, Y, HEADING]]
+    poses_global = local_to_global_poses(np.asarray(poses_local, dtype=np.float64), origin)
+    agent = agent_proposal_states(
+        cache.ego_state, cache.time_us, poses_global, TRAJECTORY_INTERVAL_S
+    )
+    proposals = [agent]
+    if with_reference:
+        proposals.insert(
+            0, reference_proposal_states(cache.pdm_times_us, cache.pdm_states, cache.time_us)
+        )
+    return simulate_proposals(np.stack(proposals), cache.ego_state)
+
+
+def log_replay(observation: Observation, ego_state: np.ndarray) -> Observation:
+    """navsim.md §4.6 non-reactive: drop every track whose box meets the ego box at t = 0."""
+    from shapely.geometry import Polygon
+
+    ego = Polygon(ego_corners(ego_state[None])[0])
+    ids, corners = observation.steps[0]
+    removed = {int(i) for i, c in zip(ids, corners, strict=True) if ego.intersects(Polygon(c))}
+    if not removed:
+        return observation
+    steps = []
+    for ids, corners in observation.steps:
+        keep = np.array([int(i) not in removed for i in ids], dtype=bool)
+        steps.append((ids[keep], corners[keep]))
+    return replace(observation, steps=steps)
+
+
+# ---- v1 ---------------------------------------------------------------------------------------
+def score_proposals_v1(cache: MetricCache, states: np.ndarray) -> dict[str, np.ndarray]:
+    """v1 metrics and PDMS of every simulated proposal (P, 41, 11), EP normalised across them
+    (navsim.md §3.6–3.13). PDM-Closed uses it on its 15 proposals, the agent scoring on 2."""
+    smap = M.ScoringMap(cache)
+    observation = cache.observation
+    trees = M._step_trees(observation)
+    areas = M.ego_areas(smap, states)
+    nc, collision_idx = M.no_at_fault_collisions(observation, trees, states, areas)
+    dac = M.drivable_area_compliance(areas)
+    ddc = M.driving_direction_compliance(states, areas, None)
+    rear_in_box = _rear_in_intersection(smap, states)
+    ttc, ttc_idx = M.time_to_collision(
+        observation, trees, states, areas, rear_in_box, V1_TTC_LAST_STEP
+    )
+    raw = M.raw_progress(cache.centerline, states)
+    # navsim.md §3.11 [v1]: progress masked by NC·DAC (NC = 0.5 halves it), 5 m threshold
+    multiplier = nc * dac
+    masked = raw * multiplier
+    best = masked.max()
+    ep = masked / best if best > PROGRESS_THRESHOLD_M else np.where(multiplier == 0, 0.0, 1.0)
+    out = {
+        "no_at_fault_collisions": nc,
+        "drivable_area_compliance": dac,
+        "driving_direction_compliance": ddc,
+        "ego_progress": ep,
+        "time_to_collision_within_bound": ttc,
+        "comfort": comfort(states, "v1"),
+    }
+    weighted = sum(w * out[k] for k, w in V1_WEIGHTS.items()) / sum(V1_WEIGHTS.values())
+    out["score"] = nc * dac * weighted  # navsim.md §3.13
+    out["raw_progress_m"] = raw
+    out["collision_time_idx"] = collision_idx
+    out["ttc_time_idx"] = ttc_idx
+    out["ego_areas"] = areas
+    return out
+
+
+def score_v1(cache: MetricCache, poses_local: np.ndarray) -> Result:
+    """PDMS of an (8, 3) local trajectory (navsim.md §3.1): proposal 1 of [PDM-Closed, agent]."""
+    states = _simulate(cache, poses_local)
+    out = score_proposals_v1(cache, states)
+    metrics = {k: float(out[k][1]) for k in V1_KEYS}
+    return Result(
+        metrics,
+        float(out["score"][1]),
+        states[1],
+        float(out["raw_progress_m"][1]),
+        int(out["collision_time_idx"][1]),
+        int(out["ttc_time_idx"][1]),
+    )
+
+
+def _rear_in_intersection(smap: M.ScoringMap, states: np.ndarray) -> np.ndarray:
+    P, T = states.shape[:2]
+    points = states[..., [X, Y]].reshape(-1, 2)
+    return M.points_in_layer(smap, smap.intersection_index, points).reshape(P, T)
+
+
+def _centre_in_intersection(smap: M.ScoringMap, states: np.ndarray) -> np.ndarray:
+    P, T = states.shape[:2]
+    return M.points_in_layer(
+        smap, smap.intersection_index, ego_centres(states).reshape(-1, 2)
+    ).reshape(P, T)
+
+
+# ---- v2 ---------------------------------------------------------------------------------------
+def _v2_metrics(
+    cache: MetricCache, states: np.ndarray, observation: Observation, with_history: bool
+) -> dict[str, np.ndarray]:
+    smap = M.ScoringMap(cache)
+    trees = M._step_trees(observation)
+    areas = M.ego_areas(smap, states)
+    centre_in_box = _centre_in_intersection(smap, states)
+    nc, collision_idx = M.no_at_fault_collisions(observation, trees, states, areas)
+    rear_in_box = _rear_in_intersection(smap, states)
+    ttc, ttc_idx = M.time_to_collision(
+        observation, trees, states, areas, rear_in_box, V2_TTC_LAST_STEP
+    )
+    history = None
+    if with_history and cache.past_states is not None:
+        history = history_states(cache.past_times_us, cache.past_states)
+    out = {
+        "no_at_fault_collisions": nc,
+        "drivable_area_compliance": M.drivable_area_compliance(areas),
+        "driving_direction_compliance": M.driving_direction_compliance(
+            states, areas, centre_in_box
+        ),
+        "traffic_light_compliance": M.traffic_light_compliance(observation, states),
+        "time_to_collision_within_bound": ttc,
+        "lane_keeping": M.lane_keeping(cache.centerline, states, centre_in_box),
+        "history_comfort": history_comfort(history, states),
+        "_raw": M.raw_progress(cache.centerline, states),
+        "_collision_idx": collision_idx,
+        "_ttc_idx": ttc_idx,
+    }
+    # navsim.md §4.3: EP normalised by the best masked progress, raw value not masked, 5 m
+    multiplier = np.prod([out[k] for k in V2_MULTIPLIERS], axis=0)
+    best = (out["_raw"] * multiplier).max()
+    out["ego_progress"] = (
+        np.clip(out["_raw"] / best, 0, 1) if best > PROGRESS_THRESHOLD_M else np.ones(len(states))
+    )
+    return out
+
+
+def _v2_score(metrics: dict[str, float], ec: float) -> float:
+    """navsim.md §4.1: EPDMS; a NaN EC drops both value and weight (denominator 14)."""
+    multiplier = np.prod([metrics[k] for k in V2_MULTIPLIERS])
+    weighted = sum(w * metrics[k] for k, w in V2_WEIGHTS.items())
+    total = sum(V2_WEIGHTS.values())
+    if not math.isnan(ec):
+        weighted, total = weighted + EC_WEIGHT * ec, total + EC_WEIGHT
+    return float(multiplier * weighted / total)
+
+
+def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = True) -> Result:
+    """v2 sub-metrics and the scorer's own pdm_score (EC excluded; see :func:`epdms`)."""
+    states = _simulate(cache, poses_local)
+    observation = log_replay(cache.observation, cache.ego_state)
+    values = _v2_metrics(cache, states, observation, with_history=True)
+    metrics = {k: float(values[k][1]) for k in V2_FILTERED}
+    if human_filter and cache.human_trajectory is not None:
+        # navsim.md §4.2 (post-fix 359c7f7): the human alone, no history; a human 0 sets the agent's 1
+        human_states = _simulate(cache, cache.human_trajectory, with_reference=False)
+        human = _v2_metrics(cache, human_states, observation, with_history=False)
+        for key in V2_FILTERED:
+            if human[key][0] == 0:
+                metrics[key] = 1.0
+    result = Result(
+        metrics,
+        _v2_score(metrics, math.nan),
+        states[1],
+        float(values["_raw"][1]),
+        int(values["_collision_idx"][1]),
+        int(values["_ttc_idx"][1]),
+    )
+    result.metrics["multiplicative_metrics_prod"] = float(
+        np.prod([metrics[k] for k in V2_MULTIPLIERS])
+    )
+    return result
+
+
+def epdms(result: Result, predecessor: Result | None) -> tuple[float, float]:
+    """(EC, final EPDMS) of a v2 result given its predecessor's result (None: EC = NaN)."""
+    ec = (
+        math.nan
+        if predecessor is None
+        else float(extended_comfort(result.simulated, predecessor.simulated))
+    )
+    return ec, _v2_score(result.metrics, ec)

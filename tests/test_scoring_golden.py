@@ -1,0 +1,111 @@
+"""The project's scorer against NAVSIM's own official outputs (shared/oracle, 59 cases each)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from drift.scoring.golden import V2_KEYS, check_cases, load_golden
+from drift.scoring.metric_cache import from_golden
+from drift.scoring.pdm_score import score_v2
+
+GOLDEN = Path(__file__).parent / "data" / "golden"
+
+
+@pytest.fixture(scope="module")
+def v1() -> dict:
+    return load_golden(GOLDEN / "golden_v1.json")
+
+
+@pytest.fixture(scope="module")
+def v2() -> dict:
+    return load_golden(GOLDEN / "golden_v2.json")
+
+
+def test_v1_pdms_matches_official_on_every_case(v1: dict) -> None:
+    checks = check_cases(v1, "pdms")
+    assert len(checks) == 59
+    bad = {f"{c.scene}/{c.case}": c.mismatches() for c in checks if c.mismatches()}
+    assert not bad
+
+
+def test_v2_epdms_matches_official_on_every_case(v2: dict) -> None:
+    checks = check_cases(v2, "epdms")
+    assert len(checks) == 59
+    bad = {f"{c.scene}/{c.case}": c.mismatches() for c in checks if c.mismatches()}
+    assert not bad
+
+
+def test_v2_without_human_filter_matches_official(v2: dict) -> None:
+    for scene in v2["scenes"]:
+        cache = from_golden(scene, "v2")
+        for case in scene["cases"]:
+            expected = case["without_human_penalty_filter"]
+            result = score_v2(cache, case["trajectory_local"], human_filter=False)
+            for key in V2_KEYS:
+                if key in expected and key in result.metrics:
+                    assert math.isclose(result.metrics[key], expected[key], abs_tol=1e-6), (
+                        scene["name"],
+                        case["name"],
+                        key,
+                    )
+
+
+def test_v1_details_collision_and_ttc_indices(v1: dict) -> None:
+    from drift.scoring.pdm_score import score_v1
+
+    for scene in v1["scenes"]:
+        cache = from_golden(scene, "v1")
+        for case in scene["cases"]:
+            result = score_v1(cache, case["trajectory_local"])
+            details = case["details"]["pred"]
+            assert math.isclose(result.raw_progress_m, details["raw_progress_m"], abs_tol=1e-6)
+            assert result.collision_time_idx == (
+                -1 if details["collision_time_idx"] is None else details["collision_time_idx"]
+            )
+            assert result.ttc_time_idx == (
+                -1 if details["ttc_time_idx"] is None else details["ttc_time_idx"]
+            )
+
+
+@pytest.mark.parametrize("name", ["golden_v1.json", "golden_v2.json"])
+def test_drift_eval_golden_command(name: str) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "drift.cli.eval", "golden", "--cases", str(GOLDEN / name)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr
+    assert "59/59 cases agree" in result.stdout
+
+
+def test_drift_eval_golden_exits_nonzero_on_a_mismatch(tmp_path: Path, v1: dict) -> None:
+    doctored = json.loads(json.dumps(v1))
+    doctored["scenes"][0]["cases"][0]["official"]["ego_progress"] += 0.01
+    path = tmp_path / "doctored.json"
+    path.write_text(json.dumps(doctored))
+    result = subprocess.run(
+        [sys.executable, "-m", "drift.cli.eval", "golden", "--cases", str(path)],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 1
+    assert "FAIL straight_free" in result.stdout and "ego_progress" in result.stdout
+
+
+def test_drift_eval_golden_bad_file_exit_2(tmp_path: Path) -> None:
+    path = tmp_path / "x.json"
+    path.write_text("{not json")
+    result = subprocess.run(
+        [sys.executable, "-m", "drift.cli.eval", "golden", "--cases", str(path)],
+        capture_output=True,
+        text=True,
+    )
+    assert (
+        result.returncode == 2 and result.stderr.startswith("error: ") and "x.json" in result.stderr
+    )
