@@ -53,6 +53,16 @@ class SynthConfig:
 
 
 @dataclass
+class CurationConfig:
+    """Build-time metric-cache fields and navtest-style curation (drift/scoring/curation.py)."""
+
+    metric_cache: bool = True  # run PDM-Closed per scene at build time (NAVSIM's metric cache)
+    enabled: bool = True  # drop scenes the human fails and near-trivial ones
+    drop_human_failures: bool = True  # human NC, DAC or TTC below 1: a simulation artifact
+    cv_max_pdms: float = 0.9  # near-trivial: constant velocity already scores this (chosen on val)
+
+
+@dataclass
 class DataConfig:
     source: str = "synth"  # registry SOURCES
     root: str = "data"  # data directory; `--data-dir` or DRIFT_DATA change it
@@ -65,6 +75,7 @@ class DataConfig:
         ]
     )
     synth: SynthConfig = field(default_factory=SynthConfig)
+    curation: CurationConfig = field(default_factory=CurationConfig)
 
 
 @dataclass

@@ -109,3 +109,46 @@ def test_drift_eval_golden_bad_file_exit_2(tmp_path: Path) -> None:
     assert (
         result.returncode == 2 and result.stderr.startswith("error: ") and "x.json" in result.stderr
     )
+
+
+@pytest.mark.parametrize("pdm_from", ["official", "ours"])
+@pytest.mark.parametrize("version", ["v1", "v2"])
+def test_scene_format_path_matches_official(
+    version: str, pdm_from: str, v1: dict, v2: dict
+) -> None:
+    """Each golden scene converted into the project's scene format and map model, its metric
+    cache computed by our code (10 Hz interpolation, drivable map, with PDM-Closed from the
+    official cache or from our own PDM-Closed), reproduces every official sub-score."""
+    from drift.scoring.golden import V1_KEYS, golden_map_layers, golden_scene
+    from drift.scoring.metric_cache import from_scene
+    from drift.scoring.pdm_score import epdms, score_v1
+
+    data = v1 if version == "v1" else v2
+    for scene in data["scenes"]:
+        layers = golden_map_layers(scene)
+        cache = from_scene(golden_scene(scene, version, pdm_from=pdm_from), layers, version)
+        if version == "v2":
+            prev = from_scene(
+                golden_scene(scene, version, prev=True, pdm_from=pdm_from), layers, version
+            )
+        for case in scene["cases"]:
+            if version == "v1":
+                result = score_v1(cache, case["trajectory_local"])
+                ours, keys = dict(result.metrics, score=result.score), V1_KEYS
+            else:
+                result = score_v2(cache, case["trajectory_local"])
+                ec, final = epdms(result, score_v2(prev, case["trajectory_local_prev"]))
+                ours = dict(
+                    result.metrics,
+                    pdm_score=result.score,
+                    two_frame_extended_comfort=ec,
+                    score=final,
+                )
+                keys = V2_KEYS
+            for key in keys:
+                if key in case["official"]:
+                    assert math.isclose(ours[key], case["official"][key], abs_tol=1e-6), (
+                        scene["name"],
+                        case["name"],
+                        key,
+                    )

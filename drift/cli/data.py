@@ -55,13 +55,14 @@ def main(argv: list[str] | None = None) -> int:
         from omegaconf import OmegaConf
 
         from drift.config import load_config
-        from drift.data.build import build_cache
+        from drift.data.build import annotation_hook, build_cache
 
         cfg = load_config(args.profile, [f"data.source={args.source}", *args.overrides])
         source_config = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+        annotate, annotate_config = annotation_hook(cfg)
         manifest = build_cache(
             cfg.data.source, args.split, args.scenes, args.seed, args.out, cfg.data.image_width,
-            source_config, args.workers, progress=not args.no_progress,
+            source_config, args.workers, not args.no_progress, annotate, annotate_config,
         )  # fmt: skip
         print(f"{args.out}: {manifest['count']} scenes, content hash {manifest['content_hash']}")
     elif args.command == "prepare":

@@ -14,10 +14,7 @@ def _golden_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--cases", required=True, help="golden JSON file (navsim-pdms-golden/1)")
     parser.add_argument(
-        "--metrics",
-        choices=["pdms", "epdms"],
-        default=None,
-        help="default: from the file's NAVSIM ref",
+        "--metrics", choices=["pdms", "epdms"], default=None, help="default: from the file's format"
     )
     parser.add_argument("--tolerance", type=float, default=1e-6)
     return parser
@@ -34,15 +31,58 @@ def golden(argv: list[str]) -> int:
     return 1 if any(c.mismatches() for c in checks) else 0
 
 
+def _eval_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="drift-eval",
+        description="score predictions on a scene cache (drift-eval golden --help: check the scorer)",
+    )
+    parser.add_argument("--scenes", required=True, help="scene cache directory")
+    parser.add_argument("--predictions", required=True, help="predictions .npz (tokens, poses)")
+    parser.add_argument("--out", required=True, help="directory for scores_*.csv and summary.json")
+    parser.add_argument("--metrics", default="pdms,epdms", help="comma list of pdms, epdms")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="score scenes without a prediction as NAVSIM does (valid = False, 0)",
+    )
+    parser.add_argument("--no-progress", action="store_true")
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "golden":
         return golden(argv[1:])
+    from drift.data.cache import SceneCache
+    from drift.data.predictions import load_predictions
     from drift.errors import DriftError
+    from drift.scoring.evaluate import evaluate, write_scores
 
-    raise DriftError(
-        "drift-eval needs a subcommand: golden (scoring predictions lands with the evaluation CLI)"
+    args = _eval_parser().parse_args(argv)
+    metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
+    if not metrics or set(metrics) - {"pdms", "epdms"}:
+        raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")
+    cache = SceneCache(args.scenes)
+    predictions = load_predictions(args.predictions)
+    results = evaluate(
+        args.scenes, predictions, metrics, args.workers, args.allow_missing, not args.no_progress
     )
+    meta = {
+        "scenes_dir": str(args.scenes),
+        "split": cache.split,
+        "content_hash": cache.content_hash,
+        "predictions": str(args.predictions),
+    }
+    summary = write_scores(args.out, results, meta)
+    for name in metrics:
+        s = summary[name]
+        low, high = s["score_ci95"]
+        subs = " ".join(f"{k}={v:.3f}" for k, v in s["submetrics"].items())
+        print(
+            f"{name.upper()} {s['score']:.4f} (95% CI {low:.4f}-{high:.4f}) on {s['scenes']} scenes; {subs}"
+        )
+    return 0
 
 
 def entry() -> None:

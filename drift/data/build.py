@@ -6,9 +6,11 @@ is an independent, seeded job, written atomically, and skipped on rerun once its
 
 from __future__ import annotations
 
+import importlib
 import json
 import multiprocessing
 import os
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any
@@ -21,11 +23,30 @@ from drift.errors import DriftError
 from drift.registry import SOURCES
 
 
-def _run_job(source_name: str, job: Any, out: str) -> int:
+def resolve_hook(spec: str) -> Callable[..., Any]:
+    """``"package.module:function"`` → the function (hooks travel to workers as strings)."""
+    module, _, name = spec.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _run_job(
+    source_name: str,
+    job: Any,
+    out: str,
+    annotate: str | None = None,
+    annotate_config: dict | None = None,
+) -> int:
     """Worker: build one shard and write it (each worker writes its own files atomically)."""
     source = SOURCES.create(source_name)
-    scenes, images = source.build_shard(job)
-    CacheWriter(out).write_shard(job.index, scenes, images)
+    keep = None
+    if annotate:
+        hook = resolve_hook(annotate)
+
+        def keep(scene: Any, layers: Any) -> bool:
+            return hook(scene, layers, annotate_config or {})
+
+    scenes, images, stats = source.build_shard(job, keep)
+    CacheWriter(out).write_shard(job.index, scenes, images, stats)
     return len(scenes)
 
 
@@ -39,8 +60,14 @@ def build_cache(
     source_config: dict[str, Any],
     workers: int = 1,
     progress: bool = True,
+    annotate: str | None = None,
+    annotate_config: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Build (or resume, or confirm) the cache at ``out``; returns its manifest."""
+    """Build (or resume, or confirm) the cache at ``out``; returns its manifest.
+
+    ``annotate`` names a hook ``f(scene, layers, annotate_config) -> keep`` run on every cut
+    scene (metric-cache fields, curation); the build command passes the scorer's.
+    """
     if count < 1:
         raise DriftError(f"--scenes {count}: need at least 1 scene")
     if workers < 1:
@@ -54,6 +81,8 @@ def build_cache(
         "requested": count,
         "image_width": image_width,
         "source_config": source_config,
+        "annotate": annotate,
+        "annotate_config": annotate_config,
     }
     request_path = out / "build.json"
     if request_path.exists():
@@ -84,20 +113,42 @@ def build_cache(
     try:
         if workers == 1 or len(pending) <= 1:
             for job in pending:
-                bar.update(_run_job(source_name, job, str(out)))
+                bar.update(_run_job(source_name, job, str(out), annotate, annotate_config))
         else:
-            _run_pool(source_name, pending, str(out), workers, bar)
+            _run_pool(source_name, pending, str(out), workers, bar, annotate, annotate_config)
     finally:
         bar.close()
-    header = {k: request[k] for k in ("source", "split", "seed", "image_width", "source_config")}
-    return writer.finalize(header, len(jobs))
+    header = {
+        k: request[k]
+        for k in (
+            "source",
+            "split",
+            "seed",
+            "image_width",
+            "source_config",
+            "annotate",
+            "annotate_config",
+        )
+    }
+    manifest = writer.finalize(header, len(jobs))
+    return manifest
 
 
-def _run_pool(source_name: str, jobs: list, out: str, workers: int, bar: tqdm) -> None:
+def _run_pool(
+    source_name: str,
+    jobs: list,
+    out: str,
+    workers: int,
+    bar: tqdm,
+    annotate: str | None,
+    annotate_config: dict | None,
+) -> None:
     # spawn: libsumo runs one simulation per process and must not inherit a forked one
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
-        futures = {pool.submit(_run_job, source_name, job, out) for job in jobs}
+        futures = {
+            pool.submit(_run_job, source_name, job, out, annotate, annotate_config) for job in jobs
+        }
         try:
             while futures:
                 finished, futures = wait(futures, return_when=FIRST_COMPLETED)
@@ -118,6 +169,19 @@ def _diff(previous: dict | None, request: dict) -> str:
     ) or ("source config differs")
 
 
+ANNOTATE_HOOK = "drift.scoring.curation:annotate"  # the scorer's build-time hook (ARCHITECTURE.md)
+
+
+def annotation_hook(cfg: Any) -> tuple[str | None, dict[str, Any] | None]:
+    """The build-time hook and its config from ``data.curation`` (None when metric_cache is off)."""
+    from omegaconf import OmegaConf
+
+    curation = OmegaConf.to_container(cfg.data.curation, resolve=True)
+    if not curation["metric_cache"]:
+        return None, None
+    return ANNOTATE_HOOK, curation
+
+
 def split_dir(data_root: str | Path, source: str, split: str, profile: str = "cpu") -> Path:
     """``data/synth/test`` for the default profile, ``data/synth/smoke-test`` for another."""
     return Path(data_root) / source / (split if profile == "cpu" else f"{profile}-{split}")
@@ -133,12 +197,13 @@ def ensure_splits(cfg: Any, root: Path, workers: int = 1, progress: bool = True)
     from omegaconf import OmegaConf
 
     source_config = OmegaConf.to_container(getattr(cfg.data, cfg.data.source), resolve=True)
+    annotate, annotate_config = annotation_hook(cfg)
     paths = {}
     for spec in cfg.data.splits:
         path = split_dir(root, cfg.data.source, spec.split, cfg.profile)
         build_cache(
             cfg.data.source, spec.split, spec.scenes, spec.seed, path, cfg.data.image_width,
-            source_config, workers, progress,
+            source_config, workers, progress, annotate, annotate_config,
         )  # fmt: skip
         paths[spec.split] = path
     return paths

@@ -75,7 +75,9 @@ class CacheWriter:
         layers._index = None  # the STRtree is rebuilt on read
         atomic_write_bytes(path, pickle.dumps(layers, protocol=5))
 
-    def write_shard(self, index: int, scenes: list[Scene], images: np.ndarray) -> dict[str, Any]:
+    def write_shard(
+        self, index: int, scenes: list[Scene], images: np.ndarray, stats: dict | None = None
+    ) -> dict[str, Any]:
         """Write one shard (scenes and their (n, 4, H, W, 3) uint8 frames); return its marker."""
         if len(scenes) != len(images):
             raise ValueError(f"shard {index}: {len(scenes)} scenes but {len(images)} image stacks")
@@ -99,6 +101,7 @@ class CacheWriter:
                 "sha256": _sha256(image_bytes),
                 "shape": list(images.shape),
             },
+            "stats": stats or {},
         }
         atomic_write_json(self.root / "shards" / f"{stem}.json", meta)  # the commit marker
         return meta
@@ -119,8 +122,15 @@ class CacheWriter:
         for shard in shards:
             digest.update(shard["scenes"]["sha256"].encode())
             digest.update(shard["images"]["sha256"].encode())
+        candidates = sum(s.get("stats", {}).get("candidates", 0) for s in shards)
+        kept = sum(s.get("stats", {}).get("kept", 0) for s in shards)
         manifest = {
             **header,
+            "selection": {
+                "candidates": candidates,
+                "kept": kept,
+                "kept_fraction": kept / candidates if candidates else None,
+            },
             "schema_version": SCHEMA_VERSION,
             "count": sum(s["count"] for s in shards),
             "maps": maps,

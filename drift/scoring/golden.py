@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from drift.data.map import CARPARK_AREA, INTERSECTION, Area, Lane, MapLayers, Roadblock
+from drift.data.scene import Scene
 from drift.errors import DriftError
 from drift.scoring.metric_cache import from_golden
 from drift.scoring.pdm_score import epdms, score_v1, score_v2
@@ -189,3 +190,111 @@ def golden_map_layers(scene: dict) -> MapLayers:
                 np.asarray(area["polygon"], dtype=float),
             )
     return MapLayers(scene["name"], lanes, roadblocks, areas)
+
+
+def golden_scene(
+    scene: dict, version: str = "v1", prev: bool = False, pdm_from: str = "official"
+) -> Scene:
+    """A golden scene description (navsim_frames, agents_global_2hz, map) in the project's scene
+    format. PDM-Closed's cached fields come from the official metric cache (``pdm_from="official"``)
+    or from our own PDM-Closed (``"ours"``)."""
+    import numpy as np
+
+    from drift.data.scene import AGENT_TYPES, NUM_FRAMES, NUM_STATES, TL_GREEN, TL_RED
+
+    frames = scene["navsim_frames"]
+    agents = scene["agents_global_2hz"]
+    start = (
+        0 if (version == "v1" or prev) else 1
+    )  # v2 files hold 15 frames: "prev" is 0–13, "now" 1–14
+    frames, agents = frames[start : start + NUM_FRAMES], agents[start : start + NUM_FRAMES]
+    ego_poses = np.array([f["ego_pose_global"] for f in frames], dtype=float)
+    times = np.arange(NUM_FRAMES) * 0.5
+    fine = np.linspace(-1.5, 5.0, NUM_STATES) + 1.5
+    ego_states = np.zeros((NUM_STATES, 7))
+    for k in range(2):
+        ego_states[:, k] = np.interp(fine, times, ego_poses[:, k])
+    ego_states[:, 2] = np.interp(fine, times, np.unwrap(ego_poses[:, 2]))
+    tokens: list[str] = []
+    index: dict[str, int] = {}
+    rows = []
+    for f, frame in enumerate(agents):
+        for a in frame["agents"]:
+            if a["token"] not in index:
+                index[a["token"]] = len(tokens)
+                tokens.append(a["token"])
+            rows.append(
+                (
+                    f,
+                    index[a["token"]],
+                    AGENT_TYPES.index(a["type"]),
+                    a["x"],
+                    a["y"],
+                    a["heading"],
+                    a["length"],
+                    a["width"],
+                    a["height"],
+                    a.get("vx") or 0.0,
+                    a.get("vy") or 0.0,
+                )
+            )
+    rows_arr = np.array(rows, dtype=float).reshape(-1, 11)
+    lights = scene["traffic_lights"]
+    tl_ids = [str(cid) for cid, _ in lights]
+    tl_state = np.tile(
+        np.array([TL_RED if red else TL_GREEN for _, red in lights], dtype=np.uint8),
+        (NUM_STATES, 1),
+    )
+    layers = golden_map_layers(scene)
+    route_blocks = [str(r) for r in scene["route_roadblock_ids"]]
+    route_lanes = [
+        lane
+        for rb in route_blocks
+        if rb in layers.roadblocks
+        for lane in layers.roadblocks[rb].lane_ids
+    ]
+    block = scene["metric_cache_prev" if prev else "metric_cache"]
+    extras: dict = {}
+    if pdm_from == "official":
+        extras = {
+            "pdm_states": np.stack(
+                [
+                    [p["rear_axle"][0], p["rear_axle"][1], p["rear_axle"][2]] + [0.0] * 8
+                    for p in block["pdm_closed_trajectory"]
+                ]
+            ),
+            "pdm_centerline": np.asarray(block["centerline"], dtype=float),
+            "pdm_route_lane_ids": list(block["route_lane_ids"]),
+        }
+    current = frames[3]
+    scene_record = Scene(
+        token=current["token"],
+        source="golden",
+        split="golden",
+        log_name=scene["name"],
+        map_name=scene["name"],
+        timestamp_us=int(current["timestamp"]),
+        predecessor_token="",
+        ego_poses=ego_poses,
+        ego_velocity=np.array([f["ego_velocity"] for f in frames], dtype=np.float32),
+        ego_acceleration=np.array([f["ego_acceleration"] for f in frames], dtype=np.float32),
+        driving_command=np.array([f["driving_command"] for f in frames[:4]], dtype=np.int8),
+        ego_states=ego_states,
+        agent_frame=rows_arr[:, 0].astype(np.int8),
+        agent_track=rows_arr[:, 1].astype(np.int32),
+        agent_type=rows_arr[:, 2].astype(np.int8),
+        agent_box=rows_arr[:, 3:9],
+        agent_velocity=rows_arr[:, 9:11],
+        agent_tokens=tokens,
+        tl_connector_ids=tl_ids,
+        tl_state=tl_state,
+        route_roadblock_ids=route_blocks,
+        route_lane_ids=route_lanes,
+        route_centerline=np.zeros((0, 3)),
+        extras=extras,
+    )
+    if pdm_from == "ours":
+        from drift.scoring.curation import add_pdm_closed
+
+        add_pdm_closed(scene_record, layers)
+    return scene_record

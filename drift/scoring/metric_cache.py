@@ -217,7 +217,7 @@ def interpolate_tracks(
             per_track.setdefault(box["token"], []).append((f * 0.5, box))
     times = np.arange(num_steps) * step_s
     out: list[list[dict]] = [[] for _ in range(num_steps)]
-    for token, seen in per_track.items():
+    for seen in per_track.values():
         first = seen[0][1]
         if len(seen) == 1:
             for step in out:
@@ -245,4 +245,101 @@ def centre_of(rear_axle: np.ndarray) -> np.ndarray:
     """Footprint centre of a rear-axle pose (navsim.md §3.4: 1.461 m ahead)."""
     return rear_axle[:2] + REAR_AXLE_TO_CENTER * np.array(
         [np.cos(rear_axle[2]), np.sin(rear_axle[2])]
+    )
+
+
+def _frame_boxes(scene, frame: int) -> list[dict]:  # noqa: ANN001 (Scene)
+    from drift.data.scene import AGENT_TYPES
+
+    boxes, velocities, types, tracks = scene.agents_at(frame)
+    out = []
+    for box, velocity, kind, track in zip(boxes, velocities, types, tracks, strict=True):
+        name = AGENT_TYPES[int(kind)]
+        agent = name in AGENT_CLASSES
+        out.append(
+            {
+                "token": scene.agent_tokens[int(track)],
+                "type": name,
+                "is_agent": agent,
+                "x": float(box[0]),
+                "y": float(box[1]),
+                "heading": float(box[2]),
+                "length": float(box[3]),
+                "width": float(box[4]),
+                "vx": float(velocity[0]) if agent else None,
+                "vy": float(velocity[1]) if agent else None,
+            }
+        )
+    return out
+
+
+def red_light_steps(
+    scene, layers: MapLayers, num_steps: int
+) -> list[tuple[list[str], list[np.ndarray]]]:  # noqa: ANN001
+    """navsim.md §4.1: per 10 Hz step, the red on-route (uncorrected route) lane connectors, each
+    2 Hz frame's status held for 5 steps."""
+    from drift.data.scene import CURRENT_STATE, TL_RED
+
+    route = set(scene.route_lane_ids)
+    out = []
+    for step in range(num_steps):
+        frame_state = CURRENT_STATE + 5 * (step // 5)  # the 2 Hz frame's state index
+        reds = [
+            cid
+            for cid, state in zip(scene.tl_connector_ids, scene.tl_state[frame_state], strict=True)
+            if state == TL_RED and cid in route and cid in layers.lanes
+        ]
+        out.append(
+            (
+                [f"{RED_LIGHT_PREFIX}{cid}" for cid in reds],
+                [layers.lanes[cid].polygon for cid in reds],
+            )
+        )
+    return out
+
+
+def from_scene(scene, layers: MapLayers, version: str = "v1") -> MetricCache:  # noqa: ANN001 (Scene)
+    """The metric cache of one scene-cache record (navsim.md §3.5); PDM-Closed's fields come from
+    ``scene.extras`` (written at build time), the rest is computed here."""
+    from drift.data.scene import CURRENT_FRAME, NUM_HISTORY_FRAMES
+
+    n_frames = V1_OBSERVATION_FRAMES if version == "v1" else V2_OBSERVATION_FRAMES
+    frames = [_frame_boxes(scene, CURRENT_FRAME + k) for k in range(n_frames)]
+    num_steps = 5 * (n_frames - 1) + 1
+    observation = _observation_from_tracks(interpolate_tracks(frames, num_steps))
+    if version == "v2":
+        observation.red_lights = red_light_steps(scene, layers, num_steps)
+    ego = ego_state_vector(
+        scene.ego_pose, scene.ego_velocity[CURRENT_FRAME], scene.ego_acceleration[CURRENT_FRAME]
+    )
+    ids, types, polygons = drivable_map(layers, centre_of(scene.ego_pose))
+    extras = scene.extras
+    if "pdm_states" not in extras:
+        raise ValueError(
+            f"scene {scene.token}: no PDM-Closed fields; rebuild the cache with this version"
+        )
+    past_times = scene.timestamp_us + (np.arange(NUM_HISTORY_FRAMES) - CURRENT_FRAME) * 500_000
+    past = np.stack(
+        [
+            ego_state_vector(scene.ego_poses[f], scene.ego_velocity[f], scene.ego_acceleration[f])
+            for f in range(NUM_HISTORY_FRAMES)
+        ]
+    )
+    return MetricCache(
+        token=scene.token,
+        time_us=int(scene.timestamp_us),
+        ego_state=ego,
+        observation=observation,
+        map_ids=ids,
+        map_types=types,
+        map_polygons=polygons,
+        route_lane_ids=list(extras["pdm_route_lane_ids"]),
+        centerline=np.asarray(extras["pdm_centerline"], dtype=float),
+        pdm_times_us=scene.timestamp_us
+        + np.arange(len(extras["pdm_states"]), dtype=np.int64) * 100_000,
+        pdm_states=np.asarray(extras["pdm_states"], dtype=float),
+        past_times_us=past_times.astype(np.int64),
+        past_states=past,
+        human_trajectory=scene.human_trajectory().astype(np.float64),
+        log_name=scene.log_name,
     )

@@ -24,10 +24,10 @@ class SynthSource:
 
         return plan(split, count, seed, image_width, config)
 
-    def build_shard(self, job: Any) -> tuple[list[Scene], np.ndarray]:
+    def build_shard(self, job: Any, keep: Any = None) -> tuple[list[Scene], np.ndarray, dict]:
         from drift.data.synth.source import build_shard
 
-        return build_shard(job)
+        return build_shard(job, keep)
 
     def map_layers(self, name: str) -> MapLayers:
         from drift.data.synth.source import network_index

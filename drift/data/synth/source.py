@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -146,8 +147,12 @@ def _select(
     return chosen
 
 
-def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
-    """Simulate, select and cut ``job.count`` scenes; returns them and their camera frames."""
+def build_shard(
+    job: ShardJob, keep: Callable[[Scene, MapLayers], bool] | None = None
+) -> tuple[list[Scene], np.ndarray, dict]:
+    """Simulate, select and cut ``job.count`` scenes; returns them, their camera frames and the
+    shard's statistics. ``keep`` (build-time annotation and curation) may add metric-cache fields
+    to a scene and drop it; dropped scenes are replaced from more candidates or simulations."""
     synth = job.synth
     ix = network_index(job.network)
     regions = network_regions(job.network, synth["region_cell_m"], tuple(synth["split_fractions"]))
@@ -169,11 +174,11 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
         pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
     )
     run_length = int(synth["scenes_per_run"])
-    n_runs = -(-job.count // run_length)
     rng = np.random.default_rng(job.demand_seed)
     camera = CameraModel.cam_f0(job.image_width)
     scenes: list[Scene] = []
     images: list[np.ndarray] = []
+    stats = {"candidates": 0, "kept": 0}
     for attempt in range(MAX_SIMULATIONS):
         sim_seed = _seed_of(job.demand_seed, attempt)
         log = simulate(
@@ -191,14 +196,10 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
             log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
         )
         log_name = f"synth-{job.network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
-        runs = _select(
-            cutter,
-            cutter.candidates(run_length),
-            rng,
-            n_runs - len(scenes) // run_length,
-            synth,
-            {},
-        )
+        wanted = -(-(job.count - len(scenes)) // run_length)
+        # with curation some scenes are dropped: take spare runs, used only while scenes are missing
+        spare = 3 if keep is not None else 1
+        runs = _select(cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {})
         for cand in runs:
             predecessor = ""
             for offset in range(run_length):
@@ -209,11 +210,18 @@ def build_shard(job: ShardJob) -> tuple[list[Scene], np.ndarray]:
                 scene, extra = cutter.cut(
                     cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
                 )
+                stats["candidates"] += 1
+                if keep is not None and not keep(scene, ix.layers):
+                    predecessor = ""  # the next scene of the run loses its predecessor
+                    continue
                 images.append(_render(cutter, scene, extra["patch"], camera))
                 scenes.append(scene)
                 predecessor = token
+            if len(scenes) >= job.count:
+                break
         if len(scenes) >= job.count:
-            return scenes, np.stack(images)
+            stats["kept"] = len(scenes)
+            return scenes, np.stack(images), stats
     raise DriftError(
         f"shard {job.index} ({job.network}, split {job.split}): only {len(scenes)} of {job.count} scenes "
         f"after {MAX_SIMULATIONS} simulations; raise data.synth.trips_per_km_hour or sim_duration_s"

@@ -6,13 +6,14 @@
 | LANE_CONNECTOR      | one connection (from lane → to lane) with its internal lane(s)  |
 | ROADBLOCK           | normal edge: union of its lanes' polygons                        |
 | ROADBLOCK_CONNECTOR | the connectors joining one incoming edge to one outgoing edge    |
-| INTERSECTION        | junction shape ∪ its connectors (see note)                       |
+| INTERSECTION        | convex hull of junction shape ∪ its connectors (see note)        |
 | WALKWAY             | sidewalk lanes (pedestrian only), for the camera and pedestrians |
 
 Note (deliberate deviation, documented): NAVSIM's drivable set has no connector polygons, so a
 junction whose SUMO shape does not cover its internal lanes would make the human leave the
-drivable area inside every such junction. The INTERSECTION polygon is therefore the union of the
-junction shape and its connector polygons.
+drivable area inside every such junction, and a turning car's swept corners leave even the union
+of shape and turning strips. The INTERSECTION polygon is therefore the convex hull of the junction
+shape and its connector polygons (``intersection_hull=False`` keeps the plain union).
 """
 
 from __future__ import annotations
@@ -95,8 +96,11 @@ def _lane_polygon(shape: np.ndarray, width: float) -> Polygon:
     return max(parts, key=lambda p: p.area) if parts else line.buffer(width / 2)
 
 
-def build_network_index(name: str) -> NetworkIndex:
-    """Read a named network with sumolib and convert it (about 1 s for DRT)."""
+def build_network_index(name: str, intersection_hull: bool = True) -> NetworkIndex:
+    """Read a named network with sumolib and convert it (about 1 s for DRT).
+
+    ``intersection_hull``: INTERSECTION = convex hull of (junction shape ∪ its connectors).
+    """
     import sumolib
 
     net = sumolib.net.readNet(str(network_path(name)), withInternal=True)
@@ -258,7 +262,13 @@ def build_network_index(name: str) -> NetworkIndex:
                 parts.append(jpoly)
         if not parts:
             continue
-        for k, part in enumerate(_polygon_parts(shapely.union_all(parts))):
+        merged = shapely.union_all(parts)
+        if intersection_hull:
+            # a junction's drivable area is its whole box, corners included, as nuPlan's
+            # intersection polygons are; SUMO's shape ∪ the turning strips leaves the swept
+            # corners of a turning car outside (documented deviation, config switch)
+            merged = merged.convex_hull
+        for k, part in enumerate(_polygon_parts(merged)):
             area_id = str(next(ids))
             area_name = junction.getID() if k == 0 else f"{junction.getID()}#{k}"
             areas[area_id] = Area(area_id, area_name, INTERSECTION, _ring(Polygon(part.exterior)))

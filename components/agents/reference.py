@@ -1,0 +1,49 @@
+"""Reference planners scored like models (navsim.md §5.1): human, constant velocity, PDM-Closed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drift.data.geometry import global_to_local
+from drift.data.scene import FRAME_INTERVAL_S, NUM_TRAJECTORY_POSES, Scene
+from drift.registry import AGENTS
+
+
+@AGENTS.register("human")
+class HumanAgent:
+    """The logged future (privileged: NAVSIM's HumanAgent reads the scene)."""
+
+    privileged = True
+
+    def plan(self, scene: Scene) -> np.ndarray:
+        return scene.human_trajectory()
+
+
+@AGENTS.register("constant_velocity")
+class ConstantVelocityAgent:
+    """navsim.md §5.1: pose_k = ((k + 1) · 0.5 · ‖v‖, 0, 0) for 8 poses; no sensors."""
+
+    privileged = False
+
+    def plan(self, scene: Scene) -> np.ndarray:
+        speed = float(np.linalg.norm(scene.ego_status()[:2]))
+        poses = np.zeros((NUM_TRAJECTORY_POSES, 3), dtype=np.float32)
+        poses[:, 0] = (np.arange(NUM_TRAJECTORY_POSES) + 1) * FRAME_INTERVAL_S * speed
+        return poses
+
+
+@AGENTS.register("pdm_closed")
+class PDMClosedAgent:
+    """The cached PDM-Closed trajectory sampled at 0.5 s (privileged: it reads the map and agents)."""
+
+    privileged = True
+
+    def plan(self, scene: Scene) -> np.ndarray:
+        if "pdm_states" not in scene.extras:
+            from drift.errors import CacheError
+
+            raise CacheError(
+                f"scene {scene.token}: no PDM-Closed trajectory in the cache; rebuild it"
+            )
+        states = np.asarray(scene.extras["pdm_states"])[5 : 5 * NUM_TRAJECTORY_POSES + 1 : 5, :3]
+        return global_to_local(states, scene.ego_pose).astype(np.float32)

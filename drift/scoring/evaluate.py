@@ -1,0 +1,234 @@
+"""Score a predictions file on a scene cache: per-scene NAVSIM columns, summary, bootstrap CI.
+
+Outputs (ARCHITECTURE.md contracts): ``scores_pdms.csv`` and ``scores_epdms.csv`` with NAVSIM's
+column names and a final average row (navsim.md §5.3), and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from drift.data.atomic import atomic_write_bytes, atomic_write_json
+from drift.data.cache import SceneCache
+from drift.errors import DriftError
+
+# navsim.md §5.3 [v1] column order, after the unnamed index column
+PDMS_COLUMNS = (
+    "no_at_fault_collisions",
+    "drivable_area_compliance",
+    "ego_progress",
+    "time_to_collision_within_bound",
+    "comfort",
+    "driving_direction_compliance",
+)
+# navsim.md §5.3 [v2] one-stage column order
+EPDMS_COLUMNS = (
+    "no_at_fault_collisions",
+    "drivable_area_compliance",
+    "driving_direction_compliance",
+    "traffic_light_compliance",
+    "ego_progress",
+    "time_to_collision_within_bound",
+    "lane_keeping",
+    "history_comfort",
+    "two_frame_extended_comfort",
+)
+BOOTSTRAP_SAMPLES = 10_000
+BOOTSTRAP_SEED = 0
+
+
+def _score_tokens(
+    cache_dir: str, items: list[tuple[str, np.ndarray]], metrics: tuple[str, ...]
+) -> list[dict]:
+    """Worker: score (token, poses) pairs of one cache; returns per-token rows (+ v2 states)."""
+    from drift.scoring.metric_cache import from_scene
+    from drift.scoring.pdm_score import score_v1, score_v2
+
+    cache = SceneCache(cache_dir)
+    out = []
+    for token, poses in items:
+        scene = cache.scene(token)
+        layers = cache.map(scene.map_name)
+        row: dict[str, Any] = {"token": token, "predecessor": scene.predecessor_token}
+        if "pdms" in metrics:
+            r = score_v1(from_scene(scene, layers, "v1"), poses)
+            row["pdms"] = dict(r.metrics, score=r.score)
+        if "epdms" in metrics:
+            r = score_v2(from_scene(scene, layers, "v2"), poses)
+            row["epdms"] = dict(r.metrics)
+            row["epdms_states"] = r.simulated
+        out.append(row)
+    return out
+
+
+def evaluate(
+    scenes_dir: str | Path,
+    predictions: dict[str, np.ndarray],
+    metrics: tuple[str, ...] = ("pdms", "epdms"),
+    workers: int = 1,
+    allow_missing: bool = False,
+    progress: bool = True,
+) -> dict[str, list[dict]]:
+    """Per-scene results {"pdms": rows, "epdms": rows}, rows in cache order."""
+    from drift.scoring.comfort import extended_comfort
+    from drift.scoring.pdm_score import EC_WEIGHT, V2_MULTIPLIERS, V2_WEIGHTS
+
+    cache = SceneCache(scenes_dir)
+    tokens = [str(t) for t in predictions["tokens"]]
+    unknown = [t for t in tokens if t not in cache]
+    if unknown:
+        raise DriftError(
+            f"{len(unknown)} predicted tokens are not in {scenes_dir} (first {unknown[0]}); score them on the cache they came from"
+        )
+    missing = [t for t in cache.tokens if t not in set(tokens)]
+    if missing and not allow_missing:
+        raise DriftError(
+            f"{len(missing)} scenes of {scenes_dir} have no prediction (first {missing[0]}); pass --allow-missing to score them as NAVSIM does (valid = False, 0)"
+        )
+    poses = dict(zip(tokens, predictions["poses"].astype(np.float64), strict=True))
+    order = [t for t in cache.tokens if t in poses]
+    chunks = [order[i : i + 50] for i in range(0, len(order), 50)]
+    rows: list[dict] = []
+    bar = tqdm(total=len(order), desc="score", unit="scene", disable=not progress)
+    jobs = [[(t, poses[t]) for t in chunk] for chunk in chunks]
+    if workers > 1 and len(jobs) > 1:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            for part in pool.map(
+                _score_tokens, [str(scenes_dir)] * len(jobs), jobs, [metrics] * len(jobs)
+            ):
+                rows.extend(part)
+                bar.update(len(part))
+    else:
+        for job in jobs:
+            part = _score_tokens(str(scenes_dir), job, metrics)
+            rows.extend(part)
+            bar.update(len(part))
+    bar.close()
+    by_token = {r["token"]: r for r in rows}
+    out: dict[str, list[dict]] = {}
+    if "pdms" in metrics:
+        out["pdms"] = []
+        for token in cache.tokens:
+            if token in by_token:
+                out["pdms"].append({"token": token, "valid": True, **by_token[token]["pdms"]})
+            else:
+                out["pdms"].append(
+                    {"token": token, "valid": False, **{k: 0.0 for k in PDMS_COLUMNS}, "score": 0.0}
+                )
+    if "epdms" in metrics:
+        out["epdms"] = []
+        for token in cache.tokens:
+            row = by_token.get(token)
+            if row is None:
+                out["epdms"].append(
+                    {
+                        "token": token,
+                        "valid": False,
+                        **{k: 0.0 for k in EPDMS_COLUMNS},
+                        "score": 0.0,
+                    }
+                )
+                continue
+            values = dict(row["epdms"])
+            previous = by_token.get(row["predecessor"]) if row["predecessor"] else None
+            # navsim.md §4.5 one-stage: without a predecessor EC is NaN and its weight is dropped
+            ec = (
+                math.nan
+                if previous is None
+                else float(extended_comfort(row["epdms_states"], previous["epdms_states"]))
+            )
+            multiplier = float(np.prod([values[k] for k in V2_MULTIPLIERS]))
+            weighted = sum(w * values[k] for k, w in V2_WEIGHTS.items())
+            total = sum(V2_WEIGHTS.values())
+            if not math.isnan(ec):
+                weighted, total = weighted + EC_WEIGHT * ec, total + EC_WEIGHT
+            values["two_frame_extended_comfort"] = ec
+            out["epdms"].append(
+                {
+                    "token": token,
+                    "valid": True,
+                    **{k: values[k] for k in EPDMS_COLUMNS},
+                    "score": multiplier * weighted / total,
+                }
+            )
+    return out
+
+
+def bootstrap_ci(
+    values: np.ndarray, samples: int = BOOTSTRAP_SAMPLES, seed: int = BOOTSTRAP_SEED
+) -> tuple[float, float]:
+    """Percentile bootstrap 95% interval of the mean (seeded, so reruns print the same)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    means = values[rng.integers(0, len(values), size=(samples, len(values)))].mean(axis=1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def _csv_bytes(
+    rows: list[dict], columns: tuple[str, ...], average_token: str, index_column: bool
+) -> bytes:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    header = ["token", "valid", *columns, "score"]
+    writer.writerow(([""] if index_column else []) + header)
+    for i, row in enumerate(rows):
+        writer.writerow(
+            ([i] if index_column else [])
+            + [row["token"], row["valid"]]
+            + [row[c] for c in columns]
+            + [row["score"]]
+        )
+    means = [
+        float(np.nanmean([r[c] for r in rows])) if rows else math.nan for c in (*columns, "score")
+    ]
+    writer.writerow(
+        ([len(rows)] if index_column else [])
+        + [average_token, all(r["valid"] for r in rows), *means]
+    )
+    return buffer.getvalue().encode()
+
+
+def write_scores(
+    out_dir: str | Path, results: dict[str, list[dict]], meta: dict[str, Any]
+) -> dict[str, Any]:
+    """Write the CSVs (navsim.md §5.3 columns and average rows) and summary.json, atomically."""
+    out_dir = Path(out_dir)
+    summary: dict[str, Any] = dict(meta)
+    if "pdms" in results:
+        atomic_write_bytes(
+            out_dir / "scores_pdms.csv", _csv_bytes(results["pdms"], PDMS_COLUMNS, "average", True)
+        )
+        summary["pdms"] = _summary(results["pdms"], PDMS_COLUMNS, "v1.1")
+    if "epdms" in results:
+        atomic_write_bytes(
+            out_dir / "scores_epdms.csv",
+            _csv_bytes(results["epdms"], EPDMS_COLUMNS, "average_all_frames", False),
+        )
+        summary["epdms"] = _summary(results["epdms"], EPDMS_COLUMNS, "v2.2 one-stage")
+    atomic_write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+def _summary(rows: list[dict], columns: tuple[str, ...], version: str) -> dict[str, Any]:
+    scores = np.array([r["score"] for r in rows], dtype=float)
+    low, high = bootstrap_ci(scores)
+    return {
+        "metric_version": version,
+        "scenes": len(rows),
+        "valid": int(sum(r["valid"] for r in rows)),
+        "score": float(scores.mean()) if len(scores) else math.nan,
+        "score_ci95": [low, high],
+        "submetrics": {c: float(np.nanmean([r[c] for r in rows])) for c in columns} if rows else {},
+    }
