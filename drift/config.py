@@ -48,7 +48,11 @@ class SynthConfig:
     min_run_gap_s: float = 8.0  # two runs of one ego are at least this far apart
     straight_max_fraction: float = 0.5  # command balance: at most this share of straight scenes
     stationary_max_fraction: float = 0.15  # at most this share of scenes with the ego standing
-    allow_turnarounds: bool = False  # keep windows in which the ego makes a U-turn
+    allow_turnarounds: bool = False  # keep windows in which the ego makes a U-turn (> 150°)
+    # near-trivial prefilter: the human within this of constant velocity over 4 s is skipped
+    # (on val: 67 % of windows, 90 % of them with CV PDMS ≥ 0.8; 0 keeps them)
+    trivial_deviation_m: float = 1.0
+    max_lateral_accel: float = 4.0  # m/s²: windows above it are SUMO artifacts (comfort bound 4.89)
     agent_radius_m: float = 80.0  # annotated agents within this radius of the ego, per frame
 
 
@@ -59,7 +63,10 @@ class CurationConfig:
     metric_cache: bool = True  # run PDM-Closed per scene at build time (NAVSIM's metric cache)
     enabled: bool = True  # drop scenes the human fails and near-trivial ones
     drop_human_failures: bool = True  # human NC, DAC or TTC below 1: a simulation artifact
-    cv_max_pdms: float = 0.9  # near-trivial: constant velocity already scores this (chosen on val)
+    # near-trivial: constant velocity already scores this. Chosen on val (`drift-data
+    # curation-stats`, 400 uncurated val scenes): 0.8 keeps 21 % with CV PDMS 0.21 and human
+    # 0.91 on the kept, near navtest's CV 20.6 and human 94.8 (NAVSIM paper, Table 1)
+    cv_max_pdms: float = 0.8
 
 
 @dataclass

@@ -46,6 +46,12 @@ def _parser() -> argparse.ArgumentParser:
 
     verify = sub.add_parser("verify", help="check every file of a cache against its sha256")
     verify.add_argument("cache")
+
+    stats = sub.add_parser(
+        "curation-stats",
+        help="human failures and CV PDMS of an uncurated cache (choose thresholds on val)",
+    )
+    stats.add_argument("cache")
     return parser
 
 
@@ -81,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
         from drift.data.show import show_scene
 
         print(show_scene(args.cache, args.token, args.out))
+    elif args.command == "curation-stats":
+        from drift.scoring.curation import curation_stats
+
+        print(curation_stats(args.cache))
     elif args.command == "verify":
         from drift.data.cache import SceneCache
         from drift.errors import CacheError

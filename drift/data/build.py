@@ -102,7 +102,7 @@ def build_cache(
     jobs = source.plan(split, count, seed, image_width, source_config)
     atomic_write_json(request_path, request)
     writer = CacheWriter(out)
-    for name in sorted({job.network for job in jobs}):
+    for name in sorted({n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}):
         if not (out / "maps" / f"{name}.pkl").exists():
             writer.write_map(source.map_layers(name))
     pending = [job for job in jobs if not writer.shard_done(job.index)]

@@ -74,3 +74,35 @@ def annotate(scene: Scene, layers: MapLayers, curation: dict[str, Any]) -> bool:
     if curation.get("drop_human_failures", True) and human_fails:
         return False
     return scores["cv_pdms"] < float(curation.get("cv_max_pdms", 1.01))
+
+
+def curation_stats(
+    path: str, thresholds: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 0.95, 1.01)
+) -> str:
+    """Human failures and constant-velocity PDMS on an uncurated cache, and what each
+    ``cv_max_pdms`` would keep: the table thresholds are chosen from (on val, never on test)."""
+    from drift.data.cache import SceneCache
+
+    cache = SceneCache(path)
+    rows = []
+    for scene in cache:
+        scores = reference_scores(scene, cache.map(scene.map_name))
+        rows.append(scores)
+    n = len(rows)
+    human_fail = np.array([min(r["human_nc"], r["human_dac"], r["human_ttc"]) < 1 for r in rows])
+    cv = np.array([r["cv_pdms"] for r in rows])
+    human = np.array([r["human_pdms"] for r in rows])
+    lines = [
+        f"{path}: {n} scenes (split {cache.split})",
+        f"human fails (NC, DAC or TTC < 1): {human_fail.mean():.1%}  "
+        f"[NC {np.mean([r['human_nc'] < 1 for r in rows]):.1%}, DAC {np.mean([r['human_dac'] < 1 for r in rows]):.1%}, "
+        f"TTC {np.mean([r['human_ttc'] < 1 for r in rows]):.1%}]",
+        "cv_max_pdms  kept   human PDMS  CV PDMS (on the kept scenes)",
+    ]
+    for threshold in thresholds:
+        keep = ~human_fail & (cv < threshold)
+        if keep.any():
+            lines.append(
+                f"  {threshold:5.2f}    {keep.mean():6.1%}   {human[keep].mean():.3f}       {cv[keep].mean():.3f}"
+            )
+    return "\n".join(lines)

@@ -82,13 +82,13 @@ def ego_areas(smap: ScoringMap, states: np.ndarray) -> np.ndarray:
 
 
 def _relative_angle(ego_pose: np.ndarray, point: np.ndarray) -> float:
-    """arccos of the ego heading vector · the unit vector to the point (nuPlan idm utils)."""
+    """arccos of the ego heading vector · the unit vector to the point (nuPlan idm utils), with
+    nuPlan's edge cases: a point on the rear axle, or a dot product rounding past ±1, gives NaN,
+    which is neither ahead (< 30°) nor behind (> 150°)."""
     heading = np.array([np.cos(ego_pose[2]), np.sin(ego_pose[2])])
     vector = np.asarray(point, dtype=float) - ego_pose[:2]
-    norm = np.linalg.norm(vector)
-    if norm == 0:
-        return 0.0
-    return float(np.arccos(np.clip(heading @ (vector / norm), -1.0, 1.0)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return float(np.arccos(heading @ (vector / np.linalg.norm(vector))))
 
 
 def _step_trees(observation: Observation) -> list[tuple[STRtree | None, np.ndarray, list[Polygon]]]:

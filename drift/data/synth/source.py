@@ -20,7 +20,10 @@ from drift.data.synth.sumo_map import NetworkIndex, build_network_index
 from drift.errors import DriftError
 
 STATIONARY_SPEED = 0.5  # m/s: an ego below this at the current frame counts as standing
-MAX_SIMULATIONS = 6  # a shard whose region yields too few scenes simulates again, new seed
+MAX_SIMULATIONS = 8  # per network: a small region may need several seeded simulations
+TURNAROUND_RAD = np.deg2rad(
+    150.0
+)  # a heading change beyond this within a window is a U-turn  # a shard whose region yields too few scenes simulates again, new seed
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,7 @@ class ShardJob:
     count: int
     image_width: int
     synth: dict  # SynthConfig fields
+    fallbacks: tuple[str, ...] = ()  # networks that fill up a shard its own region cannot
 
 
 def _seed_of(*parts: object) -> int:
@@ -79,6 +83,7 @@ def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> li
             f"no road of split {split!r} in networks {networks}; add networks or change region_cell_m"
         )
     rng = np.random.default_rng(_seed_of("plan", split, seed))
+    by_km = [networks[i] for i in np.argsort(-km, kind="stable") if km[i] > 0]
     size = int(synth["shard_size"])
     jobs = []
     for index, first in enumerate(range(0, count, size)):
@@ -94,9 +99,36 @@ def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> li
                 count=min(size, count - first),
                 image_width=image_width,
                 synth=dict(synth),
+                fallbacks=tuple(n for n in by_km if n != network),
             )
         )
     return jobs
+
+
+def _plausible(states: np.ndarray, synth: dict) -> bool:
+    """A window a real car could drive: SUMO takes tight junction turns (and U-turns across a
+    median) at speeds no tyre holds; such windows are simulation artifacts, not driving."""
+    lateral = np.abs(states[:, 6])  # ay = v · yaw rate
+    if lateral.max() > synth["max_lateral_accel"]:
+        return False
+    if synth["allow_turnarounds"]:
+        return True
+    turn = np.abs(np.unwrap(states[:, 2]) - states[0, 2])
+    return bool(turn.max() < TURNAROUND_RAD)
+
+
+def _constant_velocity_like(states: np.ndarray, threshold_m: float) -> bool:
+    """True when the logged future stays within ``threshold_m`` of the constant-velocity
+    trajectory (navsim.md §5.1) for 4 s: a near-trivial scene (prefilter of the curation)."""
+    if threshold_m <= 0:
+        return False
+    current = states[NUM_PAST_STATES]
+    future = states[NUM_PAST_STATES + 5 : NUM_PAST_STATES + 41 : 5, :2]  # 0.5 … 4.0 s
+    c, s = np.cos(current[2]), np.sin(current[2])
+    local = (future - current[:2]) @ np.array([[c, -s], [s, c]])
+    speed = float(np.hypot(current[3], current[4]))
+    cv = np.column_stack([(np.arange(8) + 1) * 0.5 * speed, np.zeros(8)])
+    return bool(np.linalg.norm(local - cv, axis=1).max() < threshold_m)
 
 
 def _select(
@@ -119,6 +151,11 @@ def _select(
         starts = taken.setdefault(cand.agent, [])
         if len(starts) >= synth["max_runs_per_vehicle"] or any(
             abs(cand.step - s) < gap for s in starts
+        ):
+            continue
+        window = cutter.ego_states(cand.agent, cand.rows)
+        if not _plausible(window, synth) or _constant_velocity_like(
+            window, synth["trivial_deviation_m"]
         ):
             continue
         rows = cand.rows[: NUM_PAST_STATES + 51]
@@ -152,79 +189,85 @@ def build_shard(
 ) -> tuple[list[Scene], np.ndarray, dict]:
     """Simulate, select and cut ``job.count`` scenes; returns them, their camera frames and the
     shard's statistics. ``keep`` (build-time annotation and curation) may add metric-cache fields
-    to a scene and drop it; dropped scenes are replaced from more candidates or simulations."""
+    to a scene and drop it; dropped scenes are replaced from more candidates or simulations.
+    A region too small to fill the shard hands over to the job's fallback networks, in order."""
     synth = job.synth
-    ix = network_index(job.network)
-    regions = network_regions(job.network, synth["region_cell_m"], tuple(synth["split_fractions"]))
-    edges = region_edges(job.network, job.split, synth)
-    walk = [  # walkers start and end on sidewalks inside the split's region
-        e
-        for e in ix.pedestrian_edges
-        if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
-    ]
-    first_lane = {
-        e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
-        for e in ix.roadblock_of_edge
-    }
-    demand = DemandConfig(
-        duration_s=synth["sim_duration_s"],
-        trips_per_km_hour=synth["trips_per_km_hour"],
-        through_fraction=synth["through_fraction"],
-        stop_probability=synth["stop_probability"],
-        pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
-    )
     run_length = int(synth["scenes_per_run"])
     rng = np.random.default_rng(job.demand_seed)
     camera = CameraModel.cam_f0(job.image_width)
     scenes: list[Scene] = []
     images: list[np.ndarray] = []
-    stats = {"candidates": 0, "kept": 0}
-    for attempt in range(MAX_SIMULATIONS):
-        sim_seed = _seed_of(job.demand_seed, attempt)
-        log = simulate(
-            job.network,
-            sim_seed,
-            edges,
-            ix.passenger_edges,
-            walk,
-            ix.edge_length,
-            first_lane,
-            demand,
-            synth["warmup_s"],
+    stats = {"candidates": 0, "kept": 0, "simulations": 0}
+    for network in (job.network, *job.fallbacks):
+        ix = network_index(network)
+        regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
+        edges = region_edges(network, job.split, synth)
+        if not edges:
+            continue
+        walk = [  # walkers start and end on sidewalks inside the split's region
+            e
+            for e in ix.pedestrian_edges
+            if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
+        ]
+        first_lane = {
+            e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
+            for e in ix.roadblock_of_edge
+        }
+        demand = DemandConfig(
+            duration_s=synth["sim_duration_s"],
+            trips_per_km_hour=synth["trips_per_km_hour"],
+            through_fraction=synth["through_fraction"],
+            stop_probability=synth["stop_probability"],
+            pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
         )
-        cutter = SceneCutter(
-            log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
-        )
-        log_name = f"synth-{job.network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
-        wanted = -(-(job.count - len(scenes)) // run_length)
-        # with curation some scenes are dropped: take spare runs, used only while scenes are missing
-        spare = 3 if keep is not None else 1
-        runs = _select(cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {})
-        for cand in runs:
-            predecessor = ""
-            for offset in range(run_length):
+        for attempt in range(MAX_SIMULATIONS):
+            sim_seed = _seed_of(job.demand_seed, network, attempt)
+            log = simulate(
+                network,
+                sim_seed,
+                edges,
+                ix.passenger_edges,
+                walk,
+                ix.edge_length,
+                first_lane,
+                demand,
+                synth["warmup_s"],
+            )
+            stats["simulations"] += 1
+            cutter = SceneCutter(
+                log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
+            )
+            log_name = f"synth-{network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
+            wanted = -(-(job.count - len(scenes)) // run_length)
+            # with curation some scenes are dropped: take spare runs, used only while scenes are missing
+            spare = 2 if keep is not None else 1
+            runs = _select(cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {})
+            for cand in runs:
+                predecessor = ""
+                for offset in range(run_length):
+                    if len(scenes) >= job.count:
+                        break
+                    index = job.first_index + len(scenes)
+                    token = scene_token("synth", job.split, job.seed, index)
+                    scene, extra = cutter.cut(
+                        cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
+                    )
+                    stats["candidates"] += 1
+                    if keep is not None and not keep(scene, ix.layers):
+                        predecessor = ""  # the next scene of the run loses its predecessor
+                        continue
+                    images.append(_render(cutter, scene, extra["patch"], camera))
+                    scenes.append(scene)
+                    predecessor = token
                 if len(scenes) >= job.count:
                     break
-                index = job.first_index + len(scenes)
-                token = scene_token("synth", job.split, job.seed, index)
-                scene, extra = cutter.cut(
-                    cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
-                )
-                stats["candidates"] += 1
-                if keep is not None and not keep(scene, ix.layers):
-                    predecessor = ""  # the next scene of the run loses its predecessor
-                    continue
-                images.append(_render(cutter, scene, extra["patch"], camera))
-                scenes.append(scene)
-                predecessor = token
             if len(scenes) >= job.count:
-                break
-        if len(scenes) >= job.count:
-            stats["kept"] = len(scenes)
-            return scenes, np.stack(images), stats
+                stats["kept"] = len(scenes)
+                return scenes, np.stack(images), stats
     raise DriftError(
-        f"shard {job.index} ({job.network}, split {job.split}): only {len(scenes)} of {job.count} scenes "
-        f"after {MAX_SIMULATIONS} simulations; raise data.synth.trips_per_km_hour or sim_duration_s"
+        f"shard {job.index} (split {job.split}, networks {[job.network, *job.fallbacks]}): only "
+        f"{len(scenes)} of {job.count} scenes after {stats['simulations']} simulations; "
+        "raise data.synth.trips_per_km_hour or sim_duration_s"
     )
 
 

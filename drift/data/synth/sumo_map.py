@@ -40,6 +40,12 @@ from drift.data.map import (
 from drift.data.synth.networks import network_path
 
 MIN_CONNECTOR_LENGTH = 0.2  # m: a connection without an internal lane still gets a connector
+# SUMO lane widths stop at the lane markings; a real road surface (nuPlan's roadblock polygons)
+# reaches the curb. The roadblock (DAC drivable area) is the lanes' union grown by this margin.
+ROADBLOCK_MARGIN_M = 0.3
+# Junction corners are rounded by curb radii that SUMO's shapes omit; the INTERSECTION polygon is
+# grown by this margin so a car's swept corners in a tight turn stay on the junction's surface.
+INTERSECTION_MARGIN_M = 1.0
 
 
 @dataclass
@@ -96,7 +102,12 @@ def _lane_polygon(shape: np.ndarray, width: float) -> Polygon:
     return max(parts, key=lambda p: p.area) if parts else line.buffer(width / 2)
 
 
-def build_network_index(name: str, intersection_hull: bool = True) -> NetworkIndex:
+def build_network_index(
+    name: str,
+    intersection_hull: bool = True,
+    roadblock_margin_m: float = ROADBLOCK_MARGIN_M,
+    intersection_margin_m: float = INTERSECTION_MARGIN_M,
+) -> NetworkIndex:
     """Read a named network with sumolib and convert it (about 1 s for DRT).
 
     ``intersection_hull``: INTERSECTION = convex hull of (junction shape ∪ its connectors).
@@ -164,8 +175,11 @@ def build_network_index(name: str, intersection_hull: bool = True) -> NetworkInd
         for right, left in zip(lane_ids[:-1], lane_ids[1:], strict=True):
             lanes[right].left_neighbor = left
             lanes[left].right_neighbor = right
+        surface = _single_polygon(polys)
+        if roadblock_margin_m > 0:
+            surface = surface.buffer(roadblock_margin_m, join_style="mitre", mitre_limit=2.0)
         roadblocks[roadblock_id] = Roadblock(
-            roadblock_id, edge.getID(), ROADBLOCK, _ring(_single_polygon(polys)), lane_ids
+            roadblock_id, edge.getID(), ROADBLOCK, _ring(surface), lane_ids
         )
 
     # ---- lane connectors and roadblock connectors ----------------------------------------
@@ -268,6 +282,8 @@ def build_network_index(name: str, intersection_hull: bool = True) -> NetworkInd
             # intersection polygons are; SUMO's shape ∪ the turning strips leaves the swept
             # corners of a turning car outside (documented deviation, config switch)
             merged = merged.convex_hull
+        if intersection_margin_m > 0:
+            merged = merged.buffer(intersection_margin_m, join_style="round", quad_segs=4)
         for k, part in enumerate(_polygon_parts(merged)):
             area_id = str(next(ids))
             area_name = junction.getID() if k == 0 else f"{junction.getID()}#{k}"

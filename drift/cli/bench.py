@@ -1,0 +1,170 @@
+"""drift-bench: throughput benchmarks.
+
+``drift-bench scorer --scenes DIR [--limit N] [--agent NAME]`` scores an agent's trajectories on
+the scenes of a scene cache with the reference PDM scorer and with the fast one (v1 + v2), and
+prints scenes per second of each (1 and ``--workers`` processes) and their ratio, with the
+machine. ``--golden FILE [FILE]`` takes the cases of golden files instead (their own
+trajectories; a v1 and a v2 file are paired case by case).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from drift.cli import run
+from drift.errors import DriftError
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="drift-bench", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    scorer = sub.add_parser("scorer", help="reference vs fast PDM scorer, scenes per second")
+    source = scorer.add_mutually_exclusive_group(required=True)
+    source.add_argument("--scenes", help="scene cache directory (scenes need PDM-Closed fields)")
+    source.add_argument(
+        "--golden", nargs="+", metavar="FILE", help="golden file(s): v1 and / or v2, paired by case"
+    )
+    scorer.add_argument("--limit", type=int, default=None, help="at most this many scenes")
+    scorer.add_argument("--agent", default="constant_velocity", help="registered agent (--scenes)")
+    scorer.add_argument("--versions", default="v1,v2", help="v1, v2 or v1,v2 (default)")
+    scorer.add_argument("--workers", type=int, default=2, help="processes for the fast path")
+    scorer.add_argument("--repeats", type=int, default=3, help="fast timings: best of this many")
+    scorer.add_argument(
+        "--reference-limit",
+        type=int,
+        default=50,
+        help="time (and check) the slow reference path on this many scenes (default 50)",
+    )
+    scorer.add_argument("--chunk", type=int, default=64, help="scenes per fast-path call")
+    scorer.add_argument(
+        "--solver",
+        choices=("pinv", "solve"),
+        default="pinv",
+        help="simulator least squares: pinv (bit-identical to the reference) or solve",
+    )
+    scorer.add_argument(
+        "--add-pdm-closed",
+        action="store_true",
+        help="run PDM-Closed for scenes cached without it (slow; not timed)",
+    )
+    scorer.add_argument("--json", dest="json_out", default=None, help="also write the report here")
+    return parser
+
+
+def _versions(text: str) -> tuple[str, ...]:
+    versions = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not versions or any(v not in ("v1", "v2") for v in versions):
+        raise DriftError(f"--versions {text!r}: expected v1, v2 or v1,v2")
+    return versions
+
+
+def _from_golden(
+    paths: list[str], limit: int | None, versions: tuple[str, ...]
+) -> tuple[dict, np.ndarray]:
+    from drift.scoring.golden import load_golden
+    from drift.scoring.metric_cache import from_golden
+
+    files = {}
+    for path in paths:
+        data = load_golden(path)
+        version = "v2" if str(data["format"]).startswith("navsim-epdms") else "v1"
+        if version in files:
+            raise DriftError(f"{path}: a second {version} golden file; give one per version")
+        files[version] = data
+    versions = tuple(v for v in versions if v in files)
+    if not versions:
+        raise DriftError("the golden files hold none of the requested --versions")
+    keyed = {
+        v: {(s["name"], c["name"]): (s, c) for s in files[v]["scenes"] for c in s["cases"]}
+        for v in versions
+    }
+    order = [k for k in keyed[versions[0]] if all(k in keyed[v] for v in versions)]
+    order = order[:limit] if limit is not None else order
+    if not order:
+        raise DriftError("the golden files have no case in common")
+    caches: dict[str, list] = {v: [] for v in versions}
+    poses = []
+    for key in order:
+        for v in versions:
+            scene, _ = keyed[v][key]
+            caches[v].append(from_golden(scene, v))  # a fresh cache per case: nothing shared
+        poses.append(np.asarray(keyed[versions[0]][key][1]["trajectory_local"], dtype=np.float64))
+    return caches, np.stack(poses)
+
+
+def _from_scenes(
+    path: str, limit: int | None, agent_name: str, versions: tuple[str, ...], add_pdm: bool
+) -> tuple[dict, np.ndarray]:
+    from drift.data.cache import SceneCache
+    from drift.registry import AGENTS
+    from drift.scoring.metric_cache import from_scene
+
+    if not Path(path).exists():
+        raise DriftError(f"{path}: no such scene cache")
+    cache = SceneCache(path)
+    agent = AGENTS.create(agent_name)
+    tokens = cache.tokens[:limit] if limit is not None else cache.tokens
+    if not tokens:
+        raise DriftError(f"{path}: no scenes")
+    caches: dict[str, list] = {v: [] for v in versions}
+    poses = []
+    for token in tokens:
+        scene = cache.scene(token)
+        layers = cache.map(scene.map_name)
+        if "pdm_states" not in scene.extras:
+            if not add_pdm:
+                raise DriftError(
+                    f"{path}: scene {token} has no PDM-Closed fields; rebuild the cache with this "
+                    "version or pass --add-pdm-closed"
+                )
+            from drift.scoring.curation import add_pdm_closed
+
+            add_pdm_closed(scene, layers)
+        for v in versions:
+            caches[v].append(from_scene(scene, layers, v))
+        poses.append(np.asarray(agent.plan(scene), dtype=np.float64))
+    return caches, np.stack(poses)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "scorer":
+        from drift.scoring.bench import bench_scorer, format_report
+
+        versions = _versions(args.versions)
+        if args.limit is not None and args.limit < 1:
+            raise DriftError("--limit must be at least 1")
+        if args.golden:
+            caches, poses = _from_golden(args.golden, args.limit, versions)
+        else:
+            caches, poses = _from_scenes(
+                args.scenes, args.limit, args.agent, versions, args.add_pdm_closed
+            )
+        workers = sorted({1, max(1, args.workers)})
+        report = bench_scorer(
+            caches,
+            poses,
+            repeats=args.repeats,
+            workers=workers,
+            reference_limit=args.reference_limit,
+            chunk=args.chunk,
+            solver=args.solver,
+        )
+        print(format_report(report))
+        if args.json_out:
+            Path(args.json_out).write_text(json.dumps(report, indent=2, default=float))
+        return 1 if report["agreement"]["mismatches"] else 0
+    return 0
+
+
+def entry() -> None:
+    sys.exit(run(main))
+
+
+if __name__ == "__main__":
+    entry()
