@@ -184,3 +184,68 @@ def test_bootstrap_interval_is_seeded_and_covers_the_mean() -> None:
     values = np.random.default_rng(1).random(200)
     low, high = bootstrap_ci(values)
     assert low < values.mean() < high and (low, high) == bootstrap_ci(values)
+
+
+def test_curated_build_keeps_only_scenes_the_human_passes(tmp_path: Path) -> None:
+    """Curation on: every kept scene's logged human has NC = DAC = TTC = 1, the constant-velocity
+    agent stays below the threshold, and the manifest records thresholds and the kept fraction."""
+    from drift.scoring.curation import reference_scores
+
+    curation = {
+        "metric_cache": True,
+        "enabled": True,
+        "drop_human_failures": True,
+        "cv_max_pdms": 0.8,
+    }
+    out = tmp_path / "curated"
+    manifest = build_cache(
+        "synth",
+        "train",
+        6,
+        0,
+        out,
+        64,
+        tiny_synth_config(shard_size=6),
+        1,
+        False,
+        ANNOTATE_HOOK,
+        curation,
+    )
+    assert manifest["annotate_config"] == curation
+    selection = manifest["selection"]
+    assert selection["kept"] == 6 and selection["candidates"] >= 6
+    assert 0 < selection["kept_fraction"] <= 1
+    cache = SceneCache(out)
+    for scene in cache:
+        scores = reference_scores(scene, cache.map(scene.map_name))
+        assert scores["human_dac"] == 1 and scores["human_nc"] == 1 and scores["human_ttc"] == 1
+        assert scores["cv_pdms"] < 0.8
+
+
+def test_fast_and_reference_paths_agree_on_embedded_scenes(scored_cache: Path) -> None:
+    from components.agents.reference import ConstantVelocityAgent
+    from drift.scoring.evaluate import evaluate
+
+    cache = SceneCache(scored_cache)
+    rng = np.random.default_rng(0)
+    tokens, poses = [], []
+    for scene in cache:
+        for agent in ("human", "cv", "noisy"):
+            plan = (
+                scene.human_trajectory() if agent != "cv" else ConstantVelocityAgent().plan(scene)
+            )
+            if agent == "noisy":
+                plan = plan + rng.normal(0, 0.5, plan.shape).astype(np.float32)
+            tokens.append(scene.token)
+            poses.append(plan)
+    for k in range(3):  # one predictions set per agent kind
+        predictions = {"tokens": np.array(tokens[k::3]), "poses": np.stack(poses[k::3])}
+        fast = evaluate(scored_cache, predictions, progress=False, path="fast")
+        reference = evaluate(scored_cache, predictions, progress=False, path="reference")
+        for metric in ("pdms", "epdms"):
+            for a, b in zip(fast[metric], reference[metric], strict=True):
+                for key, value in b.items():
+                    if isinstance(value, float) and not np.isnan(value):
+                        assert abs(a[key] - value) <= 1e-9, (metric, a["token"], key)
+                    else:
+                        assert a[key] == value or (np.isnan(a[key]) and np.isnan(value))

@@ -46,6 +46,11 @@ def _eval_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="score scenes without a prediction as NAVSIM does (valid = False, 0)",
     )
+    parser.add_argument(
+        "--reference",
+        action="store_true",
+        help="score one scene at a time on the reference path (slow; same answer)",
+    )
     parser.add_argument("--no-progress", action="store_true")
     return parser
 
@@ -66,7 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     cache = SceneCache(args.scenes)
     predictions = load_predictions(args.predictions)
     results = evaluate(
-        args.scenes, predictions, metrics, args.workers, args.allow_missing, not args.no_progress
+        args.scenes,
+        predictions,
+        metrics,
+        args.workers,
+        args.allow_missing,
+        not args.no_progress,
+        "reference" if args.reference else "fast",
     )
     meta = {
         "scenes_dir": str(args.scenes),

@@ -48,12 +48,12 @@ def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
 def reference_scores(scene: Scene, layers: MapLayers) -> dict[str, float]:
     """v1 PDMS sub-scores of the human and of the constant-velocity agent on this scene."""
     from components.agents.reference import ConstantVelocityAgent
+    from drift.scoring.fast import score_batch
     from drift.scoring.metric_cache import from_scene
-    from drift.scoring.pdm_score import score_v1
 
     cache = from_scene(scene, layers, "v1")
-    human = score_v1(cache, scene.human_trajectory())
-    cv = score_v1(cache, ConstantVelocityAgent().plan(scene))
+    poses = np.stack([scene.human_trajectory(), ConstantVelocityAgent().plan(scene)])
+    human, cv = score_batch([cache, cache], poses, "v1")
     return {
         "human_pdms": human.score,
         "human_nc": human.metrics["no_at_fault_collisions"],

@@ -47,23 +47,44 @@ BOOTSTRAP_SEED = 0
 
 
 def _score_tokens(
-    cache_dir: str, items: list[tuple[str, np.ndarray]], metrics: tuple[str, ...]
+    cache_dir: str,
+    items: list[tuple[str, np.ndarray]],
+    metrics: tuple[str, ...],
+    path: str = "fast",
 ) -> list[dict]:
-    """Worker: score (token, poses) pairs of one cache; returns per-token rows (+ v2 states)."""
+    """Worker: score (token, poses) pairs of one cache; returns per-token rows (+ v2 states).
+
+    ``path="fast"`` scores the chunk batched (drift/scoring/fast.py), ``"reference"`` one scene at a
+    time (pdm_score.py); both give the same answer (tests/test_scoring_fast.py)."""
     from drift.scoring.metric_cache import from_scene
-    from drift.scoring.pdm_score import score_v1, score_v2
 
     cache = SceneCache(cache_dir)
+    scenes = [cache.scene(token) for token, _ in items]
+    poses = np.stack([p for _, p in items]) if items else np.zeros((0, 8, 3))
+    versions = {"pdms": "v1", "epdms": "v2"}
+    caches = {
+        versions[m]: [from_scene(s, cache.map(s.map_name), versions[m]) for s in scenes]
+        for m in metrics
+    }
+    if path == "fast":
+        from drift.scoring.fast import score_versions
+
+        results = score_versions({v: (c, poses) for v, c in caches.items()})
+    else:
+        from drift.scoring.pdm_score import score_v1, score_v2
+
+        score = {"v1": score_v1, "v2": score_v2}
+        results = {
+            v: [score[v](c, p) for c, p in zip(cs, poses, strict=True)] for v, cs in caches.items()
+        }
     out = []
-    for token, poses in items:
-        scene = cache.scene(token)
-        layers = cache.map(scene.map_name)
-        row: dict[str, Any] = {"token": token, "predecessor": scene.predecessor_token}
-        if "pdms" in metrics:
-            r = score_v1(from_scene(scene, layers, "v1"), poses)
+    for i, scene in enumerate(scenes):
+        row: dict[str, Any] = {"token": scene.token, "predecessor": scene.predecessor_token}
+        if "v1" in results:
+            r = results["v1"][i]
             row["pdms"] = dict(r.metrics, score=r.score)
-        if "epdms" in metrics:
-            r = score_v2(from_scene(scene, layers, "v2"), poses)
+        if "v2" in results:
+            r = results["v2"][i]
             row["epdms"] = dict(r.metrics)
             row["epdms_states"] = r.simulated
         out.append(row)
@@ -77,6 +98,7 @@ def evaluate(
     workers: int = 1,
     allow_missing: bool = False,
     progress: bool = True,
+    path: str = "fast",
 ) -> dict[str, list[dict]]:
     """Per-scene results {"pdms": rows, "epdms": rows}, rows in cache order."""
     from drift.scoring.comfort import extended_comfort
@@ -96,7 +118,7 @@ def evaluate(
         )
     poses = dict(zip(tokens, predictions["poses"].astype(np.float64), strict=True))
     order = [t for t in cache.tokens if t in poses]
-    chunks = [order[i : i + 50] for i in range(0, len(order), 50)]
+    chunks = [order[i : i + 100] for i in range(0, len(order), 100)]
     rows: list[dict] = []
     bar = tqdm(total=len(order), desc="score", unit="scene", disable=not progress)
     jobs = [[(t, poses[t]) for t in chunk] for chunk in chunks]
@@ -110,7 +132,7 @@ def evaluate(
                 bar.update(len(part))
     else:
         for job in jobs:
-            part = _score_tokens(str(scenes_dir), job, metrics)
+            part = _score_tokens(str(scenes_dir), job, metrics, path)
             rows.extend(part)
             bar.update(len(part))
     bar.close()

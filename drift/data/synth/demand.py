@@ -22,8 +22,10 @@ class VehicleType:
     height: float
     probability: float
     speed_factor: str  # SUMO distribution spec: varied speed factors
-    accel: float = 2.6
-    decel: float = 4.5
+    # comfortable human limits: SUMO's defaults (2.6 / 4.5 m/s²) exceed NAVSIM's comfort bounds
+    # (−4.05 < a < 2.40, navsim.md §3.12), which no careful driver does in everyday traffic
+    accel: float = 2.0
+    decel: float = 3.5
     color: str = "1,1,0"
 
 
@@ -36,9 +38,9 @@ VEHICLE_TYPES = (
     VehicleType("car_small", "passenger", 3.7, 1.65, 1.5, 0.14, "normc(1.0,0.12,0.6,1.3)"),
     VehicleType("car", "passenger", 4.5, 1.8, 1.45, 0.18, "normc(1.0,0.12,0.6,1.3)"),
     VehicleType("suv", "passenger", 4.9, 1.95, 1.75, 0.10, "normc(1.0,0.10,0.6,1.3)"),
-    VehicleType("van", "delivery", 5.9, 2.05, 2.5, 0.08, "normc(0.9,0.10,0.6,1.2)", 2.0, 4.0),
-    VehicleType("truck", "truck", 9.5, 2.5, 3.4, 0.06, "normc(0.85,0.08,0.6,1.1)", 1.3, 4.0),
-    VehicleType("bus", "bus", 12.0, 2.55, 3.1, 0.04, "normc(0.85,0.08,0.6,1.1)", 1.2, 4.0),
+    VehicleType("van", "delivery", 5.9, 2.05, 2.5, 0.08, "normc(0.9,0.10,0.6,1.2)", 1.8, 3.5),
+    VehicleType("truck", "truck", 9.5, 2.5, 3.4, 0.06, "normc(0.85,0.08,0.6,1.1)", 1.3, 3.5),
+    VehicleType("bus", "bus", 12.0, 2.55, 3.1, 0.04, "normc(0.85,0.08,0.6,1.1)", 1.2, 3.5),
 )
 TYPE_BY_ID = {t.id: t for t in VEHICLE_TYPES}
 

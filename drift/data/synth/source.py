@@ -198,6 +198,7 @@ def build_shard(
     scenes: list[Scene] = []
     images: list[np.ndarray] = []
     stats = {"candidates": 0, "kept": 0, "simulations": 0}
+    straight_kept, straight_cap = 0, synth["straight_max_fraction"] * job.count
     for network in (job.network, *job.fallbacks):
         ix = network_index(network)
         regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
@@ -253,11 +254,20 @@ def build_shard(
                         cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
                     )
                     stats["candidates"] += 1
+                    if (
+                        keep is not None
+                        and scene.command == "straight"
+                        and straight_kept >= straight_cap
+                    ):
+                        # command balance among the kept scenes: curation drops more turns
+                        predecessor = ""
+                        continue
                     if keep is not None and not keep(scene, ix.layers):
                         predecessor = ""  # the next scene of the run loses its predecessor
                         continue
                     images.append(_render(cutter, scene, extra["patch"], camera))
                     scenes.append(scene)
+                    straight_kept += scene.command == "straight"
                     predecessor = token
                 if len(scenes) >= job.count:
                     break
