@@ -96,8 +96,8 @@ class Config:
 def smoke() -> Config:
     """CI and tests: a few hundred embedded scenes, tiny images.
 
-    Expected: building all splits takes about 1 minute on a 2-core CPU (about 10 s per shard
-    of 50 scenes per core); every later grid end to end in about a minute.
+    Expected: building all 350 curated scenes takes about 4 minutes on a 2-core CPU (about
+    1 minute with ``data.curation.enabled=false``); every later grid end to end in about a minute.
     """
     cfg = Config(profile="smoke")
     cfg.data.image_width = 64
@@ -114,8 +114,9 @@ def smoke() -> Config:
 def cpu() -> Config:
     """The default: embedded benchmark, about 10k train / 1k val / 2k test scenes at 160×90.
 
-    Expected on a 2-core CPU (measured with `drift-data build`, see README): about 3.5 minutes
-    per 1,000 scenes with 2 workers, so about 45 minutes for all splits; under 5 GB on disk.
+    Expected on a 2-core CPU (measured with `drift-data build`, see README): about 10 minutes per
+    1,000 curated scenes with 2 workers (PDM-Closed and curation at build time; 43 s per 1,000
+    without them), so about 2 hours for all 13k scenes; about 2.5 GB on disk (190 KB per scene).
     """
     return Config(profile="cpu")
 
