@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from drift.data.geometry import global_to_local
-from drift.data.scene import FRAME_INTERVAL_S, NUM_TRAJECTORY_POSES, Scene
+from drift.data.scene import NUM_TRAJECTORY_POSES, Scene
 from drift.registry import AGENTS
+from drift.scoring.baselines import constant_velocity_poses
 
 
 @AGENTS.register("human")
@@ -26,10 +27,7 @@ class ConstantVelocityAgent:
     privileged = False
 
     def plan(self, scene: Scene) -> np.ndarray:
-        speed = float(np.linalg.norm(scene.ego_status()[:2]))
-        poses = np.zeros((NUM_TRAJECTORY_POSES, 3), dtype=np.float32)
-        poses[:, 0] = (np.arange(NUM_TRAJECTORY_POSES) + 1) * FRAME_INTERVAL_S * speed
-        return poses
+        return constant_velocity_poses(float(np.linalg.norm(scene.ego_status()[:2])))
 
 
 @AGENTS.register("pdm_closed")

@@ -47,12 +47,13 @@ def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
 
 def reference_scores(scene: Scene, layers: MapLayers) -> dict[str, float]:
     """v1 PDMS sub-scores of the human and of the constant-velocity agent on this scene."""
-    from components.agents.reference import ConstantVelocityAgent
+    from drift.scoring.baselines import constant_velocity_poses
     from drift.scoring.fast import score_batch
     from drift.scoring.metric_cache import from_scene
 
     cache = from_scene(scene, layers, "v1")
-    poses = np.stack([scene.human_trajectory(), ConstantVelocityAgent().plan(scene)])
+    speed = float(np.linalg.norm(scene.ego_status()[:2]))
+    poses = np.stack([scene.human_trajectory(), constant_velocity_poses(speed)])
     human, cv = score_batch([cache, cache], poses, "v1")
     return {
         "human_pdms": human.score,
