@@ -249,3 +249,20 @@ def test_fast_and_reference_paths_agree_on_embedded_scenes(scored_cache: Path) -
                         assert abs(a[key] - value) <= 1e-9, (metric, a["token"], key)
                     else:
                         assert a[key] == value or (np.isnan(a[key]) and np.isnan(value))
+
+
+def test_curated_build_is_deterministic_across_worker_counts(tmp_path: Path) -> None:
+    curation = {
+        "metric_cache": True,
+        "enabled": True,
+        "drop_human_failures": True,
+        "cv_max_pdms": 0.8,
+    }
+    hashes = []
+    for workers in (1, 2):
+        manifest = build_cache(
+            "synth", "train", 8, 3, tmp_path / f"w{workers}", 64, tiny_synth_config(shard_size=4),
+            workers, False, ANNOTATE_HOOK, curation,
+        )  # fmt: skip
+        hashes.append(manifest["content_hash"])
+    assert hashes[0] == hashes[1]
