@@ -18,41 +18,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from drift.scoring.constants import ANGULAR_ACCELERATION as ANGULAR_ACCEL
 from drift.scoring.constants import (
-    ANGULAR_VELOCITY,
-    AX,
     DT,
     HEADING,
     NUM_PROPOSAL_STATES,
     STATE_SIZE,
-    STEERING_ANGLE,
-    STEERING_RATE,
-    VX,
-    WHEEL_BASE,
     X,
     Y,
 )
 from drift.scoring.simulation import (
     _LINEAR_COLUMNS,
-    _SAMPLING_TIME_S,
-    ACCEL_TIME_CONSTANT,
-    LQR_Q_LATERAL,
-    LQR_Q_LONGITUDINAL,
-    LQR_R_LATERAL,
-    LQR_R_LONGITUDINAL,
-    MAX_STEERING_ANGLE,
-    STEERING_ANGLE_TIME_CONSTANT,
-    STOPPING_PROPORTIONAL_GAIN,
-    STOPPING_VELOCITY,
-    TRACKING_HORIZON,
-    _accumulate,
     _curvature_regularizer,
     _normalize_angle,
     _principal_value,
     _profile,
     _velocity_regularizer,
-    velocity_curvature_profiles,
+    simulate_proposals,
 )
 
 SOLVERS = ("pinv", "solve")
@@ -173,118 +154,11 @@ def _profiles_solve(poses: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
 def simulate_batch(
     proposal_states: np.ndarray, initial_states: np.ndarray, solver: str = "pinv"
 ) -> np.ndarray:
-    """``simulation.simulate_proposals`` with one initial state per proposal.
-
-    proposal_states (P, T, 11) reference states (x, y, heading used), initial_states (P, 11)
-    -> simulated (P, T, 11), state 0 = the proposal's initial state.
-    """
+    """``simulation.simulate_proposals`` with one initial state per proposal (P, 11) and a choice
+    of least-squares solver: proposal_states (P, T, 11) -> simulated (P, T, 11)."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; expected one of {SOLVERS}")
-    references = np.asarray(proposal_states, dtype=np.float64)
-    initial_states = np.asarray(initial_states, dtype=np.float64)
-    batch, num_states = references.shape[:2]
-    dt = DT
-    dt_s = _SAMPLING_TIME_S
-    horizon = TRACKING_HORIZON
-    if batch == 0:
-        return references.copy()
-
-    if solver == "pinv":
-        velocity_profile, curvature_profile = velocity_curvature_profiles(references[..., :3], dt)
-    else:
-        velocity_profile, curvature_profile = _profiles_solve(references[..., :3], dt)
-    num_profile = velocity_profile.shape[1]
-
-    steps = np.arange(num_states - 1)
-    reference_idx = np.minimum(steps + horizon, num_profile - 1)
-    curvature_idx = np.minimum(steps[:, None] + np.arange(horizon)[None], reference_idx[:, None])
-    reference_velocities = np.ascontiguousarray(velocity_profile[:, reference_idx].T)
-    reference_moving = ~(reference_velocities <= STOPPING_VELOCITY)
-    negative_curvatures = -curvature_profile[:, curvature_idx].transpose(1, 0, 2)
-
-    reference_x = np.ascontiguousarray(references[..., X].T)
-    reference_y = np.ascontiguousarray(references[..., Y].T)
-    reference_heading = np.ascontiguousarray(references[..., HEADING].T)
-    reference_sin, reference_cos = np.sin(reference_heading), np.cos(reference_heading)
-
-    b_lon = horizon * dt
-    lqr_inverse = -1 / (b_lon * LQR_Q_LONGITUDINAL * b_lon + LQR_R_LONGITUDINAL)
-    lqr_gain = lqr_inverse * b_lon * LQR_Q_LONGITUDINAL
-    gains = np.array([-STOPPING_PROPORTIONAL_GAIN, lqr_gain])
-    q_lateral_error, q_heading_error, q_steering = LQR_Q_LATERAL
-    b2_running = np.cumsum(np.full(horizon, dt))
-    b2_before = np.concatenate([[0.0], b2_running[:-1]])
-    b2_final = b2_running[-1]
-
-    accel_gain = dt_s / (dt_s + ACCEL_TIME_CONSTANT)
-    steering_gain = dt_s / (dt_s + STEERING_ANGLE_TIME_CONSTANT)
-
-    ones = np.ones((batch, horizon - 1))
-    running = np.zeros((batch, horizon))
-    terms = np.empty((batch, 4, horizon))
-
-    x, y, heading, velocity, accel, steering, angular_velocity = (
-        initial_states[:, column].copy()
-        for column in (X, Y, HEADING, VX, AX, STEERING_ANGLE, ANGULAR_VELOCITY)
+    profiles = _profiles_solve if solver == "solve" else None
+    return simulate_proposals(
+        proposal_states, np.asarray(initial_states, dtype=np.float64), profiles
     )
-    yaw_rate = velocity * np.tan(steering) / WHEEL_BASE
-    simulated = np.zeros(references.shape, dtype=np.float64)
-    simulated[:, 0] = initial_states
-
-    for t in range(num_states - 1):
-        x_error, y_error = x - reference_x[t], y - reference_y[t]
-        lateral_error = y_error * reference_cos[t] - x_error * reference_sin[t]
-        heading_error = _normalize_angle(heading - reference_heading[t])
-
-        reference_velocity = reference_velocities[t]
-        moving = reference_moving[t] | (velocity > STOPPING_VELOCITY)
-        accel_cmd = gains.take(moving.view(np.int8)) * (velocity - reference_velocity)
-
-        _accumulate(ones * (accel_cmd * dt)[:, None], axis=1, out=running[:, 1:])
-        velocities = velocity[:, None] + running
-        np.multiply(velocities, dt, out=terms[:, 0])
-        np.divide(terms[:, 0], WHEEL_BASE, out=terms[:, 1])
-        np.multiply(terms[:, 1], b2_before, out=terms[:, 2])
-        np.multiply(np.multiply(velocities, negative_curvatures[t]), dt, out=terms[:, 3])
-        sums = _accumulate(terms, axis=2)
-        nested = _accumulate(terms[:, 0:1, 1:] * sums[:, 1:, :-1], axis=2)[:, :, -1]
-        a01, a12, b1, g1 = sums[:, :, -1].T
-        a02, b0, g0 = nested.T
-
-        error_0 = lateral_error + a01 * heading_error + a02 * steering + g0
-        error_1 = _normalize_angle(heading_error + a12 * steering + g1)
-        bq_0, bq_1 = b0 * q_lateral_error, b1 * q_heading_error
-        denominator = bq_0 * b0 + bq_1 * b1
-        tail = bq_0 * error_0 + bq_1 * error_1
-        if q_steering:
-            bq_2 = b2_final * q_steering
-            denominator = denominator + bq_2 * b2_final
-            tail = tail + bq_2 * _normalize_angle(steering)
-        lateral_cmd = (-1 / (denominator + LQR_R_LATERAL)) * tail
-        steering_rate_cmd = lateral_cmd * moving
-
-        new_accel = accel_gain * (accel_cmd - accel) + accel
-        ideal_steering = dt_s * steering_rate_cmd + steering
-        filtered_steering = steering_gain * (ideal_steering - steering) + steering
-        steering_rate = (filtered_steering - steering) / dt_s
-
-        x = x + velocity * np.cos(heading) * dt_s
-        y = y + velocity * np.sin(heading) * dt_s
-        heading = _principal_value(heading + yaw_rate * dt_s)
-        velocity = velocity + new_accel * dt_s
-        steering = np.minimum(
-            np.maximum(steering + steering_rate * dt_s, -MAX_STEERING_ANGLE), MAX_STEERING_ANGLE
-        )
-        yaw_rate = velocity * np.tan(steering) / WHEEL_BASE
-        angular_acceleration = (yaw_rate - angular_velocity) / dt_s
-        angular_velocity, accel = yaw_rate, new_accel
-
-        row = simulated[:, t + 1]
-        row[:, X], row[:, Y], row[:, HEADING], row[:, VX] = x, y, heading, velocity
-        row[:, AX], row[:, STEERING_ANGLE], row[:, STEERING_RATE] = (
-            new_accel,
-            steering,
-            steering_rate,
-        )
-        row[:, ANGULAR_VELOCITY], row[:, ANGULAR_ACCEL] = angular_velocity, angular_acceleration
-    return simulated

@@ -16,7 +16,7 @@ State arrays have 11 columns (``drift.scoring.constants``: X … ANGULAR_ACCELER
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -312,7 +312,11 @@ def velocity_curvature_profiles(poses: np.ndarray, dt: float = DT) -> tuple[np.n
 # ---------------------------------------------------------------------------------------------------------
 
 
-def simulate_proposals(proposal_states: np.ndarray, initial_state: np.ndarray) -> np.ndarray:
+def simulate_proposals(
+    proposal_states: np.ndarray,
+    initial_state: np.ndarray,
+    profiles: Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]] | None = None,
+) -> np.ndarray:
     """NAVSIM ``PDMSimulator.simulate_proposals`` (navsim.md §3.3).
 
     Tracks the reference poses with the batch LQR tracker and propagates the kinematic bicycle model for
@@ -321,7 +325,9 @@ def simulate_proposals(proposal_states: np.ndarray, initial_state: np.ndarray) -
     left-to-right running sums it reduces to, which is exact because the skipped terms are ·0 and ·1).
 
     proposal_states (P, T, 11) reference states (only x, y, heading are used); initial_state (11,) the ego
-    state at t₀ -> simulated states (P, T, 11) with state 0 = initial_state.
+    state at t₀, or (P, 11) one per proposal (the fast path batches proposals of many scenes) ->
+    simulated states (P, T, 11) with state 0 = the initial state. ``profiles`` replaces the pinv
+    least-squares fits (:func:`velocity_curvature_profiles`, the default) by another solver.
     """
     references = np.asarray(proposal_states, dtype=np.float64)
     initial_state = np.asarray(initial_state, dtype=np.float64)
@@ -330,7 +336,11 @@ def simulate_proposals(proposal_states: np.ndarray, initial_state: np.ndarray) -
     dt_s = _SAMPLING_TIME_S  # bicycle integration step = TimePoint difference in seconds
     horizon = TRACKING_HORIZON
 
-    velocity_profile, curvature_profile = velocity_curvature_profiles(references[..., :3], dt)
+    if batch == 0:
+        return references.copy()
+    velocity_profile, curvature_profile = (profiles or velocity_curvature_profiles)(
+        references[..., :3], dt
+    )
     num_profile = velocity_profile.shape[1]
 
     # Per-step reference look-ahead (BatchLQRTracker._compute_reference_velocity_and_curvature_profile).
@@ -365,8 +375,9 @@ def simulate_proposals(proposal_states: np.ndarray, initial_state: np.ndarray) -
     running = np.zeros((batch, horizon))  # Σ_{i<k} accel·dt, k = 0 … H−1
     terms = np.empty((batch, 4, horizon))  # rows: A_k[0,1], A_k[1,2], A_k[1,2]·B₂, g_k[1]
 
+    initial_states = np.broadcast_to(initial_state, (batch, STATE_SIZE))
     x, y, heading, velocity, accel, steering, angular_velocity = (
-        np.full(batch, initial_state[column], dtype=np.float64)
+        initial_states[:, column].copy()
         for column in (X, Y, HEADING, VX, AX, STEERING_ANGLE, ANGULAR_VELOCITY)
     )
     yaw_rate = velocity * np.tan(steering) / WHEEL_BASE
@@ -440,7 +451,7 @@ def simulate_proposals(proposal_states: np.ndarray, initial_state: np.ndarray) -
             columns[column].append(value)
 
     simulated = np.zeros(references.shape, dtype=np.float64)
-    simulated[:, 0] = initial_state
+    simulated[:, 0] = initial_states
     for column, values in enumerate(columns):
         if values:  # VY and AY stay 0 after t₀ (kinematic bicycle)
             simulated[:, 1:, column] = np.stack(values, axis=1)
