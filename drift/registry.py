@@ -19,10 +19,22 @@ from drift.errors import ConfigError
 class Registry:
     """A strict name → factory table whose docstring states the call contract."""
 
-    def __init__(self, kind: str, contract: str) -> None:
+    def __init__(self, kind: str, contract: str, package: str) -> None:
         self.kind = kind
         self.__doc__ = contract
+        self.package = package  # where the entries live; imported on first lookup
         self._entries: dict[str, Callable[..., Any]] = {}
+        self._loaded = False
+
+    def _load(self) -> None:
+        """Import every module of this registry's package once, so that their decorators run
+        (only this registry's: looking up a source never imports torch)."""
+        if self._loaded:
+            return
+        self._loaded = True
+        package = importlib.import_module(self.package)
+        for info in pkgutil.walk_packages(package.__path__, prefix=f"{self.package}."):
+            importlib.import_module(info.name)
 
     def register(self, name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
         """Decorator: ``@ENCODERS.register("cnn")`` on a class or factory function."""
@@ -36,7 +48,7 @@ class Registry:
         return decorator
 
     def get(self, name: str) -> Callable[..., Any]:
-        load_components()
+        self._load()
         if name not in self._entries:
             valid = ", ".join(self.names()) or "(none registered)"
             raise ConfigError(f"unknown {self.kind} {name!r}; valid names: {valid}")
@@ -47,11 +59,11 @@ class Registry:
 
     def names(self, pattern: str = "*") -> list[str]:
         """Sorted registered names, optionally filtered by a wildcard (``"vjepa*"``)."""
-        load_components()
+        self._load()
         return sorted(n for n in self._entries if fnmatch.fnmatch(n, pattern))
 
     def __contains__(self, name: str) -> bool:
-        load_components()
+        self._load()
         return name in self._entries
 
     def __repr__(self) -> str:
@@ -61,44 +73,42 @@ class Registry:
 ENCODERS = Registry(
     "encoder",
     "Encoder: camera history (B, 4, 3, H, W) float → scene tokens (B, S, D).",
+    "components.encoders",
 )
 GENERATORS = Registry(
     "generator",
     "Generator: (scene tokens (B, S, D), nav token (B, D), ego token (B, D), alpha per proposal "
     "(B, K)) → hidden proposal features h (B, K, D), PCA coefficients x (B, K, d), decoded "
     "positions p (B, K, 8, 2).",
+    "components.generators",
 )
 AGGREGATORS = Registry(
     "aggregator",
     "Aggregator: (h (B, K, D), x (B, K, d), p (B, K, 8, 2), alpha (B, K), scene tokens (B, S, D), "
     "nav and ego tokens) → final trajectory (B, 8, 3) rear-axle local poses.",
+    "components.aggregators",
 )
 LOSSES = Registry(
     "loss",
     "Loss: (model outputs, batch) → scalar tensor plus a dict of logged floats.",
+    "components.losses",
 )
 AGENTS = Registry(
     "agent",
     "Agent: scene → planned trajectory (8, 3) float32, local rear-axle poses at 0.5 … 4.0 s.",
+    "components.agents",
 )
 SOURCES = Registry(
     "source",
     "Source: (split, n scenes, seed, source config) → a build plan of shards; each shard job "
     "returns a list of Scene records and their camera frames (n, 4, H, W, 3) uint8.",
+    "drift.data.sources",
 )
 
-# Modules that register entries. `drift` never imports a concrete component by name elsewhere.
-_COMPONENT_PACKAGES = ("components", "drift.data.sources")
-_loaded = False
+ALL_REGISTRIES = (ENCODERS, GENERATORS, AGGREGATORS, LOSSES, AGENTS, SOURCES)
 
 
 def load_components() -> None:
-    """Import every module of the component packages once, so that their decorators run."""
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for package_name in _COMPONENT_PACKAGES:
-        package = importlib.import_module(package_name)
-        for info in pkgutil.walk_packages(package.__path__, prefix=f"{package_name}."):
-            importlib.import_module(info.name)
+    """Import every registry's package (tests and listings)."""
+    for registry in ALL_REGISTRIES:
+        registry._load()

@@ -9,14 +9,14 @@ ALL = [ENCODERS, GENERATORS, AGGREGATORS, LOSSES, AGENTS, SOURCES]
 
 
 def test_duplicate_registration_raises() -> None:
-    registry = Registry("thing", "Thing: () → int.")
+    registry = Registry("thing", "Thing: () → int.", "components.generators")
     registry.register("a")(lambda: 1)
     with pytest.raises(KeyError, match="already registered"):
         registry.register("a")(lambda: 2)
 
 
 def test_unknown_name_lists_sorted_valid_names() -> None:
-    registry = Registry("thing", "Thing: () → int.")
+    registry = Registry("thing", "Thing: () → int.", "components.generators")
     for name in ("zeta", "alpha", "mid"):
         registry.register(name)(lambda: 0)
     with pytest.raises(ConfigError, match=r"unknown thing 'nope'; valid names: alpha, mid, zeta"):

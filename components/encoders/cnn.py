@@ -1,0 +1,61 @@
+"""`cnn`: a small from-scratch convolutional encoder for the CPU profiles.
+
+Each of the 4 history frames goes through the same strided conv stack; every cell of the last
+feature map becomes a token, tagged with a learned frame (time) embedding and a 2D position
+embedding. Camera history (B, 4, 3, H, W) float in [0, 1] → scene tokens (B, 4·h·w, D).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from drift.registry import ENCODERS
+
+NUM_FRAMES = 4  # navsim.md §1.3: 4 history frames
+
+
+@ENCODERS.register("cnn")
+class CNNEncoder(nn.Module):
+    def __init__(
+        self, dim: int = 128, channels: tuple[int, ...] = (32, 64, 96, 128), max_cells: int = 256
+    ) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        previous = 3
+        for width in channels:  # each block halves the resolution
+            layers += [
+                nn.Conv2d(previous, width, 3, stride=2, padding=1),
+                nn.GroupNorm(min(8, width), width),
+                nn.GELU(),
+            ]
+            previous = width
+        self.backbone = nn.Sequential(*layers)
+        self.project = nn.Linear(previous, dim)
+        self.frame_embedding = nn.Parameter(torch.zeros(NUM_FRAMES, dim))
+        self.cell_embedding = nn.Parameter(torch.zeros(max_cells, dim))
+        nn.init.normal_(self.frame_embedding, std=0.02)
+        nn.init.normal_(self.cell_embedding, std=0.02)
+        self.dim = dim
+
+    @classmethod
+    def tiny_kwargs(cls) -> dict:
+        """Smallest sizes for tests (registry-parametrized)."""
+        return {"dim": 16, "channels": (8, 16)}
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """frames (B, 4, 3, H, W) → scene tokens (B, 4·h·w, D)."""
+        batch, num_frames = frames.shape[:2]
+        features = self.backbone(frames.flatten(0, 1))  # (B·4, C, h, w)
+        cells = features.shape[-2] * features.shape[-1]
+        if cells > self.cell_embedding.shape[0]:
+            raise ValueError(
+                f"{cells} feature cells per frame exceed max_cells={self.cell_embedding.shape[0]}; raise it or add a conv block"
+            )
+        tokens = self.project(features.flatten(2).transpose(1, 2))  # (B·4, h·w, D)
+        tokens = tokens + self.cell_embedding[:cells]
+        tokens = (
+            tokens.reshape(batch, num_frames, cells, self.dim)
+            + self.frame_embedding[:num_frames, None]
+        )
+        return tokens.reshape(batch, num_frames * cells, self.dim)
