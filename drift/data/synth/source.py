@@ -199,81 +199,91 @@ def build_shard(
     images: list[np.ndarray] = []
     stats = {"candidates": 0, "kept": 0, "simulations": 0}
     straight_kept, straight_cap = 0, synth["straight_max_fraction"] * job.count
-    for network in (job.network, *job.fallbacks):
-        ix = network_index(network)
-        regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
-        edges = region_edges(network, job.split, synth)
-        if not edges:
-            continue
-        walk = [  # walkers start and end on sidewalks inside the split's region
-            e
-            for e in ix.pedestrian_edges
-            if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
-        ]
-        first_lane = {
-            e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
-            for e in ix.roadblock_of_edge
-        }
-        demand = DemandConfig(
-            duration_s=synth["sim_duration_s"],
-            trips_per_km_hour=synth["trips_per_km_hour"],
-            through_fraction=synth["through_fraction"],
-            stop_probability=synth["stop_probability"],
-            pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
-        )
-        for attempt in range(MAX_SIMULATIONS):
-            sim_seed = _seed_of(job.demand_seed, network, attempt)
-            log = simulate(
-                network,
-                sim_seed,
-                edges,
-                ix.passenger_edges,
-                walk,
-                ix.edge_length,
-                first_lane,
-                demand,
-                synth["warmup_s"],
+    # pass 1 keeps the command balance among kept scenes; only if that cannot fill the shard,
+    # pass 2 (new seeds) fills it with whatever the simulations offer
+    for balanced in (True, False):
+        for network in (job.network, *job.fallbacks):
+            ix = network_index(network)
+            regions = network_regions(
+                network, synth["region_cell_m"], tuple(synth["split_fractions"])
             )
-            stats["simulations"] += 1
-            cutter = SceneCutter(
-                log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
+            edges = region_edges(network, job.split, synth)
+            if not edges:
+                continue
+            walk = [  # walkers start and end on sidewalks inside the split's region
+                e
+                for e in ix.pedestrian_edges
+                if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
+            ]
+            first_lane = {
+                e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
+                for e in ix.roadblock_of_edge
+            }
+            demand = DemandConfig(
+                duration_s=synth["sim_duration_s"],
+                trips_per_km_hour=synth["trips_per_km_hour"],
+                through_fraction=synth["through_fraction"],
+                stop_probability=synth["stop_probability"],
+                pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
             )
-            log_name = f"synth-{network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
-            wanted = -(-(job.count - len(scenes)) // run_length)
-            # with curation some scenes are dropped: take spare runs, used only while scenes are missing
-            spare = 2 if keep is not None else 1
-            runs = _select(cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {})
-            for cand in runs:
-                predecessor = ""
-                for offset in range(run_length):
+            for attempt in range(MAX_SIMULATIONS):
+                sim_seed = _seed_of(
+                    job.demand_seed, network, attempt if balanced else MAX_SIMULATIONS + attempt
+                )
+                log = simulate(
+                    network,
+                    sim_seed,
+                    edges,
+                    ix.passenger_edges,
+                    walk,
+                    ix.edge_length,
+                    first_lane,
+                    demand,
+                    synth["warmup_s"],
+                )
+                stats["simulations"] += 1
+                cutter = SceneCutter(
+                    log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
+                )
+                log_name = f"synth-{network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
+                wanted = -(-(job.count - len(scenes)) // run_length)
+                # with curation some scenes are dropped: take spare runs, used only while scenes are missing
+                spare = 2 if keep is not None else 1
+                runs = _select(
+                    cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {}
+                )
+                for cand in runs:
+                    predecessor = ""
+                    for offset in range(run_length):
+                        if len(scenes) >= job.count:
+                            break
+                        index = job.first_index + len(scenes)
+                        token = scene_token("synth", job.split, job.seed, index)
+                        scene, extra = cutter.cut(
+                            cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
+                        )
+                        stats["candidates"] += 1
+                        if (
+                            keep is not None
+                            and scene.command == "straight"
+                            and balanced
+                            and straight_kept >= straight_cap
+                        ):
+                            # command balance among the kept scenes: curation drops more turns
+                            predecessor = ""
+                            continue
+                        if keep is not None and not keep(scene, ix.layers):
+                            predecessor = ""  # the next scene of the run loses its predecessor
+                            continue
+                        images.append(_render(cutter, scene, extra["patch"], camera))
+                        scenes.append(scene)
+                        straight_kept += scene.command == "straight"
+                        predecessor = token
                     if len(scenes) >= job.count:
                         break
-                    index = job.first_index + len(scenes)
-                    token = scene_token("synth", job.split, job.seed, index)
-                    scene, extra = cutter.cut(
-                        cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
-                    )
-                    stats["candidates"] += 1
-                    if (
-                        keep is not None
-                        and scene.command == "straight"
-                        and straight_kept >= straight_cap
-                    ):
-                        # command balance among the kept scenes: curation drops more turns
-                        predecessor = ""
-                        continue
-                    if keep is not None and not keep(scene, ix.layers):
-                        predecessor = ""  # the next scene of the run loses its predecessor
-                        continue
-                    images.append(_render(cutter, scene, extra["patch"], camera))
-                    scenes.append(scene)
-                    straight_kept += scene.command == "straight"
-                    predecessor = token
                 if len(scenes) >= job.count:
-                    break
-            if len(scenes) >= job.count:
-                stats["kept"] = len(scenes)
-                return scenes, np.stack(images), stats
+                    stats["kept"] = len(scenes)
+                    return scenes, np.stack(images), stats
     raise DriftError(
         f"shard {job.index} (split {job.split}, networks {[job.network, *job.fallbacks]}): only "
         f"{len(scenes)} of {job.count} scenes after {stats['simulations']} simulations; "
