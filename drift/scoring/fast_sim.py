@@ -28,12 +28,9 @@ from drift.scoring.constants import (
 )
 from drift.scoring.simulation import (
     _LINEAR_COLUMNS,
-    _curvature_regularizer,
-    _normalize_angle,
     _principal_value,
-    _profile,
-    _velocity_regularizer,
     simulate_proposals,
+    velocity_curvature_profiles,
 )
 
 SOLVERS = ("pinv", "solve")
@@ -116,38 +113,16 @@ def agent_inputs(
 
 
 # ---- least-squares fits -------------------------------------------------------------------------
-def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Batched solve (P, n, n), (P, n) -> (P, n) (LAPACK gesv per matrix)."""
-    return np.linalg.solve(matrix, rhs[..., None])[..., 0]
+def _lu_least_squares(a: np.ndarray, regularizer: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The same regularised normal equations as the pinv fit, by a batched LU solve (the
+    matrices are symmetric positive definite): (P, n, m), (m, m), (P, n) -> (P, m)."""
+    a_t = a.transpose(0, 2, 1)
+    return np.linalg.solve(a_t @ a + regularizer, np.matmul(a_t, y[..., None]))[..., 0]
 
 
 def _profiles_solve(poses: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``velocity_curvature_profiles`` with SPD solves in place of pinv: (P, N, 3) -> 2× (P, N−1)."""
-    differences = np.diff(poses, axis=1)
-    xy = differences[..., :2]
-    heading_displacements = _normalize_angle(differences[..., 2])
-    headings = poses[:, :-1, 2]
-    batch, num = headings.shape
-    y = xy.reshape(batch, -1)
-    column = np.empty((batch, 2 * num), dtype=np.float64)
-    column[:, 0::2] = np.cos(headings)
-    column[:, 1::2] = np.sin(headings)
-    a = np.repeat(column[..., None] * dt**2, num, axis=2)
-    a[..., 0] = column * dt
-    a[:, np.repeat(np.triu(np.ones((num, num), dtype=bool), k=1), 2, axis=0)] = 0.0
-    a_t = a.transpose(0, 2, 1)
-    x = _solve(a_t @ a + _velocity_regularizer(num), np.matmul(a_t, y[..., None])[..., 0])
-    velocity = _profile(x[:, 0], x[:, 1:], dt)
-
-    a = np.repeat(np.tri(num, dtype=np.float64)[None], batch, axis=0)
-    a[:, :, 0] = velocity * dt
-    a[:, 1:, 1:] *= (velocity * dt**2)[:, 1:, None]
-    a_t = a.transpose(0, 2, 1)
-    x = _solve(
-        a_t @ a + _curvature_regularizer(num),
-        np.matmul(a_t, heading_displacements[..., None])[..., 0],
-    )
-    return velocity, _profile(x[:, 0], x[:, 1:], dt)
+    """``velocity_curvature_profiles`` with LU solves in place of pinv: (P, N, 3) -> 2× (P, N−1)."""
+    return velocity_curvature_profiles(poses, dt, _lu_least_squares)
 
 
 # ---- the simulator ------------------------------------------------------------------------------

@@ -260,10 +260,11 @@ def _curvature_regularizer(num_displacements: int) -> np.ndarray:
     return reg
 
 
-def _fit_velocity(
+def _velocity_system(
     xy_displacements: np.ndarray, headings: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares v₀ and a₀…a_{M−2} from (P, M, 2) displacements and (P, M) headings."""
+    """Design matrix A (P, 2M, M) and targets y (P, 2M) of the velocity fit: displacement_k ≈
+    dt·v_k·(cos θ_k, sin θ_k) with v_k = v₀ + dt·Σ_{i<k} a_i (navsim.md §3.3)."""
     batch, num = headings.shape
     y = xy_displacements.reshape(batch, -1)
     column = np.empty((batch, 2 * num), dtype=np.float64)
@@ -272,39 +273,42 @@ def _fit_velocity(
     a = np.repeat(column[..., None] * dt**2, num, axis=2)
     a[..., 0] = column * dt
     a[:, np.repeat(np.triu(np.ones((num, num), dtype=bool), k=1), 2, axis=0)] = 0.0
-    a_t = a.transpose(0, 2, 1)
-    intermediate = np.linalg.pinv(a_t @ a + _velocity_regularizer(num)) @ a_t
-    x = np.matmul(intermediate, y[..., None])[..., 0]
-    return x[:, 0], x[:, 1:]
+    return a, y
 
 
-def _fit_curvature(
-    heading_displacements: np.ndarray, velocity_profile: np.ndarray, dt: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares κ₀ and κ̇₀…κ̇_{M−2} from (P, M) heading displacements and (P, M) velocities."""
-    batch, num = heading_displacements.shape
+def _curvature_system(velocity_profile: np.ndarray, dt: float) -> np.ndarray:
+    """Design matrix (P, M, M) of the curvature fit Δθ_k ≈ dt·v_k·κ_k (navsim.md §3.3)."""
+    batch, num = velocity_profile.shape
     a = np.repeat(np.tri(num, dtype=np.float64)[None], batch, axis=0)
     a[:, :, 0] = velocity_profile * dt
     a[:, 1:, 1:] *= (velocity_profile * dt**2)[:, 1:, None]
+    return a
+
+
+def pinv_least_squares(a: np.ndarray, regularizer: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """NAVSIM's solution pinv(AᵀA + R)·Aᵀ·y, batched: (P, n, m), (m, m), (P, n) -> (P, m)."""
     a_t = a.transpose(0, 2, 1)
-    intermediate = np.linalg.pinv(a_t @ a + _curvature_regularizer(num)) @ a_t
-    x = np.matmul(intermediate, heading_displacements[..., None])[..., 0]
-    return x[:, 0], x[:, 1:]
+    return np.matmul(np.linalg.pinv(a_t @ a + regularizer) @ a_t, y[..., None])[..., 0]
 
 
-def velocity_curvature_profiles(poses: np.ndarray, dt: float = DT) -> tuple[np.ndarray, np.ndarray]:
+def velocity_curvature_profiles(
+    poses: np.ndarray,
+    dt: float = DT,
+    solve: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] = pinv_least_squares,
+) -> tuple[np.ndarray, np.ndarray]:
     """``get_velocity_curvature_profiles_with_derivatives_from_poses`` (navsim.md §3.3).
 
     poses (P, N, 3) reference poses -> velocity profile (P, N−1) and curvature profile (P, N−1).
+    ``solve(A, R, y)`` solves the regularised least squares (default: NAVSIM's pinv).
     """
     differences = np.diff(poses, axis=1)
-    xy_displacements = differences[..., :2]
     heading_displacements = _normalize_angle(differences[..., 2])
-    initial_velocity, acceleration = _fit_velocity(xy_displacements, poses[:, :-1, 2], dt)
-    velocity = _profile(initial_velocity, acceleration, dt)
-    initial_curvature, curvature_rate = _fit_curvature(heading_displacements, velocity, dt)
-    curvature = _profile(initial_curvature, curvature_rate, dt)
-    return velocity, curvature
+    a, y = _velocity_system(differences[..., :2], poses[:, :-1, 2], dt)
+    x = solve(a, _velocity_regularizer(a.shape[2]), y)
+    velocity = _profile(x[:, 0], x[:, 1:], dt)
+    a = _curvature_system(velocity, dt)
+    x = solve(a, _curvature_regularizer(a.shape[2]), heading_displacements)
+    return velocity, _profile(x[:, 0], x[:, 1:], dt)
 
 
 # ---------------------------------------------------------------------------------------------------------
