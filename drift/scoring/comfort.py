@@ -146,6 +146,20 @@ def _as_batch(states: np.ndarray) -> np.ndarray:
 
 
 # --- public API ----------------------------------------------------------------------------------
+def version_signals(states: np.ndarray, version: str) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """(ax, ay, acceleration window, jerk window) of a comfort version: v1 rear-axle ax / ay and
+    windows n_time / n_time; v2 centre-shifted ax (navsim.md §4.4) and windows 8 / 15."""
+    n_time = states.shape[1]
+    if version == "v1":
+        acc_window = n_time if V1_ACC_WINDOW is None else V1_ACC_WINDOW
+        jerk_window = n_time if V1_JERK_WINDOW is None else V1_JERK_WINDOW
+        return states[..., AX], states[..., AY], acc_window, jerk_window
+    if version == "v2":
+        ax, ay = center_acceleration(states)
+        return ax, ay, V2_ACC_WINDOW, V2_JERK_WINDOW
+    raise ValueError(f"unknown comfort version {version!r} (expected 'v1' or 'v2')")
+
+
 def comfort_flags(states: np.ndarray, version: str = "v1", dt: float = DT) -> dict[str, np.ndarray]:
     """The six ``ego_is_comfortable`` sub-flags per proposal (navsim.md §3.12, §4.3, §4.4).
 
@@ -157,15 +171,7 @@ def comfort_flags(states: np.ndarray, version: str = "v1", dt: float = DT) -> di
     states = _as_batch(states)
     n_time = states.shape[1]
     delta = _mean_delta(_time_points(n_time, dt))
-    if version == "v1":
-        ax, ay = states[..., AX], states[..., AY]
-        acc_window = n_time if V1_ACC_WINDOW is None else V1_ACC_WINDOW
-        jerk_window = n_time if V1_JERK_WINDOW is None else V1_JERK_WINDOW
-    elif version == "v2":
-        ax, ay = center_acceleration(states)
-        acc_window, jerk_window = V2_ACC_WINDOW, V2_JERK_WINDOW
-    else:
-        raise ValueError(f"unknown comfort version {version!r} (expected 'v1' or 'v2')")
+    ax, ay, acc_window, jerk_window = version_signals(states, version)
 
     lon_acc = _smooth(ax, acc_window, ACC_POLY)
     lat_acc = _smooth(ay, acc_window, ACC_POLY)

@@ -31,17 +31,14 @@ from drift.scoring.comfort import (
     MAX_ABS_YAW_RATE,
     MAX_LON_ACCEL,
     MIN_LON_ACCEL,
-    V1_ACC_WINDOW,
-    V1_JERK_WINDOW,
-    V2_ACC_WINDOW,
     V2_JERK_WINDOW,
     YAW_ACCEL_POLY,
     YAW_RATE_POLY,
     YAW_WINDOW,
     _mean_delta,
     _time_points,
-    center_acceleration,
     phase_unwrap,
+    version_signals,
 )
 from drift.scoring.constants import AX, AY, DT, HEADING
 
@@ -89,15 +86,7 @@ def comfort_batch(states: np.ndarray, version: str) -> tuple[np.ndarray, np.ndar
     if n_proposals == 0:
         return np.zeros(0), np.zeros(0, dtype=bool)
     delta = _mean_delta(_time_points(n_time, DT))
-    if version == "v1":
-        ax, ay = states[..., AX], states[..., AY]
-        acc_window = n_time if V1_ACC_WINDOW is None else V1_ACC_WINDOW
-        jerk_window = n_time if V1_JERK_WINDOW is None else V1_JERK_WINDOW
-    elif version == "v2":
-        ax, ay = center_acceleration(states)
-        acc_window, jerk_window = V2_ACC_WINDOW, V2_JERK_WINDOW
-    else:
-        raise ValueError(f"unknown comfort version {version!r} (expected 'v1' or 'v2')")
+    ax, ay, acc_window, jerk_window = version_signals(states, version)
     smooth_acc = _operator(n_time, acc_window, ACC_POLY, 0, 1.0)
     smooth_inner = _operator(n_time, JERK_INNER_WINDOW, ACC_POLY, 0, 1.0)
     jerk_op = _operator(n_time, jerk_window, JERK_POLY, 1, delta)
