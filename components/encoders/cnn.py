@@ -18,9 +18,16 @@ NUM_FRAMES = 4  # navsim.md §1.3: 4 history frames
 @ENCODERS.register("cnn")
 class CNNEncoder(nn.Module):
     def __init__(
-        self, dim: int = 128, channels: tuple[int, ...] = (32, 64, 96, 128), max_cells: int = 256
+        self,
+        dim: int = 128,
+        channels: tuple[int, ...] = (32, 64, 96, 128),
+        max_cells: int = 256,
+        frames: int = NUM_FRAMES,
     ) -> None:
         super().__init__()
+        if not 1 <= frames <= NUM_FRAMES:
+            raise ValueError(f"cnn frames={frames}: use 1 … {NUM_FRAMES} of the history frames")
+        self.frames = frames  # the most recent ones (2: previous + current, as Drive-JEPA)
         layers: list[nn.Module] = []
         previous = 3
         for width in channels:  # each block halves the resolution
@@ -45,6 +52,7 @@ class CNNEncoder(nn.Module):
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         """frames (B, 4, 3, H, W) → scene tokens (B, 4·h·w, D)."""
+        frames = frames[:, frames.shape[1] - self.frames :]
         batch, num_frames = frames.shape[:2]
         features = self.backbone(frames.flatten(0, 1))  # (B·4, C, h, w)
         cells = features.shape[-2] * features.shape[-1]
