@@ -1,0 +1,68 @@
+"""`trajectory`: the arc-length-weighted L1 imitation loss (paper §III-E, Eq. traj_loss).
+
+Drive-JEPA's ``l1_length_normalized_loss`` (methods.md §4), which the paper follows:
+
+    L1_b = mean over the 8 poses × 3 channels (x, y, θ) of |T̂ − T^GT|
+    ℓ_b  = Σ_{t=1..7} ‖T^GT_{t+1} − T^GT_t‖  (xy; the origin → first-waypoint segment is excluded)
+    w_b  = 1 / (γ + ℓ_b), rescaled to mean 1 over the batch, no gradient
+    L    = mean_b (w_b · L1_b)
+
+Short ground truths (slow or congested driving) weigh more, so a batch of mostly fast scenes
+does not leave the small errors of near-static plans unpunished.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from drift.errors import ConfigError
+from drift.registry import LOSSES
+
+GAMMA = 5.0  # methods.md §4: Drive-JEPA calls its `alpha` (the paper's γ) with 5.0
+
+
+@LOSSES.register("trajectory")
+class ArcLengthL1Loss:
+    """Arc-length-weighted L1 between ``outputs["trajectory"]`` and ``batch["expert"]``.
+
+    - ``gamma`` = 5.0 (methods.md §4): with ℓ ≈ 0 … 80 m, w runs from 1/5 to 1/85, a 17× spread
+      between a standing and a fast scene.
+    - ``wrap_heading`` = False: the heading error is the plain difference, as in Drive-JEPA and
+      as the paper argues (§III-D: headings are locally continuous over the 4 s horizon, the head
+      predicts θ = π·tanh(z) ∈ (−π, π) and the local-frame expert heading stays far from ±π but
+      for U-turns). True wraps the difference to (−π, π] so a U-turn's expert at +π and a
+      prediction at −π cost nothing; it changes only such scenes.
+    """
+
+    def __init__(self, gamma: float = GAMMA, wrap_heading: bool = False) -> None:
+        if gamma <= 0.0:
+            raise ConfigError(f"trajectory loss: gamma {gamma} must be positive (w = 1/(γ + ℓ))")
+        self.gamma = float(gamma)
+        self.wrap_heading = bool(wrap_heading)
+
+    def weights(self, expert: torch.Tensor) -> torch.Tensor:
+        """(B, 8, ≥2) expert poses → (B,) weights 1/(γ + ℓ), batch mean 1, detached."""
+        expert = expert.detach()
+        steps = expert[:, 1:, :2] - expert[:, :-1, :2]  # (B, 7, 2): origin segment excluded
+        arc_length = steps.norm(dim=-1).sum(dim=-1)
+        w = 1.0 / (self.gamma + arc_length)
+        return w / w.mean()
+
+    def __call__(self, outputs: dict, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        """outputs["trajectory"] (B, 8, 3), batch["expert"] (B, 8, 3) local poses → loss, logs."""
+        predicted = outputs["trajectory"]
+        expert = torch.as_tensor(batch["expert"], device=predicted.device).to(predicted.dtype)
+        if predicted.shape != expert.shape:
+            raise ValueError(f"trajectory {tuple(predicted.shape)} vs expert {tuple(expert.shape)}")
+        error = predicted - expert
+        if self.wrap_heading:  # (−π, π]: −π maps to +π, like the atan2 convention
+            heading = error[..., 2]
+            wrapped = heading - 2.0 * math.pi * torch.ceil((heading - math.pi) / (2.0 * math.pi))
+            error = torch.cat([error[..., :2], wrapped[..., None]], dim=-1)
+        l1 = error.abs().mean(dim=(1, 2))  # (B,) over poses × channels
+        loss = (self.weights(expert) * l1).mean()
+        with torch.no_grad():
+            ade = error[..., :2].norm(dim=-1).mean()
+        return loss, {"loss": loss.item(), "l1": l1.mean().item(), "ade": ade.item()}
