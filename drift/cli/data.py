@@ -47,6 +47,21 @@ def _parser() -> argparse.ArgumentParser:
     verify = sub.add_parser("verify", help="check every file of a cache against its sha256")
     verify.add_argument("cache")
 
+    prior = sub.add_parser(
+        "prior",
+        help="unconditional prior: per scene, 32 diverse experts of other scenes that stay "
+        "inside its drivable area (paper §IV-A), stored as DIR/prior.npz",
+    )
+    prior.add_argument("--scenes", required=True, help="scene cache to compute the prior for")
+    prior.add_argument(
+        "--pool", default=None, help="cache of candidate experts (default: --scenes; use train)"
+    )
+    prior.add_argument("--workers", type=int, default=1, help="processes (scenes split by map)")
+    prior.add_argument("--seed", type=int, default=0, help="candidate subsets and FPS starts")
+    prior.add_argument("--png", default=None, help="also draw one scene's set over its BEV map")
+    prior.add_argument("--token", default=None, help="scene of --png (default: the first)")
+    prior.add_argument("--no-progress", action="store_true")
+
     stats = sub.add_parser(
         "curation-stats",
         help="human failures and CV PDMS of an uncurated cache (choose thresholds on val)",
@@ -65,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
 
         cfg = load_config(args.profile, [f"data.source={args.source}", *args.overrides])
         source_config = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
-        annotate, annotate_config = annotation_hook(cfg)
+        annotate, annotate_config = annotation_hook(cfg, args.split)
         manifest = build_cache(
             cfg.data.source, args.split, args.scenes, args.seed, args.out, cfg.data.image_width,
             source_config, args.workers, not args.no_progress, annotate, annotate_config,
@@ -87,6 +102,16 @@ def main(argv: list[str] | None = None) -> int:
         from drift.data.show import show_scene
 
         print(show_scene(args.cache, args.token, args.out))
+    elif args.command == "prior":
+        from drift.data.prior import draw_prior, ensure_prior, load_prior
+
+        ensure_prior(
+            args.scenes, args.pool, seed=args.seed, workers=args.workers,
+            progress=not args.no_progress,
+        )  # fmt: skip
+        print(load_prior(args.scenes).summary())
+        if args.png:
+            print(draw_prior(args.scenes, args.token, args.png))
     elif args.command == "curation-stats":
         from drift.scoring.curation import curation_stats
 

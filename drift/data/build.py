@@ -172,12 +172,13 @@ def _diff(previous: dict | None, request: dict) -> str:
 ANNOTATE_HOOK = "drift.scoring.curation:annotate"  # the scorer's build-time hook (ARCHITECTURE.md)
 
 
-def annotation_hook(cfg: Any) -> tuple[str | None, dict[str, Any] | None]:
-    """The build-time hook and its config from ``data.curation`` (None when metric_cache is off)."""
+def annotation_hook(cfg: Any, split: str | None = None) -> tuple[str | None, dict[str, Any] | None]:
+    """The build-time hook and its config from ``data.curation``: None when metric_cache is off
+    or ``split`` is not one of ``data.curation.splits`` (training splits need no metric cache)."""
     from omegaconf import OmegaConf
 
     curation = OmegaConf.to_container(cfg.data.curation, resolve=True)
-    if not curation["metric_cache"]:
+    if not curation["metric_cache"] or (split is not None and split not in curation["splits"]):
         return None, None
     return ANNOTATE_HOOK, curation
 
@@ -197,9 +198,9 @@ def ensure_splits(cfg: Any, root: Path, workers: int = 1, progress: bool = True)
     from omegaconf import OmegaConf
 
     source_config = OmegaConf.to_container(getattr(cfg.data, cfg.data.source), resolve=True)
-    annotate, annotate_config = annotation_hook(cfg)
     paths = {}
     for spec in cfg.data.splits:
+        annotate, annotate_config = annotation_hook(cfg, spec.split)
         path = split_dir(root, cfg.data.source, spec.split, cfg.profile)
         build_cache(
             cfg.data.source, spec.split, spec.scenes, spec.seed, path, cfg.data.image_width,
