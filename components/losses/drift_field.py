@@ -1,0 +1,153 @@
+"""The drifting field in the PCA latent (paper §III-C; methods.md §1.2–1.10).
+
+A field attracts every generated sample x_k towards affinity-weighted positives and repels it from
+the other generated samples (the negatives). Everything here is computed under no_grad: the loss
+only uses the field as a stop-gradient target (methods.md §1.1).
+
+Shapes: x (B, K, d) generated latents of B scenes; positives (B, P, d) with a mask (B, P).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+KERNELS = ("rbf", "laplace")
+NORMALIZATIONS = ("sinkhorn", "geometric")
+WEIGHTINGS = ("paper", "official")
+SELF_MASK_DISTANCE = 100.0  # methods.md §1.3: +100 on the mean-1 distance of the x–x diagonal
+MASKED_LOGIT = -1.0e9  # padded positives: no affinity, finite so log-domain sums stay NaN-free
+AFFINITY_FLOOR = 1.0e-6  # methods.md §1.3: the official clamp of softmax_row ⊙ softmax_col
+
+
+@dataclass(frozen=True)
+class FieldConfig:
+    """Kernel, normalization and weighting of one field (DriftLossConfig, drift/config.py)."""
+
+    kernel: str = "rbf"
+    normalization: str = "sinkhorn"
+    sinkhorn_iters: int = 20
+    weighting: str = "paper"
+    self_mask: bool = True
+
+    def __post_init__(self) -> None:
+        for value, valid, what in (
+            (self.kernel, KERNELS, "kernel"),
+            (self.normalization, NORMALIZATIONS, "normalization"),
+            (self.weighting, WEIGHTINGS, "weighting"),
+        ):
+            if value not in valid:
+                raise ValueError(f"drift field {what}={value!r}; valid: {', '.join(valid)}")
+
+
+def pairwise_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, N, d), (B, M, d) → (B, N, M) Euclidean distances (methods.md §1.3: clamped at 1e-8)."""
+    squared = (
+        (a * a).sum(-1)[..., :, None] + (b * b).sum(-1)[..., None, :] - 2 * a @ b.transpose(1, 2)
+    )
+    return squared.clamp_min(1e-8).sqrt()
+
+
+def batch_scale(x: torch.Tensor, targets: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+    """One scalar s over the whole batch: the mean distance of x to every target set, the x–x
+    block included (methods.md §1.3 step 2). targets: (points (B, P, d), mask (B, P)) pairs."""
+    total = pairwise_distance(x, x).sum()
+    count = torch.tensor(float(x.shape[0] * x.shape[1] ** 2), device=x.device)
+    for points, mask in targets:
+        weight = mask[:, None, :].to(x.dtype)
+        total = total + (pairwise_distance(x, points) * weight).sum()
+        count = count + weight.sum() * x.shape[1]
+    return (total / count).clamp_min(1e-3)
+
+
+def _affinity(logits: torch.Tensor, column_mask: torch.Tensor, cfg: FieldConfig) -> torch.Tensor:
+    """Doubly normalized affinities of a (B, K, M) logit matrix over [negatives | positives]."""
+    logits = torch.where(column_mask[:, None, :], logits, torch.full_like(logits, MASKED_LOGIT))
+    if cfg.normalization == "geometric":  # methods.md §1.2 step 3 and §1.3 step 5
+        row = torch.softmax(logits, dim=-1)
+        col = torch.softmax(logits, dim=-2)
+        affinity = (row * col).clamp_min(AFFINITY_FLOOR).sqrt()
+    else:  # methods.md §1.8: log-domain Sinkhorn, alternating row and column normalization
+        for _ in range(cfg.sinkhorn_iters):
+            logits = logits - torch.logsumexp(logits, dim=-1, keepdim=True)
+            logits = logits - torch.logsumexp(logits, dim=-2, keepdim=True)
+            # padded columns would be made uniform by the column step: keep them out
+            logits = torch.where(
+                column_mask[:, None, :], logits, torch.full_like(logits, MASKED_LOGIT)
+            )
+        affinity = logits.exp()
+    return affinity * column_mask[:, None, :].to(affinity.dtype)
+
+
+def field_at_temperature(
+    x: torch.Tensor,
+    positives: torch.Tensor,
+    positive_mask: torch.Tensor,
+    distance_x: torch.Tensor,
+    distance_pos: torch.Tensor,
+    temperature: float,
+    cfg: FieldConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(attraction, repulsion), each (B, K, d); the field is attraction − repulsion.
+
+    x and positives are in normalized coordinates; distances are the matching mean-1 distances
+    (B, K, K) and (B, K, P). With the paper's weighting (§III-C) the attraction is the
+    displacement to the affinity-weighted positive centroid and the repulsion the displacement to
+    the negative centroid; "official" cross-weights them as Drifting Models' Algorithm 2.
+    """
+    k = x.shape[1]
+    distances = torch.cat([distance_x, distance_pos], dim=-1)  # (B, K, K + P)
+    if cfg.self_mask:
+        eye = torch.eye(k, dtype=torch.bool, device=x.device)
+        diagonal = torch.zeros_like(distances)
+        diagonal[..., :k] = eye * SELF_MASK_DISTANCE
+        distances = distances + diagonal
+    logits = -(distances.square() if cfg.kernel == "rbf" else distances) / temperature
+    column_mask = torch.cat([torch.ones_like(positive_mask[:, :1]).expand(-1, k), positive_mask], 1)
+    affinity = _affinity(logits, column_mask, cfg)
+    a_neg, a_pos = affinity[..., :k], affinity[..., k:]
+    neg_sum = a_neg.sum(-1, keepdim=True)
+    pos_sum = a_pos.sum(-1, keepdim=True)
+    if cfg.weighting == "paper":
+        w_pos = a_pos / pos_sum.clamp_min(1e-12)
+        w_neg = a_neg / neg_sum.clamp_min(1e-12)
+    else:  # methods.md §1.2 step 4: cross-weighting, row sums of w_pos and w_neg equal
+        w_pos = a_pos * neg_sum
+        w_neg = a_neg * pos_sum
+    attraction = w_pos @ positives - w_pos.sum(-1, keepdim=True) * x
+    repulsion = w_neg @ x - w_neg.sum(-1, keepdim=True) * x
+    return attraction, repulsion
+
+
+def multi_temperature_field(
+    x: torch.Tensor,
+    positives: torch.Tensor,
+    positive_mask: torch.Tensor,
+    scale: torch.Tensor,
+    temperatures: list[float],
+    cfg: FieldConfig,
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """Σ_τ V_τ / λ_τ (B, K, d) in normalized coordinates, and the raw mean(V_τ²) per τ.
+
+    methods.md §1.3–1.4: coordinates are divided by c = s/√d (mean distance ≈ √d), distances by s
+    (mean ≈ 1), and each per-τ field is rescaled to unit RMS over the batch before summing. A scene
+    whose positive set is empty contributes a zero field.
+    """
+    dim = x.shape[-1]
+    c = scale / dim**0.5
+    xn, pn = x / c, positives / c
+    distance_x = pairwise_distance(x, x) / scale
+    distance_pos = pairwise_distance(x, positives) / scale
+    has_positive = positive_mask.any(-1)[:, None, None].to(x.dtype)
+    total = torch.zeros_like(xn)
+    raw: list[torch.Tensor] = []
+    for tau in temperatures:
+        attraction, repulsion = field_at_temperature(
+            xn, pn, positive_mask, distance_x, distance_pos, tau, cfg
+        )
+        v = (attraction - repulsion) * has_positive
+        magnitude = v.square().mean()
+        raw.append(magnitude)
+        total = total + v / magnitude.clamp_min(1e-8).sqrt()
+    return total, raw
