@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
@@ -67,6 +68,10 @@ class CurationConfig:
     # curation-stats`, 400 uncurated val scenes): 0.8 keeps 21 % with CV PDMS 0.21 and human
     # 0.91 on the kept, near navtest's CV 20.6 and human 94.8 (NAVSIM paper, Table 1)
     cv_max_pdms: float = 0.8
+    # the splits the metric cache and curation apply to: evaluation splits, like navtest. A
+    # training split only needs the expert, the map and the images (NAVSIM trains on navtrain
+    # without PDM-Closed), and skipping them makes the cpu train build ~15× faster
+    splits: list[str] = field(default_factory=lambda: ["val", "test", "navtest"])
 
 
 @dataclass
@@ -76,7 +81,9 @@ class DataConfig:
     image_width: int = 160  # camera frames: CAM_F0 intrinsics scaled to this width (16:9)
     splits: list[SplitSpec] = field(
         default_factory=lambda: [
-            SplitSpec("train", 10000, 0),
+            # 5k, not ARCHITECTURE.md's "about 10k": on a 2-core CPU the cpu profile's training
+            # sees each scene ~10 times in its budget; 10k would halve the epochs, not help
+            SplitSpec("train", 5000, 0),
             SplitSpec("val", 1000, 0),
             SplitSpec("test", 2000, 0),
         ]
@@ -86,10 +93,131 @@ class DataConfig:
 
 
 @dataclass
+class ComponentConfig:
+    """A registered component: its registry name, and constructor arguments per registered name
+    (so ``model.generator.name=none`` swaps the part and its arguments together)."""
+
+    name: str = ""
+    args: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass
+class InferenceConfig:
+    """The fixed proposal set at inference (paper §III-D, §IV-B): 32 at α = 0.5, 16 at α = 0.9."""
+
+    alphas: list[float] = field(default_factory=lambda: [0.5, 0.9])
+    counts: list[int] = field(default_factory=lambda: [32, 16])
+
+
+@dataclass
+class ModelConfig:
+    # "drift": encoder + generator + aggregator (paper §III); "ego_mlp": NAVSIM's EgoStatusMLP
+    # baseline (navsim.md §5.1), trained by the same pipeline (one stage, trajectory loss)
+    planner: str = "drift"
+    dim: int = 128  # planner width D of every token (scene tokens are projected to it)
+    latent_dim: int = 8  # paper §IV-A: PCA 16 → 8
+    encoder: ComponentConfig = field(
+        default_factory=lambda: ComponentConfig(
+            "cnn", {"cnn": {"dim": 128, "channels": [16, 32, 64, 128], "frames": 2}}
+        )
+    )
+    generator: ComponentConfig = field(
+        default_factory=lambda: ComponentConfig("drift", {"drift": {"blocks": 2, "heads": 4}})
+    )
+    aggregator: ComponentConfig = field(
+        default_factory=lambda: ComponentConfig("learned", {"learned": {"blocks": 2, "heads": 4}})
+    )
+    train_proposals: int = 32  # paper §IV-B: 32 proposals per scene in both stages
+    # paper §IV-B: α ~ U[0, 1] per proposal in training; "inference_mix" trains on the inference set
+    train_alpha: str = "uniform"
+    inference: InferenceConfig = field(default_factory=InferenceConfig)
+
+
+@dataclass
+class DriftLossConfig:
+    """Latent drift field (paper §III-C; methods.md §1.10 lists the open choices)."""
+
+    enabled: bool = True
+    # paper §III-C: "RBF kernel at temperature τ": exp(−d²/τ); "laplace" is the original
+    # Drifting Models kernel exp(−d/τ) (methods.md §0.1)
+    kernel: str = "rbf"
+    # paper §III-C: "Sinkhorn symmetrization"; "geometric" is the one-step geometric mean of the
+    # original Drifting code (methods.md §1.3)
+    normalization: str = "sinkhorn"
+    sinkhorn_iters: int = 20  # methods.md §1.8: 20 in the Sinkhorn-Drifting reference code
+    # Drifting Models' temperatures on mean-1 distances (methods.md §1.3); the paper sums over
+    # "multiple temperatures" without naming them
+    temperatures: list[float] = field(default_factory=lambda: [0.02, 0.05, 0.2])
+    # paper §III-C formula: row-normalized positive / negative centroids; "official" is the
+    # cross-weighted Algorithm 2 of Drifting Models (methods.md §1.2)
+    weighting: str = "paper"
+    self_mask: bool = True  # a proposal is not its own negative (methods.md §1.2)
+
+
+@dataclass
+class TrajectoryLossConfig:
+    enabled: bool = True
+    gamma: float = 5.0  # methods.md §4: Drive-JEPA calls its arc-length L1 with 5.0
+    wrap_heading: bool = False  # plain θ difference as Drive-JEPA (components/losses/trajectory.py)
+
+
+@dataclass
+class RoadLossConfig:
+    enabled: bool = True  # the `losses.road.enabled=off` ablation (paper Table IV)
+    # paper Eq. road_loss leaves the values open; defended in components/losses/road.py
+    m_safe: float = 0.5
+    m_soft: float = 1.0
+    epsilon: float = 0.1
+    c_out: float | None = None  # None: r(0) + q(0), the largest inside value (monotone)
+
+
+@dataclass
+class LossesConfig:
+    trajectory: TrajectoryLossConfig = field(default_factory=TrajectoryLossConfig)
+    drift: DriftLossConfig = field(default_factory=DriftLossConfig)
+    road: RoadLossConfig = field(default_factory=RoadLossConfig)
+    # paper §IV-B: stage 1 drift only (weight 1); stage 2 1·traj + 0.1·drift + 0.2·road
+    stage1_weights: dict[str, float] = field(default_factory=lambda: {"drift": 1.0})
+    stage2_weights: dict[str, float] = field(
+        default_factory=lambda: {"trajectory": 1.0, "drift": 0.1, "road": 0.2}
+    )
+
+
+@dataclass
+class TrainConfig:
+    stage1_epochs: int = 3  # paper §IV-B: 50 (paper profile); cpu: a 2-core budget
+    stage2_epochs: int = 8  # paper §IV-B: 50 (paper profile); cpu: a 2-core budget
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 0.01  # methods.md §1.7: Drifting Models' AdamW weight decay
+    warmup_fraction: float = 0.02  # of each stage's steps, linear warm-up before the cosine
+    grad_clip: float = 2.0  # methods.md §1.3: the official Drifting training step clips at 2.0
+    # paper §IV-B: the pretrained ViT is frozen in stage 1; a from-scratch encoder trains in both
+    freeze_pretrained_encoder: bool = True
+    shuffle: bool = True  # the train loader's order (off: the DDP-equivalence test)
+    num_workers: int = 0  # DataLoader workers (0: in the main process; deterministic, low memory)
+    accelerator: str = "auto"
+    devices: int = 1
+    num_nodes: int = 1
+    strategy: str = "auto"  # "ddp" for multi-GPU / multi-node (Lightning), "ddp_spawn" on CPU
+    precision: str = "32-true"
+    deterministic: bool = True  # the same seed gives the same scores
+    wandb: bool = False  # CSVLogger always; wandb optional (needs the `wandb` extra)
+    wandb_mode: str = "offline"  # no network by default (ecosystem.md)
+    wandb_project: str = "drift"
+    log_every_n_steps: int = 10
+    limit_train_batches: float = 1.0  # a fraction or count of batches per epoch (debugging)
+    predict_batch_size: int = 64
+
+
+@dataclass
 class Config:
     profile: str = "cpu"
     seed: int = 0
     data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    losses: LossesConfig = field(default_factory=LossesConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
 
 # ---- profiles ---------------------------------------------------------------------------------
@@ -108,11 +236,20 @@ def smoke() -> Config:
     ]
     cfg.data.synth.shard_size = 50
     cfg.data.synth.sim_duration_s = 180.0
+    # a tiny model: train → predict → eval of the smoke splits in well under a minute
+    cfg.model.dim = 32
+    cfg.model.encoder.args = {"cnn": {"dim": 32, "channels": [8, 16, 32], "frames": 2}}
+    cfg.model.generator.args = {"drift": {"blocks": 1, "heads": 2}}
+    cfg.model.aggregator.args = {"learned": {"blocks": 1, "heads": 2}}
+    cfg.train.stage1_epochs = 1
+    cfg.train.stage2_epochs = 2
+    cfg.train.batch_size = 16
+    cfg.train.lr = 1e-3
     return cfg
 
 
 def cpu() -> Config:
-    """The default: embedded benchmark, about 10k train / 1k val / 2k test scenes at 160×90.
+    """The default: embedded benchmark, 5k train / 1k val / 2k test scenes at 160×90.
 
     Expected on a 2-core CPU (measured with `drift-data build`, see README): about 10 minutes per
     1,000 curated scenes with 2 workers (PDM-Closed and curation at build time; 43 s per 1,000
@@ -128,6 +265,17 @@ def paper() -> Config:
     the list of registered sources. Expected GPU time: see the paper reproduction issue.
     """
     cfg = Config(profile="paper")
+    # paper §IV-B: V-JEPA-pretrained ViT (set model.encoder.args.weights to a local HF folder,
+    # e.g. converted facebook/vjepa2-vitl-fpc64-256), 50 + 50 epochs
+    cfg.model.dim = 256
+    cfg.model.encoder = ComponentConfig(
+        "vjepa2", {"vjepa2": {"weights": None, "dim": 256, "pool": 2}}
+    )
+    cfg.train.stage1_epochs = 50
+    cfg.train.stage2_epochs = 50
+    cfg.train.batch_size = 64
+    cfg.train.lr = 1e-4
+    cfg.train.num_workers = 8
     cfg.data.source = "navsim"
     cfg.data.image_width = 512
     cfg.data.splits = [
@@ -152,6 +300,10 @@ def load_config(profile: str = "cpu", overrides: list[str] | None = None) -> Dic
         )
     cfg = OmegaConf.structured(PROFILES[profile]())
     OmegaConf.set_struct(cfg, True)
+    for part in ("encoder", "generator", "aggregator"):
+        # component arguments are open (a new argument of a new plug-in needs no schema);
+        # validate() checks them against the component's constructor instead
+        OmegaConf.set_struct(cfg.model[part].args, False)
     for item in overrides or []:
         if "=" not in item:
             raise ConfigError(
@@ -178,6 +330,42 @@ def validate(cfg: DictConfig) -> None:
     if cfg.data.image_width < 16 or cfg.data.image_width % 16:
         raise ConfigError(
             f"data.image_width={cfg.data.image_width}: must be a multiple of 16, at least 16"
+        )
+    from drift.registry import AGGREGATORS, ENCODERS, GENERATORS
+
+    for registry, part in (
+        (ENCODERS, cfg.model.encoder),
+        (GENERATORS, cfg.model.generator),
+        (AGGREGATORS, cfg.model.aggregator),
+    ):
+        if part.name not in registry:
+            raise ConfigError(
+                f"unknown {registry.kind} {part.name!r} in model.{registry.kind}.name; "
+                f"valid names: {', '.join(registry.names())}"
+            )
+    from drift.model.planner import check_component_args
+
+    for registry, part in (
+        (ENCODERS, cfg.model.encoder),
+        (GENERATORS, cfg.model.generator),
+        (AGGREGATORS, cfg.model.aggregator),
+    ):
+        check_component_args(registry, part)
+    from components.losses.drift_field import KERNELS, NORMALIZATIONS, WEIGHTINGS
+
+    drift_loss = cfg.losses.drift
+    for key, valid in (
+        ("kernel", KERNELS),
+        ("normalization", NORMALIZATIONS),
+        ("weighting", WEIGHTINGS),
+    ):
+        if drift_loss[key] not in valid:
+            raise ConfigError(f"losses.drift.{key}={drift_loss[key]!r}; valid: {', '.join(valid)}")
+    if cfg.model.planner not in ("drift", "ego_mlp"):
+        raise ConfigError(f"model.planner={cfg.model.planner!r}; valid: drift, ego_mlp")
+    if cfg.model.train_alpha not in ("uniform", "inference_mix"):
+        raise ConfigError(
+            f"model.train_alpha={cfg.model.train_alpha!r}; valid: inference_mix, uniform"
         )
     fractions = list(cfg.data.synth.split_fractions)
     if len(fractions) != 3 or min(fractions) <= 0:

@@ -8,7 +8,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from drift.config import load_config
-from drift.data.build import build_cache
+from drift.data.build import ANNOTATE_HOOK, build_cache
 from drift.data.cache import SceneCache
 
 
@@ -45,3 +45,23 @@ def drt_cache(tmp_path_factory: pytest.TempPathFactory) -> SceneCache:
     out = tmp_path_factory.mktemp("cache") / "train"
     build_tiny(out, split="train", count=30, networks=["DRT"], shard_size=30, sim_duration_s=150.0)
     return SceneCache(out)
+
+
+CURATION_OFF = {
+    "metric_cache": True,
+    "enabled": False,
+    "drop_human_failures": True,
+    "cv_max_pdms": 0.9,
+    "splits": ["test"],
+}
+
+
+@pytest.fixture(scope="session")
+def scored_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """12 test-split scenes of bs3d with the metric cache (PDM-Closed), uncurated."""
+    out = tmp_path_factory.mktemp("eval") / "test"
+    build_cache(
+        "synth", "test", 12, 0, out, 64, tiny_synth_config(shard_size=12), 1, False,
+        ANNOTATE_HOOK, CURATION_OFF,
+    )  # fmt: skip
+    return out

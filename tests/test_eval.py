@@ -25,25 +25,6 @@ CURATION_OFF = {
 }
 
 
-@pytest.fixture(scope="module")
-def scored_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("eval") / "test"
-    build_cache(
-        "synth",
-        "test",
-        12,
-        0,
-        out,
-        64,
-        tiny_synth_config(shard_size=12),
-        1,
-        False,
-        ANNOTATE_HOOK,
-        CURATION_OFF,
-    )
-    return out
-
-
 def cli(module: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=600

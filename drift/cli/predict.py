@@ -1,4 +1,4 @@
-"""drift-predict: any registered agent (later: a checkpoint) → predictions.npz."""
+"""drift-predict: a registered agent or a trained run (--checkpoint RUN_DIR) → predictions.npz."""
 
 from __future__ import annotations
 
@@ -10,13 +10,33 @@ from drift.cli import run
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="drift-predict", description=__doc__)
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument(
+        "--agent", help="registered agent: human, constant_velocity, pdm_closed, ..."
+    )
+    source.add_argument("--checkpoint", help="run directory written by drift-train")
+    parser.add_argument("--seed", type=int, default=0, help="proposal noise seed (checkpoints)")
     parser.add_argument(
-        "--agent", required=True, help="registered agent: human, constant_velocity, pdm_closed, ..."
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="inference-only config change, e.g. model.aggregator.name=mean",
     )
     parser.add_argument("--scenes", required=True, help="scene cache directory")
     parser.add_argument("--out", required=True, help="predictions .npz to write")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.checkpoint:
+        from drift.experiments.predict import predict_checkpoint
+
+        n = predict_checkpoint(
+            args.checkpoint, args.scenes, args.out, args.seed, args.overrides,
+            progress=not args.no_progress,
+        )  # fmt: skip
+        print(f"{args.out}: {n} trajectories of {args.checkpoint} (seed {args.seed})")
+        return 0
     from drift.experiments.predict import predict_agent
 
     n = predict_agent(args.agent, args.scenes, args.out, progress=not args.no_progress)

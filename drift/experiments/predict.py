@@ -1,10 +1,11 @@
-"""Run a registered agent over a scene cache and write the predictions file."""
+"""Run a registered agent or a trained checkpoint over a scene cache; write the predictions file."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from drift.data.cache import SceneCache
@@ -26,3 +27,88 @@ def predict_agent(
         poses.append(agent.plan(scene))
     save_predictions(out, tokens, np.stack(poses) if poses else np.zeros((0, 8, 3), np.float32))
     return len(tokens)
+
+
+def scene_noise(token: str, seed: int, shape: tuple[int, ...]) -> torch.Tensor:
+    """Noise of one scene from (seed, token) only: a scene's proposals do not depend on the
+    batch it is predicted in, and ``--seed`` changes every scene's draw (paper Table III)."""
+    generator = torch.Generator().manual_seed((int(token[:15], 16) * 1_000_003 + seed) % 2**63)
+    return torch.randn(shape, generator=generator)
+
+
+def predict_checkpoint(
+    run_dir: str | Path,
+    scenes_dir: str | Path,
+    out: str | Path,
+    seed: int = 0,
+    overrides: list[str] | None = None,
+    progress: bool = True,
+) -> int:
+    """Predict every scene with a trained run's final weights; returns the number of scenes.
+
+    ``overrides`` change inference only (``model.aggregator.name=mean``,
+    ``model.inference.counts=[16,8]``, …); the weights are those of the run.
+    """
+    from omegaconf import OmegaConf
+
+    from drift.errors import DriftError
+    from drift.model.pca import TrajectoryPCA
+    from drift.model.planner import inference_alpha
+    from drift.train.data import SceneDataset, collate
+    from drift.train.module import build_model
+    from drift.train.rundir import load_run_config
+
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    for item in overrides or []:
+        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
+    weights_path = run_dir / "checkpoints" / "model.pt"
+    if not weights_path.exists():
+        raise DriftError(
+            f"{run_dir}: no final weights {weights_path.name}; finish drift-train first"
+        )
+    pca = TrajectoryPCA.load(run_dir / "pca.npz")
+    model = build_model(cfg, pca)
+    state = torch.load(weights_path, weights_only=True, map_location="cpu")
+    aggregator_swapped = cfg.model.planner == "drift" and not any(
+        k.startswith("aggregator.") for k in model.state_dict()
+    )
+    if aggregator_swapped:  # e.g. `mean` on the full model's checkpoint (paper Table IV)
+        state = {k: v for k, v in state.items() if not k.startswith("aggregator.")}
+    model.load_state_dict(state)
+    model.eval()
+    dataset = SceneDataset(scenes_dir, pca, progress=progress)
+    is_drift = cfg.model.planner == "drift"
+    if is_drift:
+        inf = cfg.model.inference
+        alpha_row = inference_alpha(1, list(inf.alphas), list(inf.counts))[0]
+        noise_dim = getattr(model.generator, "noise_dim", None)
+    poses, proposals = [], []
+    size = int(cfg.train.predict_batch_size)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=size, collate_fn=collate)
+    with torch.no_grad():
+        for batch in tqdm(loader, desc="predict", unit="batch", disable=not progress):
+            b = batch["ego"].shape[0]
+            if not is_drift:
+                poses.append(model(batch)["trajectory"].numpy())
+                continue
+            alpha = alpha_row.expand(b, -1)
+            noise = None
+            if noise_dim is not None:
+                tokens = [dataset.tokens[i] for i in batch["index"].tolist()]
+                noise = torch.stack(
+                    [scene_noise(t, seed, (alpha.shape[1], noise_dim)) for t in tokens]
+                )
+            outputs = model(batch, alpha, noise)
+            poses.append(outputs["trajectory"].numpy())
+            if outputs["p"] is not None:
+                proposals.append(outputs["p"].numpy())
+    extra = {}
+    if proposals:
+        extra = {
+            "proposals": np.concatenate(proposals).astype(np.float32),
+            "proposal_alpha": alpha_row.numpy().astype(np.float32),
+        }
+    stacked = np.concatenate(poses) if poses else np.zeros((0, 8, 3), np.float32)
+    save_predictions(out, dataset.tokens, stacked, **extra)
+    return len(dataset)

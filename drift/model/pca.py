@@ -78,16 +78,19 @@ class TrajectoryPCA:
         import torch
 
         class PCADecoder(torch.nn.Module):
-            def __init__(self, components: np.ndarray, mean: np.ndarray) -> None:
+            def __init__(self, components: np.ndarray, mean: np.ndarray, std: np.ndarray) -> None:
                 super().__init__()
                 self.register_buffer("components", torch.as_tensor(components, dtype=torch.float32))
                 self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
+                # per-coefficient standard deviation on the fit data: networks emitting PCA
+                # coefficients scale a unit-variance output by it (a fixed reparametrization)
+                self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
 
             def forward(self, coefficients: torch.Tensor) -> torch.Tensor:
                 flat = coefficients @ self.components + self.mean
                 return flat.reshape(*flat.shape[:-1], 8, 2)
 
-        return PCADecoder(self.components, self.mean)
+        return PCADecoder(self.components, self.mean, np.sqrt(self.explained_variance))
 
 
 def expert_positions(scenes) -> np.ndarray:  # noqa: ANN001 (iterable of Scene)

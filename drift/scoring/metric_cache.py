@@ -315,8 +315,11 @@ def from_scene(scene, layers: MapLayers, version: str = "v1") -> MetricCache:  #
     ids, types, polygons = drivable_map(layers, centre_of(scene.ego_pose))
     extras = scene.extras
     if "pdm_states" not in extras:
-        raise ValueError(
-            f"scene {scene.token}: no PDM-Closed fields; rebuild the cache with this version"
+        from drift.errors import CacheError
+
+        raise CacheError(
+            f"scene {scene.token}: no PDM-Closed fields in the cache (built without the metric "
+            "cache, e.g. a training split); score a split built with data.curation.metric_cache"
         )
     past_times = scene.timestamp_us + (np.arange(NUM_HISTORY_FRAMES) - CURRENT_FRAME) * 500_000
     past = np.stack(

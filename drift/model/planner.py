@@ -1,0 +1,120 @@
+"""The DRIFT planner: encoder + condition tokens + generator + aggregator (paper §III-A).
+
+Built from registry names only (ARCHITECTURE.md: drift/ never imports a concrete component).
+Inputs are a batch dict (drift/train/data.py): frames (B, 4, 3, H, W) float in [0, 1],
+command (B, 4) one-hot, ego (B, 4) = (vx, vy, ax, ay).
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+import torch
+from torch import nn
+
+from drift.errors import ConfigError
+from drift.model.blocks import mlp
+from drift.registry import AGGREGATORS, ENCODERS, GENERATORS
+
+# ego state scales: (vx, vy, ax, ay) in m/s and m/s² brought to O(1) before the token MLP
+EGO_SCALE = (10.0, 2.0, 3.0, 3.0)
+
+
+# constructor arguments the planner sets itself (not config): generators and aggregators
+FIXED_ARGS = {
+    "generator": ("dim", "pca", "latent_dim"),
+    "aggregator": ("dim", "group_alphas"),
+}
+
+
+def check_component_args(registry: Any, part: Any) -> dict:
+    """part.args[part.name] after checking every key is a constructor argument (one line)."""
+    name = part.name
+    args = dict(part.args.get(name) or {})
+    parameters = inspect.signature(registry.get(name)).parameters
+    fixed = FIXED_ARGS.get(registry.kind, ())
+    unknown = sorted(set(args) - set(parameters) | set(args) & set(fixed))
+    if unknown:
+        valid = ", ".join(p for p in parameters if p not in fixed)
+        raise ConfigError(
+            f"model.{registry.kind}.args.{name}: {registry.kind} {name!r} takes no argument "
+            f"{', '.join(unknown)}; valid: {valid or '(none)'}"
+        )
+    return args
+
+
+def create_component(registry: Any, part: Any, **fixed: Any) -> nn.Module:
+    """registry.create(part.name, **fixed, **part.args[part.name])."""
+    args = check_component_args(registry, part)
+    factory = registry.get(part.name)
+    parameters = inspect.signature(factory).parameters
+    usable = {k: v for k, v in fixed.items() if k in parameters}
+    return factory(**usable, **args)
+
+
+class ConditionTokens(nn.Module):
+    """Navigation-command token and ego-state token (paper §III-B), each (B, D)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.nav = nn.Linear(4, dim)  # navsim.md §1.2: one-hot (left, straight, right, unknown)
+        self.ego = mlp(4, dim, dim)
+        self.register_buffer("ego_scale", torch.tensor(EGO_SCALE))
+
+    def forward(self, command: torch.Tensor, ego: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        return self.nav(command.float()), self.ego(ego.float() / self.ego_scale)
+
+
+class DriftPlanner(nn.Module):
+    """frames, command, ego, α (B, K) → {"h", "x", "p", "alpha", "trajectory" (B, 8, 3)}."""
+
+    def __init__(self, model_cfg: Any, pca: nn.Module) -> None:
+        super().__init__()
+        dim = int(model_cfg.dim)
+        self.dim = dim
+        self.encoder = create_component(ENCODERS, model_cfg.encoder)
+        encoder_dim = getattr(self.encoder, "dim", dim)
+        self.scene_projection = nn.Linear(encoder_dim, dim) if encoder_dim != dim else nn.Identity()
+        self.conditions = ConditionTokens(dim)
+        self.generator = create_component(
+            GENERATORS, model_cfg.generator, dim=dim, pca=pca, latent_dim=int(model_cfg.latent_dim),
+        )  # fmt: skip
+        self.group_alphas = tuple(float(a) for a in model_cfg.inference.alphas)
+        self.aggregator = create_component(
+            AGGREGATORS, model_cfg.aggregator, dim=dim, group_alphas=self.group_alphas,
+        )  # fmt: skip
+
+    @property
+    def encoder_pretrained(self) -> bool:
+        return bool(getattr(self.encoder, "pretrained", False))
+
+    def scene_tokens(self, frames: torch.Tensor) -> torch.Tensor:
+        return self.scene_projection(self.encoder(frames))
+
+    def forward(
+        self,
+        batch: dict,
+        alpha: torch.Tensor,
+        noise: torch.Tensor | None = None,
+        aggregate: bool = True,
+    ) -> dict[str, torch.Tensor]:
+        """``aggregate=False`` skips the Aggregation Head (stage 1 trains the decoder only)."""
+        scene = self.scene_tokens(batch["frames"])
+        nav, ego = self.conditions(batch["command"], batch["ego"])
+        out = dict(self.generator(scene, nav, ego, alpha, noise))
+        out["trajectory"] = (
+            self.aggregator(out["h"], alpha, scene, nav, ego, out["p"]) if aggregate else None
+        )
+        return out
+
+
+def inference_alpha(batch_size: int, alphas: list[float], counts: list[int]) -> torch.Tensor:
+    """(B, K) the fixed proposal set: counts[i] proposals at alphas[i] (paper §III-D)."""
+    if len(alphas) != len(counts) or min(counts, default=0) <= 0:
+        raise ConfigError(
+            f"model.inference: alphas {list(alphas)} and counts {list(counts)} need equal "
+            "lengths and positive counts"
+        )
+    row = torch.cat([torch.full((int(n),), float(a)) for a, n in zip(alphas, counts, strict=True)])
+    return row.expand(batch_size, -1).contiguous()

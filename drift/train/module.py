@@ -1,0 +1,152 @@
+"""The LightningModule of both training stages (paper §IV-B).
+
+Stage 1: the DRIFT decoder (with f_ψ) learns from the drift loss alone; a pretrained encoder is
+frozen, a from-scratch one trains; the Aggregation Head is not used. Stage 2: everything trains on
+1·traj + 0.1·drift + 0.2·road. Both use 32 proposals per scene with α ~ U[0, 1], AdamW and a
+cosine schedule (with a short linear warm-up) per stage.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import lightning as L
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from drift.errors import DriftError
+from drift.model.pca import TrajectoryPCA
+from drift.registry import LOSSES
+
+
+class NonFiniteLossError(DriftError):
+    """A NaN / inf loss: the run stops; the last good checkpoint is kept."""
+
+
+def build_model(cfg: DictConfig, pca: TrajectoryPCA) -> torch.nn.Module:
+    if cfg.model.planner == "ego_mlp":
+        from drift.model.ego_mlp import EgoStatusMLP
+
+        return EgoStatusMLP()
+    from drift.model.planner import DriftPlanner
+
+    return DriftPlanner(cfg.model, pca.torch_decoder())
+
+
+def stage_weights(cfg: DictConfig, stage: int) -> dict[str, float]:
+    """The loss weights of a stage, without disabled losses (``losses.<name>.enabled=false``)."""
+    if cfg.model.planner == "ego_mlp":
+        return {"trajectory": 1.0}  # navsim.md §5.1: the ego MLP's only loss is on its poses
+    weights = cfg.losses.stage1_weights if stage == 1 else cfg.losses.stage2_weights
+    out = {}
+    for name, weight in weights.items():
+        if name not in cfg.losses:
+            raise DriftError(f"losses.stage{stage}_weights names unknown loss {name!r}")
+        if cfg.losses[name].enabled and float(weight) > 0:
+            out[name] = float(weight)
+    if cfg.model.generator.name == "none":
+        out.pop("drift", None)  # nothing to drift (paper Table IV)
+    return out
+
+
+def create_losses(cfg: DictConfig, names: list[str]) -> dict[str, Any]:
+    losses = {}
+    for name in names:
+        args = OmegaConf.to_container(cfg.losses[name], resolve=True)
+        args.pop("enabled", None)
+        losses[name] = LOSSES.create(name, **args)
+    return losses
+
+
+class PlannerModule(L.LightningModule):
+    def __init__(self, cfg: DictConfig, pca: TrajectoryPCA, stage: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.stage = stage
+        self.model = build_model(cfg, pca)
+        self.weights = stage_weights(cfg, stage)
+        if not self.weights:
+            raise DriftError(f"stage {stage} has no enabled loss with a positive weight")
+        self.losses = create_losses(cfg, list(self.weights))
+        self.is_drift = cfg.model.planner == "drift"
+        self.total_steps: int | None = None  # optimizer steps of this stage (drift/train/run.py)
+        if self.is_drift and stage == 1:
+            frozen = cfg.train.freeze_pretrained_encoder and self.model.encoder_pretrained
+            # paper §IV-B: the pretrained ViT is frozen; its projection to the planner width
+            # (new, untrained) keeps learning, as in Drive-JEPA
+            backbone = getattr(self.model.encoder, "backbone", self.model.encoder)
+            for p in backbone.parameters():
+                p.requires_grad_(not frozen)
+            for p in self.model.aggregator.parameters():
+                p.requires_grad_(False)  # stage 1 trains the decoder only
+        else:
+            for p in self.model.parameters():
+                p.requires_grad_(True)
+
+    # ---- forward ---------------------------------------------------------------------------
+    def training_alpha(self, batch_size: int) -> torch.Tensor:
+        if self.cfg.model.train_alpha == "inference_mix":
+            from drift.model.planner import inference_alpha
+
+            inf = self.cfg.model.inference
+            return inference_alpha(batch_size, list(inf.alphas), list(inf.counts)).to(self.device)
+        k = int(self.cfg.model.train_proposals)
+        return torch.rand(batch_size, k, device=self.device)  # paper §IV-B: α ~ U[0, 1]
+
+    def _step(self, batch: dict, prefix: str) -> torch.Tensor:
+        alpha = self.training_alpha(batch["ego"].shape[0]) if self.is_drift else None
+        if self.is_drift:
+            outputs = self.model(batch, alpha, aggregate=self.stage == 2)
+        else:
+            outputs = self.model(batch, alpha)
+        total = batch["ego"].new_zeros(())
+        logs: dict[str, float] = {}
+        for name, weight in self.weights.items():
+            value, extra = self.losses[name](outputs, batch)
+            total = total + weight * value
+            logs[f"{prefix}/{name}"] = float(value.detach())
+            for key, number in extra.items():  # "loss" of road → "train/road/loss"
+                logs[f"{prefix}/{key if '/' in key else f'{name}/{key}'}"] = number
+        if not torch.isfinite(total):
+            terms = ", ".join(f"{k}={v:.4g}" for k, v in logs.items() if "/" in k)
+            raise NonFiniteLossError(
+                f"non-finite {prefix} loss in stage {self.stage} at epoch {self.current_epoch}, "
+                f"step {self.global_step} ({terms}); the last good checkpoint is kept: lower "
+                "train.lr or check the inputs, then rerun to resume"
+            )
+        on_step = prefix == "train"
+        size = batch["ego"].shape[0]
+        self.log_dict(logs, on_step=on_step, on_epoch=True, batch_size=size)
+        self.log(f"{prefix}/loss", total.detach(), on_step=on_step, on_epoch=True,
+                 prog_bar=True, batch_size=size)  # fmt: skip
+        return total
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        return self._step(batch, "train")
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        self._step(batch, "val")
+
+    # ---- optimization ------------------------------------------------------------------------
+    def configure_optimizers(self) -> dict:
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        optimizer = torch.optim.AdamW(
+            params, lr=float(self.cfg.train.lr), weight_decay=float(self.cfg.train.weight_decay)
+        )  # paper §IV-B: AdamW with cosine annealing per stage
+        # the run sets total_steps from the sharded loader (Lightning's estimate counts the
+        # unsharded one under ddp_spawn, which would stretch the cosine over too many steps)
+        total = self.total_steps or max(int(self.trainer.estimated_stepping_batches), 1)
+        warmup = int(total * float(self.cfg.train.warmup_fraction))
+
+        def factor(step: int) -> float:
+            if step < warmup:
+                return (step + 1) / warmup
+            progress = (step - warmup) / max(total - warmup, 1)
+            return 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "step"},
+        }

@@ -1,0 +1,172 @@
+"""drift-train's library function: PCA, datasets, both stages with resume (paper §IV-B).
+
+Layout written under the run directory (ARCHITECTURE.md):
+  config.yaml, env.json, pca.npz, metrics.csv, train_time.json,
+  checkpoints/stage{1,2}/last.ckpt (Lightning, resumable), checkpoints/stage{n}/done,
+  checkpoints/model.pt (final weights: what drift-predict loads).
+A killed run rerun with the same command resumes from the last finished epoch of its stage.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+from lightning.pytorch.loggers import CSVLogger
+from omegaconf import DictConfig
+from torch.utils.data import DataLoader
+
+from drift.data.atomic import atomic_open
+from drift.errors import DriftError
+from drift.model.pca import TrajectoryPCA
+from drift.train.data import SceneDataset, collate
+from drift.train.module import PlannerModule, stage_weights
+from drift.train.rundir import merge_metrics, prepare_run_dir, write_stage_times
+
+MODEL_FILE = "checkpoints/model.pt"
+
+
+def stages(cfg: DictConfig) -> list[tuple[int, int]]:
+    """(stage, epochs) to run; ego_mlp has one stage (its epochs are stage2_epochs)."""
+    if cfg.model.planner == "ego_mlp":
+        return [(2, int(cfg.train.stage2_epochs))]
+    return [(1, int(cfg.train.stage1_epochs)), (2, int(cfg.train.stage2_epochs))]
+
+
+def fit_pca(root: Path, train: SceneDataset | None, scenes_dir: Path) -> TrajectoryPCA:
+    path = root / "pca.npz"
+    if path.exists():
+        return TrajectoryPCA.load(path)
+    from drift.data.cache import SceneCache
+    from drift.model.pca import expert_positions
+
+    pca = TrajectoryPCA.fit(expert_positions(SceneCache(scenes_dir)))  # paper §IV-A: train split
+    pca.save(path)
+    return pca
+
+
+def _loader(dataset: SceneDataset, cfg: DictConfig, train: bool) -> DataLoader:
+    workers = int(cfg.train.num_workers)
+    shuffle = train and bool(cfg.train.shuffle)
+    return DataLoader(
+        dataset, batch_size=int(cfg.train.batch_size), shuffle=shuffle, collate_fn=collate,
+        num_workers=workers, persistent_workers=workers > 0, drop_last=train,
+    )  # fmt: skip
+
+
+def steps_per_epoch(scenes: int, cfg: DictConfig) -> int:
+    """Optimizer steps per epoch: scenes split over every process, whole batches only."""
+    world = int(cfg.train.devices) * int(cfg.train.num_nodes)
+    steps = scenes // world // int(cfg.train.batch_size)
+    limit = float(cfg.train.limit_train_batches)
+    return max(1, int(steps * limit) if limit <= 1.0 else min(steps, int(limit)))
+
+
+def _log_versions(root: Path, stage: int) -> list[Path]:
+    """The CSVLogger folders of a stage, first attempt first (a resumed run adds one)."""
+    base = root / "logs"
+    found = [p for p in base.glob(f"stage{stage}*") if p.is_dir()]
+    return sorted(found, key=lambda p: (len(p.name), p.name))
+
+
+def _logger(cfg: DictConfig, root: Path, stage: int) -> list:
+    attempt = len(_log_versions(root, stage))  # a resumed stage logs beside, never over, the old
+    version = f"stage{stage}" if attempt == 0 else f"stage{stage}-resume{attempt}"
+    loggers: list = [CSVLogger(str(root), name="logs", version=version)]
+    if cfg.train.wandb:
+        try:
+            from lightning.pytorch.loggers import WandbLogger
+        except ImportError:  # pragma: no cover - depends on the extra
+            raise DriftError("train.wandb=true needs wandb: pip install -e '.[wandb]'") from None
+        loggers.append(
+            WandbLogger(
+                project=cfg.train.wandb_project,
+                save_dir=str(root),
+                mode=cfg.train.wandb_mode,
+                name=f"{root.name}-stage{stage}",
+            )  # fmt: skip
+        )
+    return loggers
+
+
+def train(
+    cfg: DictConfig,
+    out: str | Path,
+    scenes_dir: str | Path,
+    val_dir: str | Path | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train both stages into the run directory ``out``; returns the final weights' path."""
+    root = prepare_run_dir(out, cfg)
+    scenes_dir = Path(scenes_dir)
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    pca = fit_pca(root, None, scenes_dir)
+    needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
+    drift_planner = cfg.model.planner == "drift"
+    train_set = SceneDataset(
+        scenes_dir, pca, with_prior="drift" in needs and drift_planner,
+        with_road="road" in needs, progress=progress,
+    )  # fmt: skip
+    val_set = None
+    if val_dir is not None:
+        val_set = SceneDataset(
+            val_dir, pca, with_prior="drift" in needs and drift_planner,
+            with_road="road" in needs, prior_pool=scenes_dir, progress=progress,
+        )  # fmt: skip
+    if len(train_set) < int(cfg.train.batch_size):
+        raise DriftError(
+            f"{scenes_dir}: {len(train_set)} scenes, fewer than train.batch_size="
+            f"{cfg.train.batch_size}; lower it or build more scenes"
+        )
+    model_path = root / MODEL_FILE
+    previous_state = None
+    for stage, epochs in stages(cfg):
+        stage_dir = root / "checkpoints" / f"stage{stage}"
+        done = stage_dir / "done"
+        module = PlannerModule(cfg, pca, stage)
+        module.total_steps = steps_per_epoch(len(train_set), cfg) * epochs
+        if done.exists():
+            previous_state = torch.load(stage_dir / "weights.pt", weights_only=True)
+            continue
+        if previous_state is not None:
+            module.model.load_state_dict(previous_state)  # stage 2 starts from stage 1
+        L.seed_everything(int(cfg.seed) + stage, workers=True, verbose=False)
+        checkpoint = ModelCheckpoint(
+            # top_k 1 without a monitor keeps the newest epoch; Lightning writes last.ckpt only
+            # when it saved a checkpoint in that step, so top_k 0 would never save one
+            dirpath=stage_dir, filename="epoch{epoch:03d}", save_last=True, save_top_k=1,
+            every_n_epochs=1, auto_insert_metric_name=False,
+        )  # fmt: skip
+        trainer = L.Trainer(
+            max_epochs=epochs, accelerator=cfg.train.accelerator, devices=int(cfg.train.devices),
+            num_nodes=int(cfg.train.num_nodes), strategy=cfg.train.strategy,
+            precision=cfg.train.precision, deterministic=bool(cfg.train.deterministic),
+            gradient_clip_val=float(cfg.train.grad_clip), logger=_logger(cfg, root, stage),
+            callbacks=[checkpoint, *([TQDMProgressBar(refresh_rate=10)] if progress else [])],
+            enable_progress_bar=progress, log_every_n_steps=int(cfg.train.log_every_n_steps),
+            limit_train_batches=cfg.train.limit_train_batches, enable_model_summary=False,
+            num_sanity_val_steps=0,
+        )  # fmt: skip
+        last = stage_dir / "last.ckpt"
+        start = time.perf_counter()
+        trainer.fit(
+            module, _loader(train_set, cfg, True),
+            _loader(val_set, cfg, False) if val_set is not None else None,
+            ckpt_path=str(last) if last.exists() else None,
+        )  # fmt: skip
+        if trainer.global_rank != 0:
+            continue
+        write_stage_times(root, {f"stage{stage}_s": time.perf_counter() - start})
+        previous_state = {k: v.detach().cpu() for k, v in module.model.state_dict().items()}
+        with atomic_open(stage_dir / "weights.pt") as handle:
+            torch.save(previous_state, handle)
+        done.write_text("ok\n")
+    if previous_state is not None:
+        model_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(model_path) as handle:
+            torch.save(previous_state, handle)
+    merge_metrics(root, [(s, root / "logs" / f"stage{s}" / "metrics.csv") for s, _ in stages(cfg)])
+    return model_path

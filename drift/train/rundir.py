@@ -1,0 +1,113 @@
+"""The run directory (ARCHITECTURE.md contracts): config.yaml, env.json, pca.npz, checkpoints/,
+metrics.csv, predictions/, scores/, summary.json."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from drift.data.atomic import atomic_write_bytes, atomic_write_json
+from drift.errors import DriftError
+
+PACKAGES = ("drift-planner", "torch", "lightning", "numpy", "scipy", "shapely", "omegaconf")
+
+
+def git_sha() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+            cwd=Path(__file__).resolve().parents[2],
+        )  # fmt: skip
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def device_name() -> str:
+    if torch.cuda.is_available():
+        return torch.cuda.get_device_name(0)
+    return platform.processor() or platform.machine()
+
+
+def environment() -> dict:
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return {
+        "git_sha": git_sha(),
+        "packages": versions,
+        "python": platform.python_version(),
+        "device": device_name(),
+        "cuda": torch.cuda.is_available(),
+        "threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def prepare_run_dir(out: str | Path, cfg: DictConfig) -> Path:
+    """Create the run directory, or check that an existing one was made by the same config
+    (then the run resumes); a different config is refused, so no result is overwritten."""
+    root = Path(out)
+    text = OmegaConf.to_yaml(cfg, resolve=True)
+    config_path = root / "config.yaml"
+    if config_path.exists():
+        if config_path.read_text() != text:
+            raise DriftError(
+                f"{config_path}: the run directory holds a run with a different config; "
+                "use a new --out or delete it"
+            )
+    else:
+        root.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(config_path, text.encode())
+    atomic_write_json(root / "env.json", environment())
+    return root
+
+
+def load_run_config(run_dir: str | Path) -> DictConfig:
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise DriftError(f"{run_dir}: not a run directory (no config.yaml); train with drift-train")
+    from drift.config import Config
+
+    cfg = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path))
+    OmegaConf.set_struct(cfg, True)
+    return cfg
+
+
+def merge_metrics(root: Path, stage_dirs: list[tuple[int, Path]]) -> None:
+    """One metrics.csv at the run root from the per-stage CSVLogger files (a `stage` column)."""
+    rows: list[dict] = []
+    columns: list[str] = ["stage"]
+    for stage, path in stage_dirs:
+        if not path.exists():
+            continue
+        with open(path, newline="") as handle:
+            for row in csv.DictReader(handle):
+                rows.append({"stage": stage, **row})
+                columns += [c for c in row if c not in columns]
+    if not rows:
+        return
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_bytes(root / "metrics.csv", buffer.getvalue().encode())
+
+
+def write_stage_times(root: Path, times: dict[str, float]) -> None:
+    path = root / "train_time.json"
+    previous = json.loads(path.read_text()) if path.exists() else {}
+    atomic_write_json(path, previous | times)

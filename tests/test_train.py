@@ -1,0 +1,208 @@
+"""Training end to end at tiny sizes: overfit, determinism, resume after a kill, NaN stop,
+ddp_spawn on 2 CPU processes, and the smoke train → predict → eval path through the CLIs."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from drift.config import load_config
+from drift.data.cache import SceneCache
+from drift.data.predictions import load_predictions
+from drift.model.pca import TrajectoryPCA, expert_positions
+from drift.train.data import SceneDataset, collate
+from drift.train.module import NonFiniteLossError, PlannerModule
+
+TINY = ["train.batch_size=8", "train.log_every_n_steps=1"]
+
+
+def cli(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_tiny_batch_overfits(drt_cache: SceneCache) -> None:
+    """Stage 2 on 8 scenes: the final plan's ADE to the expert falls far below its start."""
+    torch.manual_seed(0)
+    cfg = load_config("smoke")
+    pca = TrajectoryPCA.fit(expert_positions(drt_cache))
+    dataset = SceneDataset(drt_cache.root, pca, with_prior=True, with_road=True, progress=False)
+    batch = collate([dataset[i] for i in range(8)])
+    module = PlannerModule(cfg, pca, stage=2)
+    optimizer = torch.optim.AdamW(module.model.parameters(), lr=2e-3)
+    ades = []
+    for _ in range(150):
+        outputs = module.model(batch, module.training_alpha(8))
+        total = sum(
+            weight * module.losses[name](outputs, batch)[0]
+            for name, weight in module.weights.items()
+        )
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+        error = (outputs["trajectory"][..., :2] - batch["expert"][..., :2]).norm(dim=-1).mean()
+        ades.append(float(error.detach()))
+    assert ades[-1] < 0.25 * ades[0], ades[::25]
+
+
+def _train(out: Path, scenes: Path, *extra: str) -> subprocess.CompletedProcess:
+    return cli(
+        "drift.cli.train", "--profile", "smoke", "--scenes", str(scenes), "--out", str(out),
+        "--no-progress", *[f"--set={o}" for o in TINY + list(extra)],
+    )  # fmt: skip
+
+
+def test_same_seed_same_weights_and_predictions(drt_cache: SceneCache, tmp_path: Path) -> None:
+    from drift.experiments.predict import predict_checkpoint
+    from drift.train.run import train
+
+    cfg = load_config("smoke", [*TINY, "train.limit_train_batches=2"])
+    runs = [tmp_path / "a", tmp_path / "b"]
+    for run in runs:
+        train(cfg, run, drt_cache.root, progress=False)
+    a, b = (torch.load(r / "checkpoints" / "model.pt", weights_only=True) for r in runs)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    for run in runs:
+        predict_checkpoint(run, drt_cache.root, run / "p0.npz", seed=0, progress=False)
+    p_a, p_b = (load_predictions(r / "p0.npz") for r in runs)
+    assert np.array_equal(p_a["poses"], p_b["poses"])
+    assert p_a["proposals"].shape == (len(drt_cache), 48, 8, 2)  # paper: 32 + 16 proposals
+    assert list(p_a["proposal_alpha"]) == [0.5] * 32 + [0.9] * 16
+    predict_checkpoint(runs[0], drt_cache.root, tmp_path / "p1.npz", seed=1, progress=False)
+    assert not np.array_equal(load_predictions(tmp_path / "p1.npz")["proposals"], p_a["proposals"])
+    # a scene's proposals do not depend on the batch it is predicted in
+    again = tmp_path / "p0_again.npz"
+    predict_checkpoint(
+        runs[0], drt_cache.root, again, seed=0, overrides=["train.predict_batch_size=7"],
+        progress=False,
+    )  # fmt: skip
+    assert np.allclose(load_predictions(again)["proposals"], p_a["proposals"], atol=1e-5)
+
+
+def test_resume_after_kill(drt_cache: SceneCache, tmp_path: Path) -> None:
+    """SIGKILL during stage 1 once its first epoch is saved; the rerun resumes from it."""
+    out = tmp_path / "run"
+    command = [
+        sys.executable, "-m", "drift.cli.train", "--profile", "smoke", "--scenes",
+        str(drt_cache.root), "--out", str(out), "--no-progress",
+        *[f"--set={o}" for o in [*TINY, "train.stage1_epochs=40", "train.stage2_epochs=1"]],
+    ]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    last = out / "checkpoints" / "stage1" / "last.ckpt"
+    deadline = time.time() + 300
+    while not last.exists() and time.time() < deadline and process.poll() is None:
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert last.exists() and not (out / "checkpoints" / "stage1" / "done").exists()
+    saved_epoch = torch.load(last, weights_only=False, map_location="cpu")["epoch"]
+    resumed = subprocess.run(
+        command,
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert (out / "checkpoints" / "model.pt").exists()
+    resumed_log = out / "logs" / "stage1-resume1" / "metrics.csv"
+    first_epoch = int(resumed_log.read_text().splitlines()[1].split(",")[0])
+    assert first_epoch >= saved_epoch  # not restarted from epoch 0
+    merged = (out / "metrics.csv").read_text()
+    assert merged.count("\n1,0,") >= 1  # the first attempt's epoch 0 is kept, not overwritten
+
+
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(
+    drt_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from components.losses.trajectory import ArcLengthL1Loss
+    from drift.train.run import train
+
+    original = ArcLengthL1Loss.__call__
+    calls = {"n": 0}
+
+    def poisoned(self, outputs, batch):  # noqa: ANN001, ANN202
+        calls["n"] += 1
+        value, logs = original(self, outputs, batch)
+        return (value * float("nan") if calls["n"] > 4 else value), logs
+
+    monkeypatch.setattr(ArcLengthL1Loss, "__call__", poisoned)
+    cfg = load_config("smoke", [*TINY, "model.planner=ego_mlp", "train.stage2_epochs=3"])
+    with pytest.raises(NonFiniteLossError, match="non-finite train loss in stage 2 at epoch 1"):
+        train(cfg, tmp_path / "run", drt_cache.root, progress=False)
+    assert (tmp_path / "run" / "checkpoints" / "stage2" / "last.ckpt").exists()  # epoch 0
+    assert not (tmp_path / "run" / "checkpoints" / "model.pt").exists()
+
+
+def test_ddp_spawn_two_processes_matches_one(drt_cache: SceneCache, tmp_path: Path) -> None:
+    """ddp_spawn with 2 CPU processes × batch 4 against 1 process × batch 8, same scene order.
+
+    A huge γ makes the arc-length weights uniform, so the per-process batches see the same
+    objective; the fit to the expert must agree. (Weights are not compared element by element:
+    L1's sign gradients cancel exactly on ties, last-ulp differences of a per-process mean break
+    them, and Adam turns any non-zero gradient into a full ±lr first step.)
+    """
+    from drift.experiments.predict import predict_checkpoint
+    from drift.train.run import train
+
+    common = [
+        "model.planner=ego_mlp", "train.shuffle=false", "train.stage2_epochs=4",
+        "losses.trajectory.gamma=1e9", "train.lr=3e-3",
+    ]  # fmt: skip
+    configs = {
+        "single": [*common, "train.batch_size=8", "train.strategy=ddp_spawn", "train.devices=1",
+                   "train.accelerator=cpu"],
+        "double": [*common, "train.batch_size=4", "train.strategy=ddp_spawn", "train.devices=2",
+                   "train.accelerator=cpu"],
+        "init": [*common, "train.batch_size=8", "train.lr=0"],
+    }  # fmt: skip
+    expert = np.stack([s.human_trajectory() for s in drt_cache])
+    error = {}
+    for name, overrides in configs.items():
+        train(load_config("smoke", overrides), tmp_path / name, drt_cache.root, progress=False)
+        out = tmp_path / f"{name}.npz"
+        predict_checkpoint(tmp_path / name, drt_cache.root, out, progress=False)
+        error[name] = float(np.abs(load_predictions(out)["poses"] - expert).mean())
+    gained = error["init"] - error["single"]
+    assert gained > 0.1 * error["init"], error
+    assert abs(error["double"] - error["single"]) < 0.01 * gained, error
+
+
+def test_smoke_train_predict_eval_cli(
+    drt_cache: SceneCache, scored_cache: Path, tmp_path: Path
+) -> None:
+    """The CI path: drift-train --profile smoke → drift-predict --checkpoint → drift-eval."""
+    start = time.perf_counter()
+    run = tmp_path / "run"
+    trained = _train(run, drt_cache.root)
+    assert trained.returncode == 0, trained.stderr[-2000:]
+    for name in ("config.yaml", "env.json", "pca.npz", "metrics.csv", "checkpoints/model.pt"):
+        assert (run / name).exists(), name
+    env = json.loads((run / "env.json").read_text())
+    assert env["packages"]["torch"] and env["threads"] >= 1
+    header = (run / "metrics.csv").read_text().splitlines()[0]
+    assert "train/drift/raw_cond_tau0.02_epoch" in header and "train/road/loss_epoch" in header
+    predictions = run / "predictions" / "test.npz"
+    predicted = cli(
+        "drift.cli.predict", "--checkpoint", str(run), "--scenes", str(scored_cache),
+        "--out", str(predictions), "--no-progress",
+    )  # fmt: skip
+    assert predicted.returncode == 0, predicted.stderr[-2000:]
+    scored = cli(
+        "drift.cli.eval", "--scenes", str(scored_cache), "--predictions", str(predictions),
+        "--out", str(run / "scores"), "--no-progress",
+    )  # fmt: skip
+    assert scored.returncode == 0, scored.stderr[-2000:]
+    summary = json.loads((run / "scores" / "summary.json").read_text())
+    assert summary["pdms"]["scenes"] == len(SceneCache(scored_cache))
+    assert time.perf_counter() - start < 120  # the issue's CI budget for this path
+    refused = _train(run, drt_cache.root, "train.lr=0.5")  # a different config, same run dir
+    assert refused.returncode == 2 and "different config" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
