@@ -10,7 +10,7 @@ import torch
 from drift.config import load_config
 from drift.model.pca import TrajectoryPCA
 from drift.model.planner import inference_alpha
-from drift.registry import AGGREGATORS, GENERATORS
+from drift.registry import AGGREGATORS, GENERATORS, LOSSES
 from drift.train.module import build_model
 
 B, K, S, D = 2, 6, 10, 16
@@ -136,3 +136,30 @@ def test_planner_assembles_every_pair(generator: str, aggregator: str) -> None:
     out = model(batch, alpha)
     assert out["trajectory"].shape == (B, 8, 3)
     assert torch.isfinite(out["trajectory"]).all()
+
+
+@pytest.mark.parametrize("name", LOSSES.names())
+def test_loss_contract(name: str) -> None:
+    """Every loss: a finite scalar, float logs, and a gradient into what it supervises."""
+    torch.manual_seed(0)
+    x = torch.randn(B, K, 8, requires_grad=True)
+    plan = torch.cumsum(torch.rand(B, 8, 3), dim=1).requires_grad_(True)
+    outputs = {"x": x, "alpha": torch.rand(B, K), "trajectory": plan, "h": torch.randn(B, K, D)}
+    square = torch.tensor([[-50.0, -50.0, 50.0, -50.0], [50.0, -50.0, 50.0, 50.0],
+                           [50.0, 50.0, -50.0, 50.0], [-50.0, 50.0, -50.0, -50.0]])  # fmt: skip
+    batch = {
+        "expert": torch.cumsum(torch.rand(B, 8, 3), dim=1),
+        "expert_latent": torch.randn(B, 8),
+        "prior_latent": torch.randn(B, 32, 8),
+        "prior_mask": torch.ones(B, 32, dtype=torch.bool),
+        "road_segments": square.expand(B, -1, -1),
+        "road_kind": torch.ones(B, 4, dtype=torch.int8),
+    }
+    plan.data[:, :, 0] = torch.linspace(42.0, 49.8, 8)  # inside, the last ones near the edge
+    plan.data[:, :, 1] = 0.0
+    value, logs = LOSSES.create(name)(outputs, batch)
+    assert value.ndim == 0 and torch.isfinite(value)
+    assert all(isinstance(v, float) for v in logs.values())
+    value.backward()
+    grad = x.grad if name == "drift" else plan.grad
+    assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0

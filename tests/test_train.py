@@ -39,9 +39,9 @@ def test_tiny_batch_overfits(drt_cache: SceneCache) -> None:
     dataset = SceneDataset(drt_cache.root, pca, with_prior=True, with_road=True, progress=False)
     batch = collate([dataset[i] for i in range(8)])
     module = PlannerModule(cfg, pca, stage=2)
-    optimizer = torch.optim.AdamW(module.model.parameters(), lr=2e-3)
+    optimizer = torch.optim.AdamW(module.model.parameters(), lr=3e-3)
     ades = []
-    for _ in range(150):
+    for _ in range(100):
         outputs = module.model(batch, module.training_alpha(8))
         total = sum(
             weight * module.losses[name](outputs, batch)[0]
@@ -95,7 +95,7 @@ def test_resume_after_kill(drt_cache: SceneCache, tmp_path: Path) -> None:
     command = [
         sys.executable, "-m", "drift.cli.train", "--profile", "smoke", "--scenes",
         str(drt_cache.root), "--out", str(out), "--no-progress",
-        *[f"--set={o}" for o in [*TINY, "train.stage1_epochs=40", "train.stage2_epochs=1"]],
+        *[f"--set={o}" for o in [*TINY, "train.stage1_epochs=20", "train.stage2_epochs=1"]],
     ]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     last = out / "checkpoints" / "stage1" / "last.ckpt"

@@ -77,8 +77,8 @@ def predict_checkpoint(
         state = {k: v for k, v in state.items() if not k.startswith("aggregator.")}
     model.load_state_dict(state)
     model.eval()
-    dataset = SceneDataset(scenes_dir, pca, progress=progress)
     is_drift = cfg.model.planner == "drift"
+    dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=is_drift)
     if is_drift:
         inf = cfg.model.inference
         alpha_row = inference_alpha(1, list(inf.alphas), list(inf.counts))[0]

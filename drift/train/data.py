@@ -40,8 +40,10 @@ class SceneDataset(Dataset):
         with_road: bool = False,
         prior_pool: str | Path | None = None,
         progress: bool = True,
+        with_frames: bool = True,
     ) -> None:
         self.root = Path(scenes_dir)
+        self.with_frames = with_frames  # off for planners without sensors (ego_mlp)
         self.cache = SceneCache(self.root)
         self.tokens = self.cache.tokens
         commands, egos, experts = [], [], []
@@ -80,15 +82,16 @@ class SceneDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict:
         token = self.tokens[index]
-        frames = np.array(self.cache.images(token))  # (4, H, W, 3) uint8, a writable copy
         item = {
             "index": index,
-            "frames": torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255.0,
             "command": torch.from_numpy(self.command[index]),
             "ego": torch.from_numpy(self.ego[index]),
             "expert": torch.from_numpy(self.expert[index]),
             "expert_latent": torch.from_numpy(self.expert_latent[index]),
         }
+        if self.with_frames:
+            frames = np.array(self.cache.images(token))  # (4, H, W, 3) uint8, a writable copy
+            item["frames"] = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255.0
         if self.prior_latent is not None:
             item["prior_latent"] = torch.from_numpy(self.prior_latent[index])
             item["prior_mask"] = torch.from_numpy(self.prior_mask[index])

@@ -108,13 +108,14 @@ def train(
     drift_planner = cfg.model.planner == "drift"
     train_set = SceneDataset(
         scenes_dir, pca, with_prior="drift" in needs and drift_planner,
-        with_road="road" in needs, progress=progress,
+        with_road="road" in needs, progress=progress, with_frames=drift_planner,
     )  # fmt: skip
     val_set = None
     if val_dir is not None:
         val_set = SceneDataset(
             val_dir, pca, with_prior="drift" in needs and drift_planner,
             with_road="road" in needs, prior_pool=scenes_dir, progress=progress,
+            with_frames=drift_planner,
         )  # fmt: skip
     if len(train_set) < int(cfg.train.batch_size):
         raise DriftError(
