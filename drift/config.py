@@ -81,9 +81,7 @@ class DataConfig:
     image_width: int = 160  # camera frames: CAM_F0 intrinsics scaled to this width (16:9)
     splits: list[SplitSpec] = field(
         default_factory=lambda: [
-            # 5k, not ARCHITECTURE.md's "about 10k": on a 2-core CPU the cpu profile's training
-            # sees each scene ~10 times in its budget; 10k would halve the epochs, not help
-            SplitSpec("train", 5000, 0),
+            SplitSpec("train", 10000, 0),
             SplitSpec("val", 1000, 0),
             SplitSpec("test", 2000, 0),
         ]
@@ -249,11 +247,12 @@ def smoke() -> Config:
 
 
 def cpu() -> Config:
-    """The default: embedded benchmark, 5k train / 1k val / 2k test scenes at 160×90.
+    """The default: embedded benchmark, 10k train / 1k val / 2k test scenes at 160×90.
 
-    Expected on a 2-core CPU (measured with `drift-data build`, see README): about 10 minutes per
-    1,000 curated scenes with 2 workers (PDM-Closed and curation at build time; 43 s per 1,000
-    without them), so about 2 hours for all 13k scenes; about 2.5 GB on disk (190 KB per scene).
+    Expected on a 2-core CPU (measured with `drift-data build`, see README): the 3k curated
+    val / test scenes about 10 minutes per 1,000 with 2 workers (PDM-Closed and curation at build
+    time), the uncurated train split about 15 minutes for 10k (no metric cache), so about 45
+    minutes in all; about 2.5 GB on disk. Training (drift-train): see README "Measured".
     """
     return Config(profile="cpu")
 
