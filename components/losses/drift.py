@@ -57,9 +57,15 @@ class DriftLoss:
             no_prior = ~prior_mask.any(-1)
             v_unc = torch.where(no_prior[:, None, None], v_cond, v_unc)
         logs = {"drift/scale": float(scale)}
+        c2 = float(scale) ** 2 / x.shape[-1]  # normalized → latent metres² (x = c · x̂)
         for tau, rc, ru in zip(self.temperatures, raw_cond, raw_unc, strict=True):
+            # raw mean(V_τ²) in the normalized coordinates (what the official code logs) and in
+            # latent metres²: the normalized one is scale-free, so it stays flat as the whole
+            # batch contracts; the metric one shows that contraction
             logs[f"drift/raw_cond_tau{tau:g}"] = float(rc)
             logs[f"drift/raw_unc_tau{tau:g}"] = float(ru)
+            logs[f"drift/raw_cond_m2_tau{tau:g}"] = float(rc) * c2
+            logs[f"drift/raw_unc_m2_tau{tau:g}"] = float(ru) * c2
         return v_cond, v_unc, logs | {"_scale": scale}
 
     def __call__(self, outputs: dict, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
