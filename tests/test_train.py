@@ -206,3 +206,12 @@ def test_smoke_train_predict_eval_cli(
     refused = _train(run, drt_cache.root, "train.lr=0.5")  # a different config, same run dir
     assert refused.returncode == 2 and "different config" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1
+
+
+def test_bad_component_fails_before_the_run_dir_is_made(
+    drt_cache: SceneCache, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    failed = _train(run, drt_cache.root, "model.encoder.name=vjepa2")  # no weights, no config
+    assert failed.returncode == 2 and len(failed.stderr.strip().splitlines()) == 1
+    assert "vjepa2" in failed.stderr and not run.exists()

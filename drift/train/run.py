@@ -24,7 +24,7 @@ from drift.errors import DriftError
 from drift.model.pca import TrajectoryPCA
 from drift.train.data import SceneDataset, collate
 from drift.train.module import PlannerModule, stage_weights
-from drift.train.rundir import merge_metrics, prepare_run_dir, write_stage_times
+from drift.train.rundir import check_run_dir, merge_metrics, prepare_run_dir, write_stage_times
 
 MODEL_FILE = "checkpoints/model.pt"
 
@@ -36,16 +36,15 @@ def stages(cfg: DictConfig) -> list[tuple[int, int]]:
     return [(1, int(cfg.train.stage1_epochs)), (2, int(cfg.train.stage2_epochs))]
 
 
-def fit_pca(root: Path, train: SceneDataset | None, scenes_dir: Path) -> TrajectoryPCA:
+def load_or_fit_pca(root: Path, scenes_dir: Path) -> TrajectoryPCA:
+    """The run's PCA (pca.npz) or a new fit on the train split's experts (paper §IV-A)."""
     path = root / "pca.npz"
     if path.exists():
         return TrajectoryPCA.load(path)
     from drift.data.cache import SceneCache
     from drift.model.pca import expert_positions
 
-    pca = TrajectoryPCA.fit(expert_positions(SceneCache(scenes_dir)))  # paper §IV-A: train split
-    pca.save(path)
-    return pca
+    return TrajectoryPCA.fit(expert_positions(SceneCache(scenes_dir)))
 
 
 def _loader(dataset: SceneDataset, cfg: DictConfig, train: bool) -> DataLoader:
@@ -100,10 +99,17 @@ def train(
     progress: bool = True,
 ) -> Path:
     """Train both stages into the run directory ``out``; returns the final weights' path."""
-    root = prepare_run_dir(out, cfg)
+    root = Path(out)
+    check_run_dir(root, cfg)  # a different config in this directory is refused, nothing written
     scenes_dir = Path(scenes_dir)
+    pca = load_or_fit_pca(root, scenes_dir)
+    # build every part once before anything is written: a bad component argument or a missing
+    # weights folder fails here with its one line and leaves no half-made run directory
+    PlannerModule(cfg, pca, stages(cfg)[0][0])
+    prepare_run_dir(root, cfg)
+    if not (root / "pca.npz").exists():
+        pca.save(root / "pca.npz")
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
-    pca = fit_pca(root, None, scenes_dir)
     needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
     drift_planner = cfg.model.planner == "drift"
     train_set = SceneDataset(

@@ -55,19 +55,24 @@ def environment() -> dict:
     }
 
 
+def check_run_dir(out: str | Path, cfg: DictConfig) -> None:
+    """Refuse a run directory made by a different config (no result is overwritten)."""
+    config_path = Path(out) / "config.yaml"
+    if config_path.exists() and config_path.read_text() != OmegaConf.to_yaml(cfg, resolve=True):
+        raise DriftError(
+            f"{config_path}: the run directory holds a run with a different config; "
+            "use a new --out or delete it"
+        )
+
+
 def prepare_run_dir(out: str | Path, cfg: DictConfig) -> Path:
     """Create the run directory, or check that an existing one was made by the same config
     (then the run resumes); a different config is refused, so no result is overwritten."""
     root = Path(out)
     text = OmegaConf.to_yaml(cfg, resolve=True)
     config_path = root / "config.yaml"
-    if config_path.exists():
-        if config_path.read_text() != text:
-            raise DriftError(
-                f"{config_path}: the run directory holds a run with a different config; "
-                "use a new --out or delete it"
-            )
-    else:
+    check_run_dir(root, cfg)
+    if not config_path.exists():
         root.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(config_path, text.encode())
     atomic_write_json(root / "env.json", environment())
