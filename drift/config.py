@@ -297,12 +297,23 @@ def load_config(profile: str = "cpu", overrides: list[str] | None = None) -> Dic
         raise ConfigError(
             f"unknown profile {profile!r}; valid profiles: {', '.join(sorted(PROFILES))}"
         )
-    cfg = OmegaConf.structured(PROFILES[profile]())
+    cfg = structured(OmegaConf.structured(PROFILES[profile]()))
+    cfg = apply_overrides(cfg, overrides)
+    validate(cfg)
+    return cfg
+
+
+def structured(cfg: DictConfig) -> DictConfig:
+    """Struct mode on, except the component arguments: they are open (a new argument of a new
+    plug-in needs no schema); validate() checks them against the component's constructor."""
     OmegaConf.set_struct(cfg, True)
     for part in ("encoder", "generator", "aggregator"):
-        # component arguments are open (a new argument of a new plug-in needs no schema);
-        # validate() checks them against the component's constructor instead
         OmegaConf.set_struct(cfg.model[part].args, False)
+    return cfg
+
+
+def apply_overrides(cfg: DictConfig, overrides: list[str] | None) -> DictConfig:
+    """``a.b=c`` overrides merged into ``cfg``; a bad one is a one-line ConfigError."""
     for item in overrides or []:
         if "=" not in item:
             raise ConfigError(
@@ -313,7 +324,6 @@ def load_config(profile: str = "cpu", overrides: list[str] | None = None) -> Dic
             cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
         except OmegaConfBaseException as exc:
             raise ConfigError(f"bad override {item!r} for key {key!r}: {_one_line(exc)}") from None
-    validate(cfg)
     return cfg
 
 

@@ -49,8 +49,7 @@ def predict_checkpoint(
     ``overrides`` change inference only (``model.aggregator.name=mean``,
     ``model.inference.counts=[16,8]``, …); the weights are those of the run.
     """
-    from omegaconf import OmegaConf
-
+    from drift.config import apply_overrides, validate
     from drift.errors import DriftError
     from drift.model.pca import TrajectoryPCA
     from drift.model.planner import inference_alpha
@@ -59,9 +58,8 @@ def predict_checkpoint(
     from drift.train.rundir import load_run_config
 
     run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir)
-    for item in overrides or []:
-        cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
+    cfg = apply_overrides(load_run_config(run_dir), overrides)
+    validate(cfg)
     weights_path = run_dir / "checkpoints" / "model.pt"
     if not weights_path.exists():
         raise DriftError(
@@ -70,14 +68,13 @@ def predict_checkpoint(
     pca = TrajectoryPCA.load(run_dir / "pca.npz")
     model = build_model(cfg, pca)
     state = torch.load(weights_path, weights_only=True, map_location="cpu")
-    aggregator_swapped = cfg.model.planner == "drift" and not any(
+    is_drift = cfg.model.planner == "drift"
+    if is_drift and not any(
         k.startswith("aggregator.") for k in model.state_dict()
-    )
-    if aggregator_swapped:  # e.g. `mean` on the full model's checkpoint (paper Table IV)
+    ):  # e.g. `mean` on the full model's checkpoint (paper Table IV)
         state = {k: v for k, v in state.items() if not k.startswith("aggregator.")}
     model.load_state_dict(state)
     model.eval()
-    is_drift = cfg.model.planner == "drift"
     dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=is_drift)
     if is_drift:
         inf = cfg.model.inference

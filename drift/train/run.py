@@ -133,11 +133,11 @@ def train(
     for stage, epochs in stages(cfg):
         stage_dir = root / "checkpoints" / f"stage{stage}"
         done = stage_dir / "done"
-        module = PlannerModule(cfg, pca, stage)
-        module.total_steps = steps_per_epoch(len(train_set), cfg) * epochs
         if done.exists():
             previous_state = torch.load(stage_dir / "weights.pt", weights_only=True)
             continue
+        module = PlannerModule(cfg, pca, stage)
+        module.total_steps = steps_per_epoch(len(train_set), cfg) * epochs
         if previous_state is not None:
             module.model.load_state_dict(previous_state)  # stage 2 starts from stage 1
         L.seed_everything(int(cfg.seed) + stage, workers=True, verbose=False)
@@ -175,5 +175,7 @@ def train(
         model_path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_open(model_path) as handle:
             torch.save(previous_state, handle)
-    merge_metrics(root, [(s, root / "logs" / f"stage{s}" / "metrics.csv") for s, _ in stages(cfg)])
+    merge_metrics(
+        root, [(s, v / "metrics.csv") for s, _ in stages(cfg) for v in _log_versions(root, s)]
+    )
     return model_path

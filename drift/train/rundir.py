@@ -83,11 +83,9 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         raise DriftError(f"{run_dir}: not a run directory (no config.yaml); train with drift-train")
-    from drift.config import Config
+    from drift.config import Config, structured
 
-    cfg = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path))
-    OmegaConf.set_struct(cfg, True)
-    return cfg
+    return structured(OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path)))
 
 
 def merge_metrics(root: Path, stage_dirs: list[tuple[int, Path]]) -> None:
