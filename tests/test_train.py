@@ -95,7 +95,7 @@ def test_resume_after_kill(drt_cache: SceneCache, tmp_path: Path) -> None:
     command = [
         sys.executable, "-m", "drift.cli.train", "--profile", "smoke", "--scenes",
         str(drt_cache.root), "--out", str(out), "--no-progress",
-        *[f"--set={o}" for o in [*TINY, "train.stage1_epochs=20", "train.stage2_epochs=1"]],
+        *[f"--set={o}" for o in [*TINY, "train.stage1_epochs=6", "train.stage2_epochs=1"]],
     ]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     last = out / "checkpoints" / "stage1" / "last.ckpt"
@@ -117,6 +117,13 @@ def test_resume_after_kill(drt_cache: SceneCache, tmp_path: Path) -> None:
     assert first_epoch >= saved_epoch  # not restarted from epoch 0
     merged = (out / "metrics.csv").read_text()
     assert merged.count("\n1,0,") >= 1  # the first attempt's epoch 0 is kept, not overwritten
+    # the resumed run ends with the weights of an uninterrupted one (epoch-seeded order and RNG)
+    through = tmp_path / "through"
+    command[command.index(str(out))] = str(through)
+    assert subprocess.run(command, capture_output=True, timeout=600).returncode == 0
+    a = torch.load(out / "checkpoints" / "model.pt", weights_only=True)
+    b = torch.load(through / "checkpoints" / "model.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(
@@ -215,3 +222,14 @@ def test_bad_component_fails_before_the_run_dir_is_made(
     failed = _train(run, drt_cache.root, "model.encoder.name=vjepa2")  # no weights, no config
     assert failed.returncode == 2 and len(failed.stderr.strip().splitlines()) == 1
     assert "vjepa2" in failed.stderr and not run.exists()
+
+
+def test_generator_none_trains_stage2_only(drt_cache: SceneCache, tmp_path: Path) -> None:
+    """w/o Decoder (paper Table IV): no drift loss, so no stage 1; stage 2 trains the head."""
+    from drift.train.run import stages, train
+
+    cfg = load_config("smoke", [*TINY, "train.limit_train_batches=2", "model.generator.name=none"])
+    assert stages(cfg) == [(2, int(cfg.train.stage2_epochs))]
+    train(cfg, tmp_path / "run", drt_cache.root, progress=False)
+    assert (tmp_path / "run" / "checkpoints" / "model.pt").exists()
+    assert not (tmp_path / "run" / "checkpoints" / "stage1").exists()

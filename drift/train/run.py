@@ -30,10 +30,48 @@ MODEL_FILE = "checkpoints/model.pt"
 
 
 def stages(cfg: DictConfig) -> list[tuple[int, int]]:
-    """(stage, epochs) to run; ego_mlp has one stage (its epochs are stage2_epochs)."""
-    if cfg.model.planner == "ego_mlp":
+    """(stage, epochs) to run. ego_mlp has one stage (its epochs are stage2_epochs); so has a
+    planner without a proposal generator (``generator=none``): stage 1 trains the decoder on the
+    drift loss alone, and there is neither (paper Table IV, "w/o Decoder")."""
+    if cfg.model.planner == "ego_mlp" or not stage_weights(cfg, 1):
         return [(2, int(cfg.train.stage2_epochs))]
     return [(1, int(cfg.train.stage1_epochs)), (2, int(cfg.train.stage2_epochs))]
+
+
+class EpochSampler(torch.utils.data.Sampler[int]):
+    """A shuffled order that is a function of (seed, epoch) only: Lightning calls set_epoch
+    before each epoch, so a run resumed at epoch e sees the order the uninterrupted run saw."""
+
+    def __init__(self, size: int, seed: int) -> None:
+        self.size, self.seed, self.epoch = size, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self):  # noqa: ANN204
+        generator = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
+        return iter(torch.randperm(self.size, generator=generator).tolist())
+
+
+class EpochSeed(L.Callback):
+    """Re-seed every RNG before each training batch from (seed, stage, epoch, batch): the α
+    draws, noise and dropout of a step are the same whether the run was resumed or ran through
+    (seeding at epoch start is not enough: a resumed loader draws from the global RNG before
+    its first batch, an uninterrupted one does not)."""
+
+    def __init__(self, seed: int, stage: int) -> None:
+        self.seed, self.stage = seed, stage
+
+    def on_train_batch_start(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, batch: dict, batch_idx: int
+    ) -> None:
+        epoch = trainer.current_epoch
+        value = ((self.seed * 10 + self.stage) * 10_000 + epoch) * 100_000 + batch_idx
+        value += trainer.global_rank * 1_000_003  # DDP ranks draw different α and noise
+        L.seed_everything(value % 2**32, verbose=False)
 
 
 def load_or_fit_pca(root: Path, scenes_dir: Path) -> TrajectoryPCA:
@@ -50,8 +88,9 @@ def load_or_fit_pca(root: Path, scenes_dir: Path) -> TrajectoryPCA:
 def _loader(dataset: SceneDataset, cfg: DictConfig, train: bool) -> DataLoader:
     workers = int(cfg.train.num_workers)
     shuffle = train and bool(cfg.train.shuffle)
+    sampler = EpochSampler(len(dataset), int(cfg.seed)) if shuffle else None
     return DataLoader(
-        dataset, batch_size=int(cfg.train.batch_size), shuffle=shuffle, collate_fn=collate,
+        dataset, batch_size=int(cfg.train.batch_size), sampler=sampler, collate_fn=collate,
         num_workers=workers, persistent_workers=workers > 0, drop_last=train,
     )  # fmt: skip
 
@@ -152,7 +191,8 @@ def train(
             num_nodes=int(cfg.train.num_nodes), strategy=cfg.train.strategy,
             precision=cfg.train.precision, deterministic=bool(cfg.train.deterministic),
             gradient_clip_val=float(cfg.train.grad_clip), logger=_logger(cfg, root, stage),
-            callbacks=[checkpoint, *([TQDMProgressBar(refresh_rate=10)] if progress else [])],
+            callbacks=[checkpoint, EpochSeed(int(cfg.seed), stage),
+                       *([TQDMProgressBar(refresh_rate=10)] if progress else [])],
             enable_progress_bar=progress, log_every_n_steps=int(cfg.train.log_every_n_steps),
             limit_train_batches=cfg.train.limit_train_batches, enable_model_summary=False,
             num_sanity_val_steps=0,
