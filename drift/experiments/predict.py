@@ -58,7 +58,8 @@ def predict_checkpoint(
     from drift.train.rundir import load_run_config
 
     run_dir = Path(run_dir)
-    cfg = apply_overrides(load_run_config(run_dir), overrides)
+    trained = load_run_config(run_dir)
+    cfg = apply_overrides(trained, overrides)
     validate(cfg)
     weights_path = run_dir / "checkpoints" / "model.pt"
     if not weights_path.exists():
@@ -66,7 +67,10 @@ def predict_checkpoint(
             f"{run_dir}: no final weights {weights_path.name}; finish drift-train first"
         )
     pca = TrajectoryPCA.load(run_dir / "pca.npz")
-    model = build_model(cfg, pca)
+    # the Aggregation Head's α groups are those it was trained with; an inference α mix is
+    # pooled by the nearest trained group (components/aggregators/learned.py)
+    built = apply_overrides(cfg, [f"model.inference.alphas={list(trained.model.inference.alphas)}"])
+    model = build_model(built, pca)
     state = torch.load(weights_path, weights_only=True, map_location="cpu")
     is_drift = cfg.model.planner == "drift"
     if is_drift and not any(

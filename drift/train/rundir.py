@@ -26,7 +26,14 @@ def git_sha() -> str:
             ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
             cwd=Path(__file__).resolve().parents[2],
         )  # fmt: skip
-        return out.stdout.strip() or "unknown"
+        sha = out.stdout.strip()
+        if not sha:
+            return "unknown"
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+            text=True, timeout=5, cwd=Path(__file__).resolve().parents[2],
+        )  # fmt: skip
+        return sha + ("-dirty" if status.stdout.strip() else "")  # uncommitted changes ran
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -34,6 +41,12 @@ def git_sha() -> str:
 def device_name() -> str:
     if torch.cuda.is_available():
         return torch.cuda.get_device_name(0)
+    try:  # Linux: the CPU model ("AMD EPYC 7B13"), more useful than the architecture
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
     return platform.processor() or platform.machine()
 
 

@@ -1,0 +1,83 @@
+"""drift-ablate: train and score every cell of a grid (ablations/*.yaml), then write its report.
+
+Cells already done (their summary.json exists) are skipped; a killed run resumes where it
+stopped; several drift-ablate processes on one --runs directory split the cells between them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from drift.cli import run
+
+
+def parse_seeds(text: str) -> list[int]:
+    from drift.errors import ConfigError
+
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds {text!r}: a comma list of integers, e.g. 0,1,2") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise ConfigError(f"--seeds {text!r}: distinct non-negative integers, e.g. 0,1,2")
+    return seeds
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="drift-ablate", description=__doc__)
+    parser.add_argument("--grid", required=True, help="grid name (ablations/NAME.yaml) or path")
+    parser.add_argument("--profile", default="cpu", help="smoke, cpu or paper (default: cpu)")
+    parser.add_argument("--seeds", default="0", help="training seeds, comma list (default: 0)")
+    parser.add_argument("--runs", default="runs", help="run directory root (default: runs)")
+    parser.add_argument("--reports", default="reports", help="report folder (default: reports)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="config override for every cell")  # fmt: skip
+    parser.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
+    for split in ("train", "val", "test"):
+        parser.add_argument(f"--{split}-scenes", default=None,
+                            help=f"explicit {split} scene cache instead of the profile's")  # fmt: skip
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes for a missing split build"
+    )
+    parser.add_argument("--no-report", action="store_true", help="run the cells only")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+
+    from drift.config import load_config
+    from drift.experiments.ablate import run_grid
+    from drift.experiments.grid import load_grid
+    from drift.experiments.report import build_report
+    from drift.experiments.runs import Splits, resolve_splits
+
+    grid = load_grid(args.grid)
+    seeds = parse_seeds(args.seeds)
+    cfg = load_config(args.profile, args.overrides)
+    explicit = {s: getattr(args, f"{s}_scenes") for s in ("train", "val", "test")}
+    if explicit["train"] or explicit["test"]:
+        from drift.errors import ConfigError
+
+        if not explicit["train"] or not explicit[grid.split]:
+            raise ConfigError(
+                f"--train-scenes and --{grid.split}-scenes go together (grid {grid.name} scores "
+                f"on {grid.split}); or pass none to use the profile's splits"
+            )
+        splits = Splits(*(Path(p) if p else None for p in explicit.values()))
+    else:
+        splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress)
+    experiment = run_grid(grid, args.profile, seeds, args.runs, splits, args.overrides,
+                          progress=not args.no_progress)  # fmt: skip
+    print(f"{experiment}: every cell of grid {grid.name} done")
+    if not args.no_report:
+        for path in build_report(experiment, args.reports):
+            print(f"wrote {path}")
+    return 0
+
+
+def entry() -> None:
+    sys.exit(run(main))
+
+
+if __name__ == "__main__":
+    entry()

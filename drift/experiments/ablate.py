@@ -1,0 +1,244 @@
+"""drift-ablate's library function: run every cell of a grid that is not done, then report.
+
+Layout (ARCHITECTURE.md run directory): ``<runs>/<experiment>/grid.json`` (the grid, profile,
+seeds and overrides of the run) and one folder per cell and training seed,
+``<runs>/<experiment>/<cell>/seed_<s>/`` with ``cell.json`` (what it ran: training run,
+overrides, seeds, config hash), ``predictions/<split>.npz``, ``scores/<split>/scores_{pdms,
+epdms}.csv`` + ``summary.json``, ``latency.json`` for latency cells, and ``summary.json`` last:
+a cell whose ``summary.json`` exists is done and is never recomputed.
+
+Workers: each cell is claimed with a non-blocking file lock (``filelock``; the OS drops it when
+a worker dies, so a killed cell is simply redone by the next worker that reaches it). Several
+``drift-ablate`` processes on one shared run directory split the cells this way; a cell whose
+training run another worker holds waits for it (drift/experiments/runs.py).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from filelock import FileLock, Timeout
+from omegaconf import DictConfig
+from tqdm import tqdm
+
+from drift.data.atomic import atomic_write_json
+from drift.errors import ConfigError, DriftError
+from drift.experiments.grid import Cell, Grid
+from drift.experiments.runs import Splits, config_hash, ensure_trained
+
+WAIT_S = 5.0  # a worker whose remaining cells are all held by others polls this often
+
+
+def experiment_name(grid: Grid, profile: str) -> str:
+    """``component_table`` for the default profile, ``component_table-smoke`` for another
+    (as the data directory names ``data/synth/smoke-test``)."""
+    return grid.name if profile == "cpu" else f"{grid.name}-{profile}"
+
+
+@dataclass(frozen=True)
+class Task:
+    cell: Cell
+    seed: int
+    cfg: DictConfig | None  # the trained model's config; None for an agent cell
+    root: Path
+
+    @property
+    def done(self) -> bool:
+        return (self.root / "summary.json").exists()
+
+
+def cell_config(cell: Cell, profile: str, overrides: list[str], seed: int) -> DictConfig:
+    """The resolved training config of a cell (profile + --set + the cell's train overrides)."""
+    from drift.config import load_config
+
+    try:
+        return load_config(profile, [*overrides, *cell.train, f"seed={seed}"])
+    except ConfigError as exc:
+        raise ConfigError(f"cell {cell.name!r}: {exc}") from None
+
+
+def check_inference(cell: Cell, cfg: DictConfig) -> None:
+    from drift.config import apply_overrides, validate
+
+    try:
+        validate(apply_overrides(cfg, list(cell.inference)))
+    except ConfigError as exc:
+        raise ConfigError(f"cell {cell.name!r} inference: {exc}") from None
+
+
+def plan_tasks(
+    grid: Grid, profile: str, seeds: list[int], overrides: list[str], experiment_dir: Path
+) -> list[Task]:
+    """Every (cell, seed) of the grid, each config resolved and checked before anything runs."""
+    from drift.registry import AGENTS
+
+    tasks = []
+    for cell in grid.cells:
+        if cell.agent is not None:
+            if cell.agent not in AGENTS:
+                raise ConfigError(
+                    f"cell {cell.name!r}: unknown agent {cell.agent!r}; valid agents: "
+                    f"{', '.join(AGENTS.names())}"
+                )
+            tasks.append(Task(cell, 0, None, experiment_dir / cell.name / "seed_0"))
+            continue
+        for seed in seeds:
+            cfg = cell_config(cell, profile, overrides, seed)
+            check_inference(cell, cfg)
+            tasks.append(Task(cell, seed, cfg, experiment_dir / cell.name / f"seed_{seed}"))
+    return tasks
+
+
+def _cell_record(
+    task: Task, grid: Grid, split: str, train_dir: Path | None, scenes: dict[str, Path]
+) -> dict[str, Any]:
+    from drift.train.rundir import environment
+
+    return {
+        "grid": grid.name,
+        "cell": task.cell.name,
+        "label": task.cell.label,
+        "seed": task.seed,
+        "split": split,
+        "agent": task.cell.agent,
+        "train_overrides": list(task.cell.train),
+        "inference_overrides": list(task.cell.inference),
+        "predict_seed": task.cell.predict_seed,
+        "config_hash": config_hash(task.cfg) if task.cfg is not None else None,
+        "train_run": str(train_dir) if train_dir is not None else None,
+        "scenes": {name: str(path) for name, path in scenes.items()},
+        "environment": environment(),
+    }
+
+
+def check_existing(task: Task) -> None:
+    """A done cell made by another config is refused: nothing is silently mixed or overwritten."""
+    record_path = task.root / "cell.json"
+    if not record_path.exists() or task.cfg is None:
+        return
+    record = json.loads(record_path.read_text())
+    if record.get("config_hash") != config_hash(task.cfg) or record.get(
+        "inference_overrides"
+    ) != list(task.cell.inference):
+        raise DriftError(
+            f"{task.root}: this cell was run with a different config (other --set or grid "
+            "edit); use another --runs directory or delete the cell"
+        )
+
+
+def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool) -> None:
+    """Train (or reuse) the model, predict the grid's split, score it; summary.json last."""
+    from drift.experiments.predict import predict_agent, predict_checkpoint
+    from drift.experiments.runs import score_split
+
+    scenes = splits.get(grid.split)
+    train_dir = None
+    if task.cfg is not None:
+        train_dir = ensure_trained(task.cfg, runs, splits, progress)
+    task.root.mkdir(parents=True, exist_ok=True)
+    known = {"train": splits.train, "val": splits.val, "test": splits.test}
+    record = _cell_record(
+        task, grid, grid.split, train_dir, {k: v for k, v in known.items() if v is not None}
+    )
+    atomic_write_json(task.root / "cell.json", record)
+    summary: dict[str, Any] = {"cell": task.cell.name, "label": task.cell.label,
+                               "seed": task.seed, "split": grid.split}  # fmt: skip
+    if task.cell.latency:
+        from drift.experiments.latency import model_latency
+
+        assert train_dir is not None, "latency cells time a model"
+        latency = model_latency(train_dir, scenes, list(task.cell.inference))
+        atomic_write_json(task.root / "latency.json", latency)
+        summary["latency"] = latency
+    else:
+        predictions = task.root / "predictions" / f"{grid.split}.npz"
+        if task.cell.agent is not None:
+            predict_agent(task.cell.agent, scenes, predictions, progress=progress)
+        else:
+            predict_checkpoint(
+                train_dir, scenes, predictions, task.cell.predict_seed,
+                list(task.cell.inference), progress=progress,
+            )  # fmt: skip
+        scores = score_split(scenes, predictions, task.root / "scores" / grid.split, progress)
+        summary.update({k: scores[k] for k in ("pdms", "epdms")})
+    if train_dir is not None:
+        times = train_dir / "train_time.json"
+        summary["train_time"] = json.loads(times.read_text()) if times.exists() else {}
+    atomic_write_json(task.root / "summary.json", summary)
+
+
+def write_grid_record(
+    experiment_dir: Path, grid: Grid, profile: str, seeds: list[int], overrides: list[str]
+) -> None:
+    """grid.json: what the report needs to rebuild the table from this folder alone."""
+    record = {
+        "grid": grid.raw,
+        "grid_name": grid.name,
+        "profile": profile,
+        "seeds": seeds,
+        "overrides": overrides,
+    }
+    path = experiment_dir / "grid.json"
+    if path.exists():
+        previous = json.loads(path.read_text())
+        if previous.get("profile") != profile or previous.get("overrides") != overrides:
+            raise DriftError(
+                f"{path}: this experiment was run with profile {previous.get('profile')!r} and "
+                f"--set {previous.get('overrides')}; use another --runs directory"
+            )
+        seeds = sorted(set(previous.get("seeds", [])) | set(seeds))
+        record["seeds"] = seeds
+    atomic_write_json(path, record)
+
+
+def run_grid(
+    grid: Grid,
+    profile: str,
+    seeds: list[int],
+    runs: str | Path,
+    splits: Splits,
+    overrides: list[str] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Run every cell of ``grid`` not yet done; returns the experiment directory."""
+    overrides = list(overrides or [])
+    runs = Path(runs)
+    experiment_dir = runs / experiment_name(grid, profile)
+    tasks = plan_tasks(grid, profile, seeds, overrides, experiment_dir)
+    for task in tasks:
+        check_existing(task)
+    experiment_dir.mkdir(parents=True, exist_ok=True)
+    write_grid_record(experiment_dir, grid, profile, seeds, overrides)
+    pending = [t for t in tasks if not t.done]
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(pending), desc=f"grid {grid.name}",
+               unit="cell", disable=not progress, position=0)  # fmt: skip
+    while pending:
+        progressed = False
+        for task in list(pending):
+            if task.done:
+                pending.remove(task)
+                bar.update(1)
+                continue
+            task.root.mkdir(parents=True, exist_ok=True)
+            lock = FileLock(str(task.root / ".lock"), timeout=0)
+            try:
+                lock.acquire()
+            except Timeout:
+                continue  # another worker runs it
+            try:
+                if not task.done:
+                    bar.set_postfix_str(f"{task.cell.name} seed {task.seed}")
+                    run_task(task, grid, splits, runs, progress)
+            finally:
+                lock.release()
+            pending.remove(task)
+            bar.update(1)
+            progressed = True
+        if pending and not progressed:
+            time.sleep(WAIT_S)  # the rest are held by other workers: wait for them to finish
+    bar.close()
+    return experiment_dir

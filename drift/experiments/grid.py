@@ -1,0 +1,195 @@
+"""Grids (``ablations/*.yaml``): named cells of config overrides, the paper's rows.
+
+A grid file::
+
+    name: component_table
+    title: Component ablation (paper Table IV)
+    kind: ablation          # ablation | comparison | robustness | sweep | latency (report layout)
+    reference: full         # rows get a paired bootstrap interval of their difference to it
+    split: test             # the split every cell is scored on
+    cells:
+      - {name: full, label: Full DRIFT}
+      - {name: mean48, label: Mean of 48 proposals, from: full,
+         inference: [model.aggregator.name=mean]}
+      - {name: no_road, label: w/o Road, train: [losses.road.enabled=false]}
+
+Cell keys: ``name`` (folder name), ``label`` (row label), ``train`` (overrides of the trained
+model), ``from`` (take another cell's ``train``: an inference-only variant of that model),
+``inference`` (overrides applied at prediction only: aggregator, α mix, counts), ``predict_seed``
+(the proposal noise seed, paper Table III), ``agent`` (a registered reference agent instead of a
+trained model), ``privileged`` (a reference row that sees what a planner cannot: human, PDM-Closed),
+``latency`` (time the model instead of scoring it), ``x`` (the swept value a figure plots).
+Cells that resolve to the same training config share one training run (drift/experiments/runs.py).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from drift.errors import ConfigError
+
+KINDS = ("ablation", "comparison", "robustness", "sweep", "latency")
+GRID_KEYS = {"name", "title", "kind", "reference", "split", "cells", "paper_table", "x_label"}
+CELL_KEYS = {
+    "name", "label", "train", "from", "inference", "predict_seed", "agent", "privileged",
+    "latency", "x",
+}  # fmt: skip
+NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+ABLATIONS_DIR = "ablations"
+
+
+@dataclass(frozen=True)
+class Cell:
+    name: str
+    label: str
+    train: tuple[str, ...] = ()
+    inference: tuple[str, ...] = ()
+    predict_seed: int = 0
+    agent: str | None = None
+    privileged: bool = False
+    latency: bool = False
+    x: Any = None
+
+    @property
+    def trains(self) -> bool:
+        return self.agent is None
+
+    @property
+    def seeded(self) -> bool:
+        """Agents are deterministic and untrained: one run serves every training seed."""
+        return self.agent is None
+
+
+@dataclass(frozen=True)
+class Grid:
+    name: str
+    title: str
+    kind: str
+    reference: str | None
+    split: str
+    cells: tuple[Cell, ...]
+    path: Path
+    paper_table: str = ""
+    x_label: str = ""
+    raw: dict = field(default_factory=dict, compare=False)
+
+    def cell(self, name: str) -> Cell:
+        for cell in self.cells:
+            if cell.name == name:
+                return cell
+        raise KeyError(name)
+
+
+def grid_path(name_or_path: str | Path) -> Path:
+    """A grid file: a path as given, else ``ablations/<name>.yaml`` here or beside the package."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml"):
+        if not path.exists():
+            raise ConfigError(f"grid file {path} does not exist")
+        return path
+    candidates = [
+        Path.cwd() / ABLATIONS_DIR / f"{name_or_path}.yaml",
+        Path(__file__).resolve().parents[2] / ABLATIONS_DIR / f"{name_or_path}.yaml",
+    ]
+    for candidate in candidates:
+        if candidate.exists():
+            return candidate
+    known = sorted({p.stem for c in candidates for p in c.parent.glob("*.yaml")})
+    raise ConfigError(
+        f"unknown grid {name_or_path!r}; valid grids: {', '.join(known) or '(none found)'} "
+        "(or pass a path to a .yaml file)"
+    )
+
+
+def _overrides(value: Any, where: str) -> tuple[str, ...]:
+    if value is None:
+        return ()
+    if not isinstance(value, list) or not all(isinstance(v, str) and "=" in v for v in value):
+        raise ConfigError(f"{where}: expected a list of 'key=value' overrides, got {value!r}")
+    return tuple(value)
+
+
+def load_grid(name_or_path: str | Path) -> Grid:
+    """Parse and check a grid file; every problem is a one-line ConfigError naming the place."""
+    path = grid_path(name_or_path)
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise ConfigError(f"{path}: not valid YAML ({first})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a grid is a mapping with name, kind and cells")
+    unknown = sorted(set(raw) - GRID_KEYS)
+    if unknown:
+        raise ConfigError(
+            f"{path}: unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(GRID_KEYS))}"
+        )
+    kind = raw.get("kind", "ablation")
+    if kind not in KINDS:
+        raise ConfigError(f"{path}: kind {kind!r}; valid: {', '.join(KINDS)}")
+    entries = raw.get("cells")
+    if not isinstance(entries, list) or not entries:
+        raise ConfigError(f"{path}: 'cells' must be a non-empty list")
+    by_name: dict[str, dict] = {}
+    for i, entry in enumerate(entries):
+        where = f"{path}: cells[{i}]"
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise ConfigError(f"{where}: each cell is a mapping with at least a 'name'")
+        bad = sorted(set(entry) - CELL_KEYS)
+        if bad:
+            raise ConfigError(
+                f"{where} ({entry['name']}): unknown key(s) {', '.join(bad)}; valid: {', '.join(sorted(CELL_KEYS))}"
+            )
+        name = str(entry["name"])
+        if not NAME.match(name):
+            raise ConfigError(f"{where}: cell name {name!r} may use letters, digits, _ . - only")
+        if name in by_name:
+            raise ConfigError(f"{where}: duplicate cell name {name!r}")
+        if "agent" in entry and ("train" in entry or "from" in entry):
+            raise ConfigError(f"{where} ({name}): an agent cell trains nothing; drop train/from")
+        by_name[name] = entry
+    cells = []
+    for i, entry in enumerate(entries):
+        name = str(entry["name"])
+        where = f"{path}: cells[{i}] ({name})"
+        train = _overrides(entry.get("train"), f"{where}.train")
+        if "from" in entry:
+            source = by_name.get(str(entry["from"]))
+            if source is None:
+                raise ConfigError(f"{where}: 'from: {entry['from']}' names no cell of this grid")
+            if "from" in source:
+                raise ConfigError(f"{where}: 'from' must name a cell that trains (no chains)")
+            train = _overrides(source.get("train"), f"{where}.from")
+        cells.append(
+            Cell(
+                name=name,
+                label=str(entry.get("label", name)),
+                train=train,
+                inference=_overrides(entry.get("inference"), f"{where}.inference"),
+                predict_seed=int(entry.get("predict_seed", 0)),
+                agent=entry.get("agent"),
+                privileged=bool(entry.get("privileged", False)),
+                latency=bool(entry.get("latency", False)),
+                x=entry.get("x"),
+            )
+        )
+    reference = raw.get("reference")
+    if reference is not None and reference not in by_name:
+        raise ConfigError(f"{path}: reference {reference!r} names no cell of this grid")
+    return Grid(
+        name=str(raw.get("name", path.stem)),
+        title=str(raw.get("title", path.stem)),
+        kind=kind,
+        reference=reference,
+        split=str(raw.get("split", "test")),
+        cells=tuple(cells),
+        path=path,
+        paper_table=str(raw.get("paper_table", "")),
+        x_label=str(raw.get("x_label", "")),
+        raw=raw,
+    )

@@ -1,0 +1,526 @@
+"""drift-report's library: the paper's tables and figures, rebuilt from run directories only.
+
+Per experiment folder (``<runs>/<experiment>/grid.json`` + cells, drift/experiments/ablate.py)
+it writes ``<out>/<experiment>.md``, ``.tex`` (booktabs, as the paper) and ``.csv``, and figures
+under ``<out>/figures/``. Every table states the metric version, split, scene count, seeds,
+epochs, profile, hardware and git SHA; every row of a scored grid gets a paired bootstrap 95%
+interval of its PDMS (and EPDMS) difference to the reference row: the same scenes, resampled
+together (per-scene scores are first averaged over the training seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drift.data.atomic import atomic_write_bytes
+from drift.errors import DriftError
+
+BOOTSTRAP_SAMPLES = 10_000
+BOOTSTRAP_SEED = 0
+# paper Tables I and IV: v1 columns in the paper's order (navsim.md §5.3 names)
+V1_COLUMNS = (
+    ("NC", "no_at_fault_collisions"),
+    ("DAC", "drivable_area_compliance"),
+    ("EP", "ego_progress"),
+    ("TTC", "time_to_collision_within_bound"),
+    ("Comf.", "comfort"),
+)
+# paper Table II: v2 columns in the paper's order
+V2_COLUMNS = (
+    ("NC", "no_at_fault_collisions"),
+    ("DAC", "drivable_area_compliance"),
+    ("DDC", "driving_direction_compliance"),
+    ("TLC", "traffic_light_compliance"),
+    ("EP", "ego_progress"),
+    ("TTC", "time_to_collision_within_bound"),
+    ("LK", "lane_keeping"),
+    ("HC", "history_comfort"),
+    ("EC", "two_frame_extended_comfort"),
+)
+SCORE_FILES = {"pdms": "scores_pdms.csv", "epdms": "scores_epdms.csv"}
+
+
+# ---- reading run directories -------------------------------------------------------------------
+def read_scores(path: Path) -> dict[str, dict[str, float]]:
+    """token → {column: value, "score": value} from a drift-eval CSV (average row dropped)."""
+    out: dict[str, dict[str, float]] = {}
+    with open(path, newline="") as handle:
+        for row in csv.DictReader(handle):
+            token = row["token"]
+            if token.startswith("average"):
+                continue
+            out[token] = {
+                k: float(v) if v not in ("", "nan") else math.nan
+                for k, v in row.items()
+                if k not in ("", "token", "valid")
+            }
+    return out
+
+
+@dataclass
+class CellRuns:
+    """One grid cell over its training seeds."""
+
+    name: str
+    label: str
+    privileged: bool
+    x: Any
+    summaries: dict[int, dict] = field(default_factory=dict)
+    records: dict[int, dict] = field(default_factory=dict)
+    scores: dict[str, dict[int, dict[str, dict[str, float]]]] = field(default_factory=dict)
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted(self.summaries)
+
+    def per_scene(self, metric: str, tokens: list[str]) -> np.ndarray:
+        """(scenes,) score per token, averaged over the training seeds."""
+        runs = self.scores.get(metric, {})
+        return np.mean([[runs[s][t]["score"] for t in tokens] for s in sorted(runs)], axis=0)
+
+    def metric_mean(self, metric: str, column: str = "score") -> float:
+        """Mean over seeds of each seed's scene mean (NaN-aware: EC is NaN without a predecessor)."""
+        runs = self.scores.get(metric, {})
+        values = [np.nanmean([r[column] for r in runs[s].values()]) for s in sorted(runs)]
+        return float(np.mean(values)) if values else math.nan
+
+    def seed_spread(self, metric: str) -> float:
+        runs = self.scores.get(metric, {})
+        values = [np.mean([r["score"] for r in runs[s].values()]) for s in sorted(runs)]
+        return float(np.std(values, ddof=1)) if len(values) > 1 else math.nan
+
+
+@dataclass
+class Experiment:
+    root: Path
+    name: str
+    record: dict
+    cells: list[CellRuns]
+
+    @property
+    def grid(self) -> dict:
+        return self.record["grid"]
+
+    @property
+    def kind(self) -> str:
+        return self.grid.get("kind", "ablation")
+
+    @property
+    def reference(self) -> CellRuns | None:
+        name = self.grid.get("reference")
+        return next((c for c in self.cells if c.name == name and c.summaries), None)
+
+    def done_cells(self) -> list[CellRuns]:
+        return [c for c in self.cells if c.summaries]
+
+
+def load_experiment(root: str | Path) -> Experiment:
+    """An experiment folder written by drift-ablate (grid.json + cells)."""
+    root = Path(root)
+    record_path = root / "grid.json"
+    if not record_path.exists():
+        raise DriftError(f"{root}: no grid.json; not an experiment folder written by drift-ablate")
+    record = json.loads(record_path.read_text())
+    cells = []
+    for entry in record["grid"]["cells"]:
+        cell = CellRuns(
+            name=entry["name"],
+            label=str(entry.get("label", entry["name"])),
+            privileged=bool(entry.get("privileged", False)),
+            x=entry.get("x"),
+        )
+        for seed_dir in sorted((root / cell.name).glob("seed_*")):
+            summary_path = seed_dir / "summary.json"
+            if not summary_path.exists():
+                continue  # not done (or interrupted): reported as missing
+            seed = int(seed_dir.name.split("_", 1)[1])
+            summary = json.loads(summary_path.read_text())
+            cell.summaries[seed] = summary
+            record_file = seed_dir / "cell.json"
+            cell.records[seed] = json.loads(record_file.read_text()) if record_file.exists() else {}
+            split = summary.get("split", record["grid"].get("split", "test"))
+            for metric, filename in SCORE_FILES.items():
+                path = seed_dir / "scores" / split / filename
+                if path.exists():
+                    cell.scores.setdefault(metric, {})[seed] = read_scores(path)
+        cells.append(cell)
+    return Experiment(root, root.name, record, cells)
+
+
+# ---- statistics -------------------------------------------------------------------------------
+def paired_bootstrap(
+    row: np.ndarray, reference: np.ndarray, samples: int = BOOTSTRAP_SAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+) -> tuple[float, float, float]:  # fmt: skip
+    """Mean difference row − reference and its percentile 95% interval, scenes resampled
+    together (the same indices for both), seeded so reruns print the same."""
+    diff = np.asarray(row, float) - np.asarray(reference, float)
+    if len(diff) == 0:
+        return math.nan, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    means = diff[rng.integers(0, len(diff), size=(samples, len(diff)))].mean(axis=1)
+    return float(diff.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def bootstrap_mean(values: np.ndarray) -> tuple[float, float]:
+    from drift.scoring.evaluate import bootstrap_ci
+
+    return bootstrap_ci(np.asarray(values, float))
+
+
+def common_tokens(cells: list[CellRuns], metric: str) -> list[str]:
+    sets = [set(runs) for c in cells for runs in c.scores.get(metric, {}).values()]
+    if not sets:
+        return []
+    first = next(iter(cells[0].scores.get(metric, {}).values()), {})
+    shared = set.intersection(*sets)
+    return [t for t in first if t in shared]
+
+
+# ---- the table model --------------------------------------------------------------------------
+@dataclass
+class Table:
+    title: str
+    caption: str
+    header: list[str]
+    rows: list[list[str]]
+    csv_rows: list[dict[str, Any]]
+    notes: list[str] = field(default_factory=list)
+
+
+def pct(value: float) -> str:
+    return "–" if value is None or math.isnan(value) else f"{100 * value:.1f}"
+
+
+def signed(value: float) -> str:
+    return "–" if math.isnan(value) else f"{100 * value:+.1f}"
+
+
+def interval(low: float, high: float, sign: bool = False) -> str:
+    if math.isnan(low):
+        return "–"
+    fmt = signed if sign else pct
+    return f"[{fmt(low)}, {fmt(high)}]"
+
+
+def metadata(experiment: Experiment) -> dict[str, Any]:
+    """What every table states: versions, split, scenes, seeds, epochs, profile, hardware, SHA."""
+    shas, devices, epochs, cpus = set(), set(), set(), set()
+    scenes = set()
+    for cell in experiment.done_cells():
+        for seed, record in cell.records.items():
+            env = record.get("environment", {})
+            sha = env.get("git_sha", "unknown")
+            shas.add(sha[:10] + ("-dirty" if sha.endswith("-dirty") else ""))
+            devices.add(env.get("device", "unknown"))
+            cpus.add(env.get("cpu_count"))
+            train_run = record.get("train_run")
+            if train_run and (Path(train_run) / "config.yaml").exists():
+                from omegaconf import OmegaConf
+
+                cfg = OmegaConf.load(Path(train_run) / "config.yaml")
+                if cfg.model.planner == "drift":
+                    epochs.add(f"{cfg.train.stage1_epochs}+{cfg.train.stage2_epochs}")
+            summary = cell.summaries[seed]
+            if "pdms" in summary:
+                scenes.add(summary["pdms"]["scenes"])
+    record = experiment.record
+    return {
+        "experiment": experiment.name,
+        "profile": record.get("profile"),
+        "split": record["grid"].get("split", "test"),
+        "scenes": ", ".join(str(s) for s in sorted(scenes)) or "–",
+        "seeds": ", ".join(str(s) for s in record.get("seeds", [])),
+        "epochs (stage 1 + stage 2)": ", ".join(sorted(epochs)) or "–",
+        "metric": "PDMS NAVSIM v1.1; EPDMS NAVSIM v2.2 one-stage",
+        "hardware": ", ".join(
+            sorted(f"{d} ({c} CPUs)" for d, c in zip(devices, cpus, strict=False))
+        )
+        or "–",
+        "git SHA": ", ".join(sorted(shas)) or "–",
+        "overrides": " ".join(record.get("overrides", [])) or "none",
+    }
+
+
+def _missing(experiment: Experiment) -> list[str]:
+    return [c.label for c in experiment.cells if not c.summaries]
+
+
+def scored_table(experiment: Experiment, version: str) -> Table:
+    """Tables I / IV (v1 columns + PDMS) and II (v2 columns + EPDMS), Δ to the reference."""
+    metric = "pdms" if version == "v1" else "epdms"
+    columns = V1_COLUMNS if version == "v1" else V2_COLUMNS
+    name = "PDMS" if version == "v1" else "EPDMS"
+    reference = experiment.reference
+    cells = [c for c in experiment.done_cells() if metric in c.scores]
+    tokens = common_tokens(cells, metric)
+    ref_scores = reference.per_scene(metric, tokens) if reference and tokens else None
+    show_other = version == "v1" and experiment.kind == "ablation"
+    header = ["Variant" if experiment.kind == "ablation" else "Method", *[c for c, _ in columns],
+              name, "95% CI", f"Δ {name} [95% CI]"]  # fmt: skip
+    if show_other:
+        header += ["EPDMS", "Δ EPDMS [95% CI]"]
+    rows, csv_rows = [], []
+    for cell in cells:
+        scores = cell.per_scene(metric, tokens)
+        low, high = bootstrap_mean(scores)
+        value = float(scores.mean()) if len(scores) else math.nan
+        if ref_scores is not None and cell is not reference:
+            diff, dlow, dhigh = paired_bootstrap(scores, ref_scores)
+            delta = f"{signed(diff)} {interval(dlow, dhigh, sign=True)}"
+        else:
+            diff = dlow = dhigh = math.nan
+            delta = "reference" if cell is reference else "–"
+        label = cell.label + (" †" if cell.privileged else "")
+        row = [label, *[pct(cell.metric_mean(metric, col)) for _, col in columns], pct(value),
+               interval(low, high), delta]  # fmt: skip
+        entry: dict[str, Any] = {
+            "cell": cell.name, "label": cell.label, "seeds": len(cell.seeds),
+            **{abbr: cell.metric_mean(metric, col) for abbr, col in columns},
+            name: value, f"{name}_ci_low": low, f"{name}_ci_high": high,
+            f"delta_{name}": diff, f"delta_{name}_ci_low": dlow, f"delta_{name}_ci_high": dhigh,
+            f"{name}_seed_sd": cell.seed_spread(metric),
+        }  # fmt: skip
+        if show_other:
+            other_tokens = common_tokens(cells, "epdms")
+            other = cell.per_scene("epdms", other_tokens) if other_tokens else np.array([])
+            row.append(pct(float(other.mean())) if len(other) else "–")
+            if reference is not None and cell is not reference and len(other):
+                d2, l2, h2 = paired_bootstrap(other, reference.per_scene("epdms", other_tokens))
+                row.append(f"{signed(d2)} {interval(l2, h2, sign=True)}")
+                entry.update({"EPDMS": float(other.mean()), "delta_EPDMS": d2,
+                              "delta_EPDMS_ci_low": l2, "delta_EPDMS_ci_high": h2})  # fmt: skip
+            else:
+                row.append("reference" if cell is reference else "–")
+                entry["EPDMS"] = float(other.mean()) if len(other) else math.nan
+        rows.append(row)
+        csv_rows.append(entry)
+    notes = [f"Scores ×100 on {len(tokens)} scenes shared by every row; Δ is the paired "
+             "difference to the reference row with a 95% paired bootstrap interval "
+             f"({BOOTSTRAP_SAMPLES} resamples of the scenes)."]  # fmt: skip
+    if any(c.privileged for c in cells):
+        notes.append("† privileged reference: sees the logged future (human) or the map, route "
+                     "and agents (PDM-Closed); not a planner from sensors.")  # fmt: skip
+    seeds = {
+        len(c.seeds)
+        for c in cells
+        if c.summaries and c.records.get(c.seeds[0], {}).get("agent") is None
+    }
+    if seeds and max(seeds) > 1:
+        notes.append("Trained rows: per-scene scores averaged over the training seeds before "
+                     "the bootstrap; the CSV has the across-seed standard deviation.")  # fmt: skip
+    missing = _missing(experiment)
+    if missing:
+        notes.append(f"Not done yet (no summary.json): {', '.join(missing)}.")
+    title = experiment.grid.get("title", experiment.name)
+    paper = experiment.grid.get("paper_table", "")
+    if experiment.kind == "comparison":
+        paper = "I" if version == "v1" else "II"
+    caption = f"{title} ({name}, NAVSIM {'v1.1' if version == 'v1' else 'v2.2 one-stage'})"
+    if paper:
+        caption += f"; paper Table {paper}"
+    return Table(caption, caption, header, rows, csv_rows, notes)
+
+
+def robustness_table(experiment: Experiment) -> Table:
+    """Table III: best, worst and mean over the inference noise seeds, per metric."""
+    cells = [c for c in experiment.done_cells() if "pdms" in c.scores]
+    header = ["Metric", "Seed", "Score"]
+    rows, csv_rows = [], []
+    for metric, name in (("pdms", "PDMS"), ("epdms", "EPDMS")):
+        values = [(c.label, c.metric_mean(metric)) for c in cells]
+        if not values:
+            continue
+        best = max(values, key=lambda v: v[1])
+        worst = min(values, key=lambda v: v[1])
+        mean = float(np.mean([v for _, v in values]))
+        deviation = max(abs(v - mean) for _, v in values)
+        rows += [[name, f"{best[0]} (best)", f"{100 * best[1]:.2f}"],
+                 [name, f"{worst[0]} (worst)", f"{100 * worst[1]:.2f}"],
+                 [name, f"avg. of {len(values)} seeds", f"{100 * mean:.2f}"],
+                 [name, "max. |deviation| from the mean", f"{100 * deviation:.2f}"]]  # fmt: skip
+        csv_rows += [{"metric": name, "seed": label, "score": v} for label, v in values]
+    caption = f"{experiment.grid.get('title', experiment.name)}; paper Table III"
+    notes = ["Scores ×100. One trained model; only the proposal noise seed changes."]
+    missing = _missing(experiment)
+    if missing:
+        notes.append(f"Not done yet: seeds {', '.join(missing)}.")
+    return Table(caption, caption, header, rows, csv_rows, notes)
+
+
+def latency_table(experiment: Experiment) -> Table:
+    header = ["Model", "K", "Module median (ms)", "Module p90", "Full median (ms)", "Full p90",
+              "Device", "Threads"]  # fmt: skip
+    rows, csv_rows = [], []
+    for cell in experiment.done_cells():
+        for seed in cell.seeds:
+            lat = cell.summaries[seed].get("latency")
+            if not lat:
+                continue
+            rows.append([cell.label, str(lat["proposals"]),
+                         f"{lat['module']['median_ms']:.2f}", f"{lat['module']['p90_ms']:.2f}",
+                         f"{lat['full']['median_ms']:.2f}", f"{lat['full']['p90_ms']:.2f}",
+                         lat["device"], str(lat["threads"])])  # fmt: skip
+            csv_rows.append({"cell": cell.name, "seed": seed, "proposals": lat["proposals"],
+                             "module_median_ms": lat["module"]["median_ms"],
+                             "module_p90_ms": lat["module"]["p90_ms"],
+                             "full_median_ms": lat["full"]["median_ms"],
+                             "full_p90_ms": lat["full"]["p90_ms"], "device": lat["device"],
+                             "threads": lat["threads"], "protocol": lat["protocol"]})  # fmt: skip
+    caption = experiment.grid.get("title", "Latency") + " (batch 1)"
+    notes = ["Module: proposal generator + aggregator from precomputed scene tokens; full: "
+             "encoder included. Protocol simple-timer-v1 (drift/experiments/latency.py)."]  # fmt: skip
+    return Table(caption, caption, header, rows, csv_rows, notes)
+
+
+# ---- writers ----------------------------------------------------------------------------------
+def _meta_lines(meta: dict[str, Any]) -> list[str]:
+    return [f"{k}: {v}" for k, v in meta.items()]
+
+
+def markdown(tables: list[Table], meta: dict[str, Any], figures: list[Path], out: Path) -> str:
+    lines = [f"# {meta['experiment']}", "", "Generated by `drift-report` from the run directories; "
+             "do not edit by hand.", ""]  # fmt: skip
+    lines += [f"- {line}" for line in _meta_lines(meta)]
+    for table in tables:
+        lines += ["", f"## {table.title}", ""]
+        lines.append("| " + " | ".join(table.header) + " |")
+        lines.append("|" + "|".join("---" for _ in table.header) + "|")
+        lines += ["| " + " | ".join(row) + " |" for row in table.rows]
+        lines += [""] + [f"{note}" for note in table.notes]
+    for figure in figures:
+        lines += ["", f"![{figure.stem}]({figure.relative_to(out).as_posix()})"]
+    return "\n".join(lines) + "\n"
+
+
+def _tex_escape(text: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"),
+                 ("#", r"\#"), ("†", r"$^\dagger$"), ("Δ", r"$\Delta$"), ("α", r"$\alpha$"),
+                 ("–", "--"), ("|", r"$|$")):  # fmt: skip
+        text = text.replace(a, b)
+    return text
+
+
+def latex(tables: list[Table], meta: dict[str, Any]) -> str:
+    out = ["% Generated by drift-report from the run directories; do not edit by hand.",
+           "% needs \\usepackage{booktabs}"]  # fmt: skip
+    for table in tables:
+        meta_text = "; ".join(_meta_lines(meta))
+        out += ["\\begin{table}[t]", "  \\centering",
+                f"  \\caption{{{_tex_escape(table.caption)}. {_tex_escape(meta_text)}.}}",
+                "  \\begin{tabular}{l" + "c" * (len(table.header) - 1) + "}", "    \\toprule",
+                "    " + " & ".join(f"\\textbf{{{_tex_escape(h)}}}" for h in table.header) + " \\\\",
+                "    \\midrule"]  # fmt: skip
+        out += ["    " + " & ".join(_tex_escape(c) for c in row) + " \\\\" for row in table.rows]
+        out += ["    \\bottomrule", "  \\end{tabular}", "\\end{table}", ""]
+    return "\n".join(out)
+
+
+def csv_text(tables: list[Table], meta: dict[str, Any]) -> str:
+    buffer = io.StringIO()
+    for table in tables:
+        columns: list[str] = ["table"]
+        for row in table.csv_rows:
+            columns += [k for k in row if k not in columns]
+        columns += list(meta)
+        writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
+        writer.writeheader()
+        for row in table.csv_rows:
+            writer.writerow({"table": table.title, **row, **meta})
+        buffer.write("\n")
+    return buffer.getvalue()
+
+
+def _figures(experiment: Experiment, out: Path) -> list[Path]:
+    """Fig. 3 style proposals of the reference cell; PDMS curves for sweeps."""
+    from drift.experiments import figures
+
+    made: list[Path] = []
+    figure_dir = out / "figures"
+    reference = experiment.reference
+    if experiment.kind in ("ablation", "comparison") and reference is not None:
+        seed = reference.seeds[0]
+        record = reference.records.get(seed, {})
+        split = experiment.record["grid"].get("split", "test")
+        predictions = (
+            experiment.root / reference.name / f"seed_{seed}" / "predictions" / f"{split}.npz"
+        )
+        scenes = record.get("scenes", {}).get(split)
+        if scenes and Path(scenes).exists() and predictions.exists():
+            tokens = figures.pick_scenes(scenes, predictions, n=4, seed=0)
+            path = figure_dir / f"{experiment.name}_proposals.png"
+            figures.proposals_figure(scenes, predictions, tokens, path,
+                                     title=f"{reference.label}: proposals by α, plan, expert")  # fmt: skip
+            made.append(path)
+    if experiment.kind == "sweep":
+        cells = [c for c in experiment.done_cells() if "pdms" in c.scores]
+        tokens = common_tokens(cells, "pdms")
+        rows = []
+        for cell in cells:
+            scores = cell.per_scene("pdms", tokens)
+            low, high = bootstrap_mean(scores)
+            rows.append({"x": cell.x if cell.x is not None else cell.label,
+                         "pdms": float(scores.mean()), "ci_low": low, "ci_high": high})  # fmt: skip
+        if rows:
+            categorical = not all(isinstance(r["x"], (int, float)) for r in rows)
+            path = figure_dir / f"{experiment.name}_pdms.png"
+            figures.curve_figure(rows, "x", path, experiment.grid.get("x_label", "cell"),
+                                 experiment.grid.get("title", experiment.name), categorical)  # fmt: skip
+            made.append(path)
+    return made
+
+
+def build_report(experiment_dir: str | Path, out: str | Path, figures: bool = True) -> list[Path]:
+    """Write <out>/<experiment>.{md,tex,csv} (+ figures); returns the written paths."""
+    experiment = load_experiment(experiment_dir)
+    out = Path(out)
+    meta = metadata(experiment)
+    if experiment.kind == "robustness":
+        tables = [robustness_table(experiment)]
+    elif experiment.kind == "latency":
+        tables = [latency_table(experiment)]
+    elif experiment.kind == "comparison":
+        tables = [scored_table(experiment, "v1"), scored_table(experiment, "v2")]
+    else:
+        tables = [scored_table(experiment, "v1")]
+        if experiment.kind == "ablation":
+            tables.append(scored_table(experiment, "v2"))
+    made = _figures(experiment, out) if figures else []
+    written = []
+    for suffix, text in (
+        (".md", markdown(tables, meta, made, out)),
+        (".tex", latex(tables, meta)),
+        (".csv", csv_text(tables, meta)),
+    ):
+        path = out / f"{experiment.name}{suffix}"
+        atomic_write_bytes(path, text.encode())
+        written.append(path)
+    return written + made
+
+
+def find_experiments(runs: str | Path) -> list[Path]:
+    return sorted(p.parent for p in Path(runs).glob("*/grid.json"))
+
+
+def log_wandb(paths: list[Path], project: str = "drift", mode: str = "offline") -> None:
+    """The same tables as wandb Tables (offline by default, ecosystem.md)."""
+    try:
+        import wandb
+    except ImportError:
+        raise DriftError("--wandb needs wandb: pip install -e '.[wandb]'") from None
+    run = wandb.init(project=project, mode=mode, job_type="report")
+    for path in paths:
+        if path.suffix == ".csv":
+            with open(path, newline="") as handle:
+                rows = [r for r in csv.reader(handle) if r]
+            if rows:
+                run.log({path.stem: wandb.Table(columns=rows[0], data=rows[1:])})
+    run.finish()

@@ -1,0 +1,108 @@
+"""Shared training runs, keyed by their resolved config, for grids and sweeps.
+
+A training run lives at ``<runs>/_train/<profile>/<config hash>/seed_<s>/`` (a drift-train run
+directory): two grid cells or sweep trials that resolve to the same training config share it,
+so nothing trains twice. A run is claimed with a file lock (``filelock``; the OS drops it when
+the holder dies), so two workers never train it at the same time; the second waits and reuses it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from filelock import FileLock
+from omegaconf import DictConfig, OmegaConf
+
+from drift.errors import DriftError
+
+TRAIN_DIR = "_train"
+HASH_CHARS = 12
+
+
+@dataclass(frozen=True)
+class Splits:
+    """The scene caches an experiment reads: train (fits PCA and model), val (sweep objective,
+    optional training loss curve), test (grid tables)."""
+
+    train: Path
+    val: Path | None
+    test: Path | None
+
+    def get(self, split: str) -> Path:
+        path = getattr(self, split, None)
+        if path is None:
+            raise DriftError(f"no {split} scene cache for this experiment; build or pass it")
+        return Path(path)
+
+
+def resolve_splits(cfg: DictConfig, data_dir: str | None, workers: int, progress: bool) -> Splits:
+    """The profile's splits, built first when missing from the data directory."""
+    from drift.data.build import data_root, ensure_splits
+
+    paths = ensure_splits(cfg, data_root(data_dir, cfg.data.root), workers, progress)
+    names = [s.split for s in cfg.data.splits]
+    evaluation = [n for n in names if n in ("test", "navtest")]
+    return Splits(
+        train=paths[names[0]],
+        val=paths.get("val"),
+        test=paths[evaluation[0]] if evaluation else None,
+    )
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """Hash of the resolved config without its seed (the seed is the run's folder)."""
+    data: Any = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("seed", None)
+    text = OmegaConf.to_yaml(OmegaConf.create(data))
+    return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
+
+
+def train_run_dir(runs: str | Path, cfg: DictConfig) -> Path:
+    return Path(runs) / TRAIN_DIR / str(cfg.profile) / config_hash(cfg) / f"seed_{int(cfg.seed)}"
+
+
+def is_trained(run_dir: Path) -> bool:
+    from drift.train.run import MODEL_FILE
+
+    return (run_dir / MODEL_FILE).exists()
+
+
+def ensure_trained(
+    cfg: DictConfig, runs: str | Path, splits: Splits, progress: bool = True
+) -> Path:
+    """The training run of ``cfg`` under ``runs``: trained (or resumed) now unless finished.
+
+    Blocks while another worker holds the run's lock, then reuses what it trained.
+    """
+    from drift.train.run import train
+
+    run_dir = train_run_dir(runs, cfg)
+    if is_trained(run_dir):
+        return run_dir
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(run_dir) + ".lock"):
+        if not is_trained(run_dir):
+            train(cfg, run_dir, splits.train, None, progress=progress)
+    return run_dir
+
+
+def score_split(
+    scenes_dir: Path, predictions_path: Path, out_dir: Path, progress: bool = True
+) -> dict[str, Any]:
+    """drift-eval's library path: per-scene CSVs and summary.json (PDMS v1.1 and EPDMS v2.2)."""
+    from drift.data.cache import SceneCache
+    from drift.data.predictions import load_predictions
+    from drift.scoring.evaluate import evaluate, write_scores
+
+    cache = SceneCache(scenes_dir)
+    results = evaluate(scenes_dir, load_predictions(predictions_path), progress=progress)
+    meta = {
+        "scenes_dir": str(scenes_dir),
+        "split": cache.split,
+        "content_hash": cache.content_hash,
+        "predictions": str(predictions_path),
+    }
+    return write_scores(out_dir, results, meta)
