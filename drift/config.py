@@ -170,10 +170,23 @@ class RoadLossConfig:
 
 
 @dataclass
+class DiffusionLossConfig:
+    """DiffusionDrive's loss of the `diffusion` generator (components/losses/diffusion.py); it
+    takes the drift loss's place and weights in the stages (drift/train/module.py)."""
+
+    enabled: bool = True
+    cls_weight: float = 10.0  # methods.md §2.4: focal loss on the nearest anchor, weight 10
+    reg_weight: float = 8.0  # methods.md §2.4: L1 on that mode's regression, weight 8
+    focal_gamma: float = 2.0  # methods.md §2.4: sigmoid focal loss γ = 2
+    focal_alpha: float = 0.25  # methods.md §2.4: sigmoid focal loss α = 0.25
+
+
+@dataclass
 class LossesConfig:
     trajectory: TrajectoryLossConfig = field(default_factory=TrajectoryLossConfig)
     drift: DriftLossConfig = field(default_factory=DriftLossConfig)
     road: RoadLossConfig = field(default_factory=RoadLossConfig)
+    diffusion: DiffusionLossConfig = field(default_factory=DiffusionLossConfig)
     # paper §IV-B: stage 1 drift only (weight 1); stage 2 1·traj + 0.1·drift + 0.2·road
     stage1_weights: dict[str, float] = field(default_factory=lambda: {"drift": 1.0})
     stage2_weights: dict[str, float] = field(
@@ -183,8 +196,10 @@ class LossesConfig:
 
 @dataclass
 class TrainConfig:
-    stage1_epochs: int = 3  # paper §IV-B: 50 (paper profile); cpu: a 2-core budget
-    stage2_epochs: int = 8  # paper §IV-B: 50 (paper profile); cpu: a 2-core budget
+    # paper §IV-B: 50 + 50 (paper profile). cpu: 2 + 6 fits the component table's four trainings
+    # in the 45-minute budget on 2 cores (README "Measured" has the earlier 3 + 8 runs too)
+    stage1_epochs: int = 2
+    stage2_epochs: int = 6
     batch_size: int = 32
     lr: float = 3e-4
     weight_decay: float = 0.01  # methods.md §1.7: Drifting Models' AdamW weight decay

@@ -41,12 +41,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--workers", type=int, default=2, help="processes for a missing split build"
     )
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="worker processes on this run directory (default: 2 on a CPU "
+                        "machine with 2+ cores, 1 on a GPU); start more drift-ablate "
+                        "processes on other hosts with the same --runs to share a grid")  # fmt: skip
     parser.add_argument("--no-report", action="store_true", help="run the cells only")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
     from drift.config import load_config
-    from drift.experiments.ablate import run_grid
+    from drift.errors import ConfigError
+    from drift.experiments.ablate import default_jobs, run_grid_jobs
     from drift.experiments.grid import load_grid
     from drift.experiments.report import build_report
     from drift.experiments.runs import Splits, resolve_splits
@@ -56,8 +61,6 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.profile, args.overrides)
     explicit = {s: getattr(args, f"{s}_scenes") for s in ("train", "val", "test")}
     if explicit["train"] or explicit["test"]:
-        from drift.errors import ConfigError
-
         if not explicit["train"] or not explicit[grid.split]:
             raise ConfigError(
                 f"--train-scenes and --{grid.split}-scenes go together (grid {grid.name} scores "
@@ -66,8 +69,11 @@ def main(argv: list[str] | None = None) -> int:
         splits = Splits(*(Path(p) if p else None for p in explicit.values()))
     else:
         splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress)
-    experiment = run_grid(grid, args.profile, seeds, args.runs, splits, args.overrides,
-                          progress=not args.no_progress)  # fmt: skip
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: at least 1")
+    experiment = run_grid_jobs(grid, args.profile, seeds, args.runs, splits, args.overrides,
+                               jobs, progress=not args.no_progress)  # fmt: skip
     print(f"{experiment}: every cell of grid {grid.name} done")
     if not args.no_report:
         for path in build_report(experiment, args.reports):

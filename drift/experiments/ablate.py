@@ -195,6 +195,22 @@ def write_grid_record(
     atomic_write_json(path, record)
 
 
+def training_elsewhere(cfg: DictConfig, runs: Path) -> bool:
+    """True when the cell's training run is unfinished and locked (another worker trains it)."""
+    from drift.experiments.runs import is_trained, train_run_dir
+
+    run_dir = train_run_dir(runs, cfg)
+    if is_trained(run_dir) or not run_dir.parent.exists():
+        return False
+    lock = FileLock(str(run_dir) + ".lock", timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        return True
+    lock.release()
+    return False
+
+
 def run_grid(
     grid: Grid,
     profile: str,
@@ -223,6 +239,8 @@ def run_grid(
                 pending.remove(task)
                 bar.update(1)
                 continue
+            if task.cfg is not None and training_elsewhere(task.cfg, runs):
+                continue  # its model is being trained by another worker: take another cell
             task.root.mkdir(parents=True, exist_ok=True)
             lock = FileLock(str(task.root / ".lock"), timeout=0)
             try:
@@ -241,4 +259,90 @@ def run_grid(
         if pending and not progressed:
             time.sleep(WAIT_S)  # the rest are held by other workers: wait for them to finish
     bar.close()
+    return experiment_dir
+
+
+def _worker(args: tuple) -> None:  # pragma: no cover - runs in a spawned process
+    import sys
+
+    from drift.errors import DriftError
+    from drift.experiments.grid import load_grid
+
+    grid_file, profile, seeds, runs, splits, overrides, threads = args
+    import torch
+
+    torch.set_num_threads(threads)
+    try:
+        run_grid(load_grid(grid_file), profile, seeds, runs, splits, overrides, progress=False)
+    except DriftError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(exc.exit_code)
+
+
+def default_jobs() -> int:
+    """2 workers on a CPU machine with ≥ 2 cores (1-thread torch is as fast per process as
+    2 threads here for these small models, so 2 processes train 2 cells at once); 1 on a GPU."""
+    import os
+
+    import torch
+
+    if torch.cuda.is_available():
+        return 1
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
+def run_grid_jobs(
+    grid: Grid,
+    profile: str,
+    seeds: list[int],
+    runs: str | Path,
+    splits: Splits,
+    overrides: list[str] | None = None,
+    jobs: int = 1,
+    progress: bool = True,
+) -> Path:
+    """run_grid in ``jobs`` worker processes on one run directory (cells split by their locks);
+    torch threads per worker = cores // jobs. One bar over cells in this process."""
+    import multiprocessing
+    import os
+
+    overrides = list(overrides or [])
+    if jobs <= 1:
+        return run_grid(grid, profile, seeds, runs, splits, overrides, progress)
+    runs = Path(runs)
+    experiment_dir = runs / experiment_name(grid, profile)
+    tasks = plan_tasks(grid, profile, seeds, overrides, experiment_dir)  # checks before spawning
+    for task in tasks:
+        check_existing(task)
+    experiment_dir.mkdir(parents=True, exist_ok=True)
+    write_grid_record(experiment_dir, grid, profile, seeds, overrides)
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    context = multiprocessing.get_context("spawn")
+    args = (str(grid.path), profile, seeds, str(runs), splits, overrides, threads)
+    workers = [context.Process(target=_worker, args=(args,)) for _ in range(jobs)]
+    for worker in workers:
+        worker.start()
+    bar = tqdm(total=len(tasks), desc=f"grid {grid.name} ({jobs} workers)", unit="cell",
+               disable=not progress)  # fmt: skip
+    try:
+        while any(w.is_alive() for w in workers):
+            done = sum(t.done for t in tasks)
+            if done != bar.n:
+                bar.update(done - bar.n)
+            time.sleep(2.0)
+    except KeyboardInterrupt:
+        for worker in workers:
+            worker.terminate()
+        raise
+    finally:
+        for worker in workers:
+            worker.join()
+        bar.update(sum(t.done for t in tasks) - bar.n)
+        bar.close()
+    failed = [w.exitcode for w in workers if w.exitcode != 0]
+    if failed:
+        raise DriftError(
+            f"{len(failed)} of {jobs} grid workers failed (exit codes {failed}); finished "
+            "cells are kept: fix the error above and rerun the same command to resume"
+        )
     return experiment_dir
