@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         splits = Splits(*(Path(p) if p else None for p in explicit.values()))
     else:
-        splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress)
+        needed = ("train", grid.split)  # the grid's scoring split; val only when it scores val
+        splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress, needed)
     jobs = default_jobs() if args.jobs is None else args.jobs
     if jobs < 1:
         raise ConfigError(f"--jobs {jobs}: at least 1")

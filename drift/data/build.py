@@ -193,13 +193,21 @@ def data_root(cli_value: str | None, config_value: str) -> Path:
     return Path(cli_value or os.environ.get("DRIFT_DATA") or config_value)
 
 
-def ensure_splits(cfg: Any, root: Path, workers: int = 1, progress: bool = True) -> dict[str, Path]:
-    """Build every split the profile names that is not yet in the data directory."""
+def ensure_splits(
+    cfg: Any,
+    root: Path,
+    workers: int = 1,
+    progress: bool = True,
+    only: list[str] | None = None,
+) -> dict[str, Path]:
+    """Build every split the profile names (or those of ``only``) not yet in the data directory."""
     from omegaconf import OmegaConf
 
     source_config = OmegaConf.to_container(getattr(cfg.data, cfg.data.source), resolve=True)
     paths = {}
     for spec in cfg.data.splits:
+        if only is not None and spec.split not in only:
+            continue
         annotate, annotate_config = annotation_hook(cfg, spec.split)
         path = split_dir(root, cfg.data.source, spec.split, cfg.profile)
         build_cache(

@@ -38,18 +38,24 @@ class Splits:
         return Path(path)
 
 
-def resolve_splits(cfg: DictConfig, data_dir: str | None, workers: int, progress: bool) -> Splits:
-    """The profile's splits, built first when missing from the data directory."""
+def resolve_splits(
+    cfg: DictConfig,
+    data_dir: str | None,
+    workers: int,
+    progress: bool,
+    needed: tuple[str, ...] = ("train", "val", "test"),
+) -> Splits:
+    """The profile's splits among ``needed``, built first when missing from the data directory
+    (a grid scored on test does not build val; a sweep's objective needs val)."""
     from drift.data.build import data_root, ensure_splits
 
-    paths = ensure_splits(cfg, data_root(data_dir, cfg.data.root), workers, progress)
     names = [s.split for s in cfg.data.splits]
+    roles = {"train": names[0], "val": "val" if "val" in names else None}
     evaluation = [n for n in names if n in ("test", "navtest")]
-    return Splits(
-        train=paths[names[0]],
-        val=paths.get("val"),
-        test=paths[evaluation[0]] if evaluation else None,
-    )
+    roles["test"] = evaluation[0] if evaluation else None
+    wanted = [roles[r] for r in needed if roles.get(r) is not None]
+    paths = ensure_splits(cfg, data_root(data_dir, cfg.data.root), workers, progress, wanted)
+    return Splits(**{role: paths.get(name) if name else None for role, name in roles.items()})
 
 
 def config_hash(cfg: DictConfig) -> str:
