@@ -5,6 +5,6 @@ title: Latency
 kind: latency
 split: test
 cells:
-  - {name: drift, label: DRIFT (48 proposals, 1 pass), latency: true}
+  - {name: drift, label: "DRIFT (48 proposals, 1 pass)", latency: true}
   - {name: diffusion, label: Truncated diffusion (2 steps), latency: true, train: [model.generator.name=diffusion]}
   - {name: none, label: Regression (no generator), latency: true, train: [model.generator.name=none]}

@@ -17,7 +17,8 @@ def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None =
         return exc.exit_code
     except KeyboardInterrupt:
         print(
-            "interrupted: completed shards are kept; rerun the same command to resume",
+            "interrupted: finished work (shards, epochs, cells) is kept; rerun the same "
+            "command to resume",
             file=sys.stderr,
         )
         return 130

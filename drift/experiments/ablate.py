@@ -16,6 +16,7 @@ training run another worker holds waits for it (drift/experiments/runs.py).
 from __future__ import annotations
 
 import json
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -291,6 +292,10 @@ def default_jobs() -> int:
     return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def run_grid_jobs(
     grid: Grid,
     profile: str,
@@ -324,6 +329,7 @@ def run_grid_jobs(
         worker.start()
     bar = tqdm(total=len(tasks), desc=f"grid {grid.name} ({jobs} workers)", unit="cell",
                disable=not progress)  # fmt: skip
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a terminated run stops its workers
     try:
         while any(w.is_alive() for w in workers):
             done = sum(t.done for t in tasks)
@@ -335,6 +341,7 @@ def run_grid_jobs(
             worker.terminate()
         raise
     finally:
+        signal.signal(signal.SIGTERM, previous)
         for worker in workers:
             worker.join()
         bar.update(sum(t.done for t in tasks) - bar.n)

@@ -1,0 +1,196 @@
+"""Grids end to end: real training at tiny size, real scoring, real CLI calls and kills."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drift.data.cache import SceneCache
+from drift.experiments.grid import load_grid
+
+ROOT = Path(__file__).resolve().parents[1]
+GRIDS = sorted(p.stem for p in (ROOT / "ablations").glob("*.yaml"))
+TINY = ["train.batch_size=8", "train.limit_train_batches=2", "train.log_every_n_steps=1"]
+
+
+def ablate(runs: Path, train: Path, test: Path, *extra: str, grid: str = "component_table",
+           timeout: int = 600) -> subprocess.CompletedProcess:  # fmt: skip
+    return subprocess.run(ablate_command(runs, train, test, *extra, grid=grid),
+                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+
+
+def ablate_command(runs: Path, train: Path, test: Path, *extra: str, grid: str) -> list[str]:
+    return [
+        sys.executable, "-m", "drift.cli.ablate", "--grid", grid, "--profile", "smoke",
+        "--train-scenes", str(train), "--test-scenes", str(test), "--runs", str(runs / "runs"),
+        "--reports", str(runs / "reports"), "--no-progress", *[f"--set={o}" for o in TINY],
+        *extra,
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("name", GRIDS)
+def test_every_grid_resolves(name: str, tmp_path: Path) -> None:
+    """Every shipped grid parses and every cell's config (train + inference) is valid."""
+    from drift.experiments.ablate import plan_tasks
+
+    grid = load_grid(name)
+    assert grid.cells and len({c.name for c in grid.cells}) == len(grid.cells)
+    tasks = plan_tasks(grid, "smoke", [0], [], tmp_path)
+    assert len(tasks) == len(grid.cells)
+    assert not any(tmp_path.iterdir())  # planning writes nothing
+
+
+def test_component_table_cells_share_training(tmp_path: Path) -> None:
+    """Table IV: five rows, four trainings (mean of 48 reuses the full model's checkpoint)."""
+    from drift.experiments.ablate import plan_tasks
+    from drift.experiments.runs import train_run_dir
+
+    tasks = plan_tasks(load_grid("component_table"), "smoke", [0], [], tmp_path)
+    runs = {t.cell.name: train_run_dir(tmp_path, t.cfg) for t in tasks}
+    assert runs["mean48"] == runs["full"]
+    assert len(set(runs.values())) == 4
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("name: x\ncells: []\n", "non-empty list"),
+        ("name: x\ncells:\n  - {name: a, trian: [a=b]}\n", "unknown key(s) trian"),
+        ("name: x\ncells:\n  - {name: a}\n  - {name: a}\n", "duplicate cell name"),
+        ("name: x\ncells:\n  - {name: a, from: b}\n", "names no cell"),
+        ("name: x\ncells:\n  - {name: a, train: [model.nope=1]}\n", "cell 'a'"),
+        ("name: x\ncells:\n  - {name: a, agent: nobody}\n", "unknown agent"),
+        ("name: x\nkind: wrong\ncells:\n  - {name: a}\n", "kind 'wrong'"),
+    ],
+)
+def test_bad_grid_is_one_line_exit_2(
+    text: str, message: str, tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    grid = tmp_path / "bad.yaml"
+    grid.write_text(text)
+    result = ablate(tmp_path, drt_cache.root, scored_cache, grid=str(grid))
+    assert result.returncode == 2, result.stderr[-2000:]
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
+    assert not (tmp_path / "runs").exists()  # nothing written
+
+
+def test_component_table_end_to_end(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    """drift-ablate with 2 workers writes Table IV (five rows, NAVSIM columns, intervals)."""
+    result = ablate(tmp_path, drt_cache.root, scored_cache, "--jobs", "2")
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = (tmp_path / "reports" / "component_table-smoke.md").read_text()
+    header = "| Variant | NC | DAC | EP | TTC | Comf. | PDMS | 95% CI | Δ PDMS [95% CI] |"
+    assert header in report
+    for label in ("Full DRIFT", "Mean of 48 proposals", "w/o Road", "w/o Decoder |",
+                  "w/o Decoder and Road"):  # fmt: skip
+        assert f"| {label}" in report
+    assert "| Full DRIFT |" in report and "reference" in report
+    for key in ("profile: smoke", "split: test", "scenes: 12", "seeds: 0", "git SHA:",
+                "hardware:", "epochs (stage 1 + stage 2): 1+2"):  # fmt: skip
+        assert key in report
+    tex = (tmp_path / "reports" / "component_table-smoke.tex").read_text()
+    assert "\\toprule" in tex and "\\bottomrule" in tex and "Full DRIFT" in tex
+    trained = list((tmp_path / "runs" / "_train" / "smoke").glob("*/seed_0/checkpoints/model.pt"))
+    assert len(trained) == 4  # no model trained twice, even with two workers
+    for run in trained:  # each trained once: no resumed attempt in its logs
+        assert not list(run.parents[1].glob("logs/*resume*"))
+    # drift-report rebuilds the same tables from the run directories alone
+    again = subprocess.run(
+        [sys.executable, "-m", "drift.cli.report", "--runs", str(tmp_path / "runs"),
+         "--out", str(tmp_path / "again"), "--no-figures"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr[-2000:]
+    rebuilt = (tmp_path / "again" / "component_table-smoke.md").read_text()
+    assert rebuilt.split("![")[0].rstrip() == report.split("![")[0].rstrip()
+
+
+def _scores(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): p.read_text()
+        for p in sorted(root.glob("*/seed_*/scores/test/scores_*.csv"))
+    }
+
+
+def test_killed_grid_resumes_to_the_same_results(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    """SIGKILL while the second model trains; the rerun keeps the finished cells (untouched),
+    completes the interrupted one, and every score equals an uninterrupted run's."""
+    from drift.config import load_config
+    from drift.experiments.runs import train_run_dir
+
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(
+        "name: kill\nkind: ablation\nreference: full\ncells:\n"
+        "  - {name: full, label: Full}\n"
+        "  - {name: mean48, label: Mean, from: full, inference: [model.aggregator.name=mean]}\n"
+        "  - {name: no_road, label: w/o Road, train: [losses.road.enabled=false]}\n"
+    )
+    extra = ["--jobs", "1", "--set=train.stage1_epochs=4"]
+    straight = tmp_path / "straight"
+    done = ablate(straight, drt_cache.root, scored_cache, *extra, grid=str(grid))
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    killed = tmp_path / "killed"
+    cfg = load_config("smoke", [*TINY, "train.stage1_epochs=4", "losses.road.enabled=false"])
+    second = train_run_dir(killed / "runs", cfg) / "checkpoints" / "stage1" / "last.ckpt"
+    command = ablate_command(killed, drt_cache.root, scored_cache, *extra, grid=str(grid))
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while not second.exists() and time.time() < deadline and process.poll() is None:
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    experiment = killed / "runs" / "kill-smoke"
+    finished = experiment / "full" / "seed_0" / "summary.json"
+    assert finished.exists() and not (experiment / "no_road" / "seed_0" / "summary.json").exists()
+    stamp = finished.stat().st_mtime_ns
+    resumed = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert finished.stat().st_mtime_ns == stamp  # not recomputed
+    assert list(second.parents[2].glob("logs/stage1-resume*"))  # resumed, not restarted
+    assert _scores(experiment) == _scores(straight / "runs" / "kill-smoke")
+    assert len(_scores(experiment)) == 6
+
+
+def test_paired_bootstrap() -> None:
+    from drift.experiments.report import paired_bootstrap
+
+    rng = np.random.default_rng(1)
+    reference = rng.uniform(0, 1, 500)
+    diff, low, high = paired_bootstrap(reference + 0.05, reference)
+    assert diff == pytest.approx(0.05) and low == pytest.approx(0.05) == high  # no spread
+    row = reference + rng.normal(0.02, 0.1, 500)
+    diff, low, high = paired_bootstrap(row, reference)
+    se = np.std(row - reference, ddof=1) / np.sqrt(500)
+    assert low < diff < high
+    assert (high - low) == pytest.approx(2 * 1.96 * se, rel=0.1)  # ≈ the normal interval
+    # pairing: a shared per-scene difficulty does not widen the interval
+    unpaired = rng.permutation(row)
+    assert high - low < np.ptp(paired_bootstrap(unpaired, reference)[1:]) / 2
+
+
+def test_report_lists_missing_cells(tmp_path: Path) -> None:
+    from drift.experiments.report import build_report
+
+    experiment = tmp_path / "runs" / "x"
+    experiment.mkdir(parents=True)
+    record = {"grid": {"name": "x", "kind": "ablation", "reference": "a",
+                       "cells": [{"name": "a", "label": "A"}]},
+              "profile": "smoke", "seeds": [0], "overrides": []}  # fmt: skip
+    (experiment / "grid.json").write_text(json.dumps(record))
+    paths = build_report(experiment, tmp_path / "reports")
+    text = paths[0].read_text()
+    assert "Not done yet (no summary.json): A." in text
