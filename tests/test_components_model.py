@@ -43,7 +43,11 @@ def test_generator_contract(name: str) -> None:
     torch.manual_seed(1)
     again = generator(scene, nav, ego, alpha)
     assert torch.equal(again["h"], out["h"])  # same seed, same noise, same proposals
-    (out["h"].square().mean() + (0 if out["x"] is None else out["x"].square().mean())).backward()
+    total = out["h"].square().mean() + (0 if out["x"] is None else out["x"].square().mean())
+    for extra in (out.get("diffusion") or {}).values():  # heads that h and x do not reach
+        if isinstance(extra, torch.Tensor) and extra.requires_grad:
+            total = total + extra.square().mean()
+    total.backward()
     grads = [p.grad for p in generator.parameters() if p.requires_grad]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert any(g.abs().sum() > 0 for g in grads)
@@ -157,9 +161,12 @@ def test_loss_contract(name: str) -> None:
     }
     plan.data[:, :, 0] = torch.linspace(42.0, 49.8, 8)  # inside, the last ones near the edge
     plan.data[:, :, 1] = 0.0
+    reg = torch.cumsum(torch.rand(2, B, K, 8, 2), dim=3).requires_grad_(True)  # 2 layers
+    outputs["diffusion"] = {"cls": torch.randn(2, B, K, requires_grad=True), "reg": reg,
+                            "anchors": torch.cumsum(torch.rand(K, 8, 2), dim=1)}  # fmt: skip
     value, logs = LOSSES.create(name)(outputs, batch)
     assert value.ndim == 0 and torch.isfinite(value)
     assert all(isinstance(v, float) for v in logs.values())
     value.backward()
-    grad = x.grad if name == "drift" else plan.grad
+    grad = {"drift": x.grad, "diffusion": reg.grad}.get(name, plan.grad)
     assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0

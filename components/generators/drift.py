@@ -41,6 +41,8 @@ class DriftGenerator(nn.Module):
     """(scene tokens (B, S, D), nav (B, D), ego (B, D), α (B, K)) → h (B, K, D), x (B, K, d),
     p (B, K, 8, 2). ``pca`` is the fixed decoder module (drift.model.pca.TrajectoryPCA)."""
 
+    proposal_loss = "drift"  # the loss that trains the proposals (drift/train/module.py)
+
     def __init__(
         self,
         dim: int,

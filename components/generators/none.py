@@ -18,6 +18,8 @@ from drift.registry import GENERATORS
 class NoGenerator(nn.Module):
     """(scene tokens, nav, ego, α (B, K)) → h (B, K, D) learned tokens; x and p are None."""
 
+    proposal_loss = None  # no proposals, so no proposal loss (paper Table IV)
+
     def __init__(self, dim: int, pca: nn.Module | None = None, latent_dim: int = 8) -> None:
         super().__init__()
         self.query = nn.Parameter(torch.randn(dim) * 0.02)

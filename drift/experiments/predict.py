@@ -55,6 +55,7 @@ def predict_checkpoint(
     from drift.model.planner import inference_alpha
     from drift.train.data import SceneDataset, collate
     from drift.train.module import build_model
+    from drift.train.run import ANCHORS_FILE, load_anchors
     from drift.train.rundir import load_run_config
 
     run_dir = Path(run_dir)
@@ -70,7 +71,9 @@ def predict_checkpoint(
     # the Aggregation Head's α groups are those it was trained with; an inference α mix is
     # pooled by the nearest trained group (components/aggregators/learned.py)
     built = apply_overrides(cfg, [f"model.inference.alphas={list(trained.model.inference.alphas)}"])
-    model = build_model(built, pca)
+    anchors_path = run_dir / ANCHORS_FILE  # a generator's fitted anchors (drift/train/run.py)
+    anchors = load_anchors(anchors_path) if anchors_path.exists() else None
+    model = build_model(built, pca, anchors)
     state = torch.load(weights_path, weights_only=True, map_location="cpu")
     is_drift = cfg.model.planner == "drift"
     if is_drift and not any(

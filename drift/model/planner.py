@@ -3,6 +3,10 @@
 Built from registry names only (ARCHITECTURE.md: drift/ never imports a concrete component).
 Inputs are a batch dict (drift/train/data.py): frames (B, 4, 3, H, W) float in [0, 1],
 command (B, 4) one-hot, ego (B, 4) = (vx, vy, ax, ay).
+
+The aggregator gets the generator's ``out["alpha"]``: the input α for `drift` and `none`; for a
+generator with fixed proposal slots (`diffusion`: one mode per anchor) the α of each slot in
+the inference set, which the planner passes as the fixed argument ``slot_alphas``.
 """
 
 from __future__ import annotations
@@ -21,9 +25,11 @@ from drift.registry import AGGREGATORS, ENCODERS, GENERATORS
 EGO_SCALE = (10.0, 2.0, 3.0, 3.0)
 
 
-# constructor arguments the planner sets itself (not config): generators and aggregators
+# constructor arguments the planner sets itself (not config): generators and aggregators.
+# anchors: fitted trajectory anchors (K, 8, 2) from the run directory (drift/train/run.py) or
+# None; slot_alphas: the α of each slot of the inference proposal set (model.inference)
 FIXED_ARGS = {
-    "generator": ("dim", "pca", "latent_dim"),
+    "generator": ("dim", "pca", "latent_dim", "anchors", "slot_alphas"),
     "aggregator": ("dim", "group_alphas"),
 }
 
@@ -67,9 +73,11 @@ class ConditionTokens(nn.Module):
 
 
 class DriftPlanner(nn.Module):
-    """frames, command, ego, α (B, K) → {"h", "x", "p", "alpha", "trajectory" (B, 8, 3)}."""
+    """frames, command, ego, α (B, K) → {"h", "x", "p", "alpha", "trajectory" (B, 8, 3)}.
 
-    def __init__(self, model_cfg: Any, pca: nn.Module) -> None:
+    ``anchors`` (K, 8, 2) or None: the fitted anchors of a generator that takes them."""
+
+    def __init__(self, model_cfg: Any, pca: nn.Module, anchors: Any = None) -> None:
         super().__init__()
         dim = int(model_cfg.dim)
         self.dim = dim
@@ -77,8 +85,11 @@ class DriftPlanner(nn.Module):
         encoder_dim = getattr(self.encoder, "dim", dim)
         self.scene_projection = nn.Linear(encoder_dim, dim) if encoder_dim != dim else nn.Identity()
         self.conditions = ConditionTokens(dim)
+        inf = model_cfg.inference
+        slot_alphas = tuple(inference_alpha(1, list(inf.alphas), list(inf.counts))[0].tolist())
         self.generator = create_component(
             GENERATORS, model_cfg.generator, dim=dim, pca=pca, latent_dim=int(model_cfg.latent_dim),
+            anchors=anchors, slot_alphas=slot_alphas,
         )  # fmt: skip
         self.group_alphas = tuple(float(a) for a in model_cfg.inference.alphas)
         self.aggregator = create_component(
@@ -103,8 +114,10 @@ class DriftPlanner(nn.Module):
         scene = self.scene_tokens(batch["frames"])
         nav, ego = self.conditions(batch["command"], batch["ego"])
         out = dict(self.generator(scene, nav, ego, alpha, noise))
+        # the generator's α per proposal (module docstring), not necessarily the input α
+        alpha_out = out["alpha"]
         out["trajectory"] = (
-            self.aggregator(out["h"], alpha, scene, nav, ego, out["p"]) if aggregate else None
+            self.aggregator(out["h"], alpha_out, scene, nav, ego, out["p"]) if aggregate else None
         )
         return out
 

@@ -3,7 +3,8 @@
 Stage 1: the DRIFT decoder (with f_ψ) learns from the drift loss alone; a pretrained encoder is
 frozen, a from-scratch one trains; the Aggregation Head is not used. Stage 2: everything trains on
 1·traj + 0.1·drift + 0.2·road. Both use 32 proposals per scene with α ~ U[0, 1], AdamW and a
-cosine schedule (with a short linear warm-up) per stage.
+cosine schedule (with a short linear warm-up) per stage. "drift" in the stage weights stands for
+the generator's own proposal loss (``proposal_loss``, e.g. DiffusionDrive's for `diffusion`).
 """
 
 from __future__ import annotations
@@ -17,21 +18,28 @@ from omegaconf import DictConfig, OmegaConf
 
 from drift.errors import DriftError
 from drift.model.pca import TrajectoryPCA
-from drift.registry import LOSSES
+from drift.registry import GENERATORS, LOSSES
 
 
 class NonFiniteLossError(DriftError):
     """A NaN / inf loss: the run stops; the last good checkpoint is kept."""
 
 
-def build_model(cfg: DictConfig, pca: TrajectoryPCA) -> torch.nn.Module:
+def build_model(cfg: DictConfig, pca: TrajectoryPCA, anchors: Any = None) -> torch.nn.Module:
+    """The planner; ``anchors`` (K, 8, 2): a run's fitted generator anchors (anchors.npz) or None."""
     if cfg.model.planner == "ego_mlp":
         from drift.model.ego_mlp import EgoStatusMLP
 
         return EgoStatusMLP()
     from drift.model.planner import DriftPlanner
 
-    return DriftPlanner(cfg.model, pca.torch_decoder())
+    return DriftPlanner(cfg.model, pca.torch_decoder(), anchors=anchors)
+
+
+def proposal_loss(cfg: DictConfig) -> str | None:
+    """The loss that trains the generator's proposals: its class attribute ``proposal_loss``
+    ("drift" for `drift`, "diffusion" for `diffusion`, None for `none`; "drift" if unset)."""
+    return getattr(GENERATORS.get(cfg.model.generator.name), "proposal_loss", "drift")
 
 
 def stage_weights(cfg: DictConfig, stage: int) -> dict[str, float]:
@@ -39,14 +47,25 @@ def stage_weights(cfg: DictConfig, stage: int) -> dict[str, float]:
     if cfg.model.planner == "ego_mlp":
         return {"trajectory": 1.0}  # navsim.md §5.1: the ego MLP's only loss is on its poses
     weights = cfg.losses.stage1_weights if stage == 1 else cfg.losses.stage2_weights
+    own = proposal_loss(cfg)
     out = {}
     for name, weight in weights.items():
         if name not in cfg.losses:
             raise DriftError(f"losses.stage{stage}_weights names unknown loss {name!r}")
+        if name == "drift":
+            # the "drift" weight is the proposal generator's own loss: none for `none` (nothing
+            # to drift, paper Table IV); DiffusionDrive's loss for `diffusion`, at the drift
+            # loss's weights (stage 1: 1, stage 2: 0.1): our choice, documented
+            if own is None:
+                continue
+            if own not in cfg.losses:
+                raise DriftError(
+                    f"generator {cfg.model.generator.name!r} is trained by loss {own!r}, which "
+                    "has no losses config"
+                )
+            name = own
         if cfg.losses[name].enabled and float(weight) > 0:
             out[name] = float(weight)
-    if cfg.model.generator.name == "none":
-        out.pop("drift", None)  # nothing to drift (paper Table IV)
     return out
 
 
@@ -60,11 +79,13 @@ def create_losses(cfg: DictConfig, names: list[str]) -> dict[str, Any]:
 
 
 class PlannerModule(L.LightningModule):
-    def __init__(self, cfg: DictConfig, pca: TrajectoryPCA, stage: int) -> None:
+    def __init__(
+        self, cfg: DictConfig, pca: TrajectoryPCA, stage: int, anchors: Any = None
+    ) -> None:
         super().__init__()
         self.cfg = cfg
         self.stage = stage
-        self.model = build_model(cfg, pca)
+        self.model = build_model(cfg, pca, anchors)
         self.weights = stage_weights(cfg, stage)
         if not self.weights:
             raise DriftError(f"stage {stage} has no enabled loss with a positive weight")

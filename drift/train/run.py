@@ -1,7 +1,8 @@
 """drift-train's library function: PCA, datasets, both stages with resume (paper §IV-B).
 
 Layout written under the run directory (ARCHITECTURE.md):
-  config.yaml, env.json, pca.npz, metrics.csv, train_time.json,
+  config.yaml, env.json, pca.npz, anchors.npz (a generator with fitted anchors only),
+  metrics.csv, train_time.json,
   checkpoints/stage{1,2}/last.ckpt (Lightning, resumable), checkpoints/stage{n}/done,
   checkpoints/model.pt (final weights: what drift-predict loads).
 A killed run rerun with the same command resumes from the last finished epoch of its stage.
@@ -9,17 +10,20 @@ A killed run rerun with the same command resumes from the last finished epoch of
 
 from __future__ import annotations
 
+import inspect
+import io
 import time
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader
 
-from drift.data.atomic import atomic_open
+from drift.data.atomic import atomic_open, atomic_write_bytes
 from drift.errors import DriftError
 from drift.model.pca import TrajectoryPCA
 from drift.train.data import SceneDataset, collate
@@ -27,6 +31,8 @@ from drift.train.module import PlannerModule, stage_weights
 from drift.train.rundir import check_run_dir, merge_metrics, prepare_run_dir, write_stage_times
 
 MODEL_FILE = "checkpoints/model.pt"
+ANCHORS_FILE = "anchors.npz"
+ANCHOR_KMEANS_ITERATIONS = 100  # Lloyd iterations of the anchors' K-means (methods.md §2.1)
 
 
 def stages(cfg: DictConfig) -> list[tuple[int, int]]:
@@ -83,6 +89,76 @@ def load_or_fit_pca(root: Path, scenes_dir: Path) -> TrajectoryPCA:
     from drift.model.pca import expert_positions
 
     return TrajectoryPCA.fit(expert_positions(SceneCache(scenes_dir)))
+
+
+def anchors_count(cfg: DictConfig) -> int | None:
+    """The number of fitted anchors the generator takes (its ``anchors_count`` argument), or
+    None when its constructor takes no ``anchors``."""
+    from drift.model.planner import check_component_args
+    from drift.registry import GENERATORS
+
+    if cfg.model.planner != "drift":
+        return None
+    name = cfg.model.generator.name
+    parameters = inspect.signature(GENERATORS.get(name)).parameters
+    if "anchors" not in parameters:
+        return None
+    args = check_component_args(GENERATORS, cfg.model.generator)
+    if "anchors_count" in args:
+        return int(args["anchors_count"])
+    default = parameters["anchors_count"].default if "anchors_count" in parameters else None
+    if not isinstance(default, int):
+        raise DriftError(f"generator {name!r} takes anchors but has no default anchors_count")
+    return default
+
+
+def fit_anchors(positions: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """(count, 8, 2) K-means centres of expert positions (N, 8, 2), clustered as flattened
+    16-vectors in metres (methods.md §2.1: DiffusionDrive's anchors), k-means++ seeded."""
+    from scipy.cluster.vq import kmeans2
+
+    flat = np.asarray(positions, dtype=np.float64).reshape(len(positions), -1)
+    distinct = len(np.unique(flat, axis=0))
+    if distinct < count:
+        raise DriftError(
+            f"{count} anchors need at least {count} distinct train trajectories, got {distinct}; "
+            "lower model.generator.args.<name>.anchors_count or use more train scenes"
+        )
+    centres, _ = kmeans2(
+        flat, count, iter=ANCHOR_KMEANS_ITERATIONS, minit="++", missing="warn", seed=seed
+    )
+    return centres.reshape(count, *np.shape(positions)[1:]).astype(np.float32)
+
+
+def save_anchors(path: str | Path, anchors: np.ndarray) -> None:
+    buffer = io.BytesIO()
+    np.savez(buffer, anchors=np.asarray(anchors, dtype=np.float32))
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def load_anchors(path: str | Path) -> np.ndarray:
+    """(K, 8, 2) anchors saved by drift-train (``anchors.npz``)."""
+    try:
+        with np.load(path) as data:
+            return np.asarray(data["anchors"], dtype=np.float32)
+    except (OSError, KeyError, ValueError) as exc:
+        raise DriftError(f"{path}: not an anchors file ({type(exc).__name__}); refit it") from None
+
+
+def load_or_fit_anchors(root: Path, scenes_dir: Path, cfg: DictConfig) -> np.ndarray | None:
+    """The run's anchors (anchors.npz) or a new K-means fit on the train split's experts (the
+    PCA's data, drift.model.pca.expert_positions), seeded by ``cfg.seed``; None when the
+    generator takes no anchors."""
+    count = anchors_count(cfg)
+    if count is None:
+        return None
+    path = root / ANCHORS_FILE
+    if path.exists():
+        return load_anchors(path)
+    from drift.data.cache import SceneCache
+    from drift.model.pca import expert_positions
+
+    return fit_anchors(expert_positions(SceneCache(scenes_dir)), count, int(cfg.seed))
 
 
 def _loader(dataset: SceneDataset, cfg: DictConfig, train: bool) -> DataLoader:
@@ -142,12 +218,15 @@ def train(
     check_run_dir(root, cfg)  # a different config in this directory is refused, nothing written
     scenes_dir = Path(scenes_dir)
     pca = load_or_fit_pca(root, scenes_dir)
+    anchors = load_or_fit_anchors(root, scenes_dir, cfg)
     # build every part once before anything is written: a bad component argument or a missing
     # weights folder fails here with its one line and leaves no half-made run directory
-    PlannerModule(cfg, pca, stages(cfg)[0][0])
+    PlannerModule(cfg, pca, stages(cfg)[0][0], anchors)
     prepare_run_dir(root, cfg)
     if not (root / "pca.npz").exists():
         pca.save(root / "pca.npz")
+    if anchors is not None and not (root / ANCHORS_FILE).exists():
+        save_anchors(root / ANCHORS_FILE, anchors)
     L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
     drift_planner = cfg.model.planner == "drift"
@@ -175,7 +254,7 @@ def train(
         if done.exists():
             previous_state = torch.load(stage_dir / "weights.pt", weights_only=True)
             continue
-        module = PlannerModule(cfg, pca, stage)
+        module = PlannerModule(cfg, pca, stage, anchors)
         module.total_steps = steps_per_epoch(len(train_set), cfg) * epochs
         if previous_state is not None:
             module.model.load_state_dict(previous_state)  # stage 2 starts from stage 1
