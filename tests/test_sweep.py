@@ -106,6 +106,13 @@ def test_two_workers_finish_n_trials_between_them(env):
     assert summary["val"]["score"] == pytest.approx(study.best_value)
     assert summary["test"]["pdms"]["scenes"] == 12
     assert (best.parent / "scores" / "test" / "scores_pdms.csv").exists()
+    # drift-report puts the best trial's test scores into reports/sweeps.md
+    from drift.experiments.report import build_sweep_report
+
+    written = build_sweep_report(env.runs, env.runs / "reports")
+    text = written[0].read_text()
+    assert "| two_workers | inference | 4 |" in text
+    assert f"{100 * summary['test']['pdms']['score']:.1f}" in text
 
 
 def test_killed_trial_fails_and_is_retried(env):

@@ -26,7 +26,12 @@ def main(argv: list[str] | None = None) -> int:
     from pathlib import Path
 
     from drift.errors import DriftError
-    from drift.experiments.report import build_report, find_experiments, log_wandb
+    from drift.experiments.report import (
+        build_report,
+        build_sweep_report,
+        find_experiments,
+        log_wandb,
+    )
 
     found = find_experiments(args.runs)
     if args.experiment:
@@ -38,9 +43,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{', '.join(p.name for p in found) or '(none)'}"
             )
         found = [p for p in found if p.name in wanted]
-    if not found:
-        raise DriftError(f"{args.runs}: no experiment folders (grid.json); run drift-ablate first")
-    written: list[Path] = []
+    sweeps = [] if args.experiment else build_sweep_report(args.runs, args.out)
+    if not found and not sweeps:
+        raise DriftError(
+            f"{args.runs}: no experiment folders (grid.json) and no finished sweeps; run "
+            "drift-ablate or drift-sweep first"
+        )
+    written: list[Path] = list(sweeps)
     for experiment in found:
         written += build_report(experiment, args.out, figures=not args.no_figures)
     for path in written:
