@@ -460,6 +460,10 @@ def _figures(experiment: Experiment, out: Path) -> list[Path]:
             figures.proposals_figure(scenes, predictions, tokens, path,
                                      title=f"{reference.label}: proposals by α, plan, expert")  # fmt: skip
             made.append(path)
+        train = record.get("scenes", {}).get("train")
+        if train and (Path(train) / "prior.npz").exists():
+            path = figure_dir / f"{experiment.name}_prior.png"
+            made.append(Path(prior_figure(train, path)))
     if experiment.kind == "sweep":
         cells = [c for c in experiment.done_cells() if "pdms" in c.scores]
         tokens = common_tokens(cells, "pdms")
@@ -476,6 +480,24 @@ def _figures(experiment: Experiment, out: Path) -> list[Path]:
                                  experiment.grid.get("title", experiment.name), categorical)  # fmt: skip
             made.append(path)
     return made
+
+
+def prior_figure(train_dir: str | Path, out: Path, scan: int = 500) -> str:
+    """Fig. 2: the unconditional prior set of the first train scene (of the first ``scan``)
+    whose set is full and whose expert turns the most: a set that shows the map's options."""
+    from itertools import islice
+
+    from drift.data.cache import SceneCache
+    from drift.data.prior import draw_prior, load_prior
+
+    cache, prior = SceneCache(train_dir), load_prior(train_dir)
+    best, best_turn = cache.tokens[0], -1.0
+    for scene in islice(iter(cache), scan):
+        sets, count = prior.get(scene.token)
+        turn = abs(float(scene.human_trajectory()[-1, 2]))
+        if int(count) >= len(sets) and turn > best_turn:
+            best, best_turn = scene.token, turn
+    return draw_prior(train_dir, best, out)
 
 
 def build_report(experiment_dir: str | Path, out: str | Path, figures: bool = True) -> list[Path]:
