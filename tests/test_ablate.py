@@ -194,3 +194,67 @@ def test_report_lists_missing_cells(tmp_path: Path) -> None:
     paths = build_report(experiment, tmp_path / "reports")
     text = paths[0].read_text()
     assert "Not done yet (no summary.json): A." in text
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One run directory for the grids below: their cells share Full DRIFT's training run."""
+    return tmp_path_factory.mktemp("grids")
+
+
+@pytest.fixture(scope="module")
+def train60(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """60 train scenes of Berlin: enough distinct experts for the diffusion baseline's 48
+    K-means anchors."""
+    from tests.conftest import build_tiny
+
+    out = tmp_path_factory.mktemp("cache") / "train"
+    build_tiny(out, split="train", count=60, networks=["DRT"], shard_size=30,
+               sim_duration_s=150.0)  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize(
+    ("grid", "expect"),
+    [
+        ("robustness", ["| PDMS | ", "(best)", "(worst)", "avg. of 10 seeds", "| EPDMS |"]),
+        ("alpha_mix", ["| 0.5:32 + 0.9:16 (paper) |", "| 0.2:16 + 0.5:16 + 0.9:16 |"]),
+        ("proposal_count", ["| 1 |", "| 96 |", "Δ PDMS"]),
+        (
+            "main_table",
+            [
+                "| Human (log replay) † |",
+                "| PDM-Closed † |",
+                "| Constant velocity |",
+                "| Ego Status MLP |",
+                "| Truncated diffusion (DiffusionDrive-style) |",
+                "| DRIFT | ",
+                "| DDC | TLC |",
+            ],
+        ),  # fmt: skip
+        (
+            "latency",
+            [
+                "Module median (ms)",
+                "| DRIFT (48 proposals, 1 pass) | 48 |",
+                "| Truncated diffusion (2 steps) | 48 |",
+            ],
+        ),  # fmt: skip
+    ],
+)
+def test_shipped_grids_end_to_end(
+    grid: str, expect: list[str], shared: Path, train60: Path, scored_cache: Path
+) -> None:
+    """Every other shipped grid runs at tiny size and its report has the paper's rows."""
+    result = ablate(shared, train60, scored_cache, "--jobs", "1", grid=grid)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = (shared / "reports" / f"{grid}-smoke.md").read_text()
+    for text in expect:
+        assert text in report, (text, report)
+    assert "Not done yet" not in report
+    if grid in ("alpha_mix", "proposal_count"):
+        assert (shared / "reports" / "figures" / f"{grid}-smoke_pdms.png").stat().st_size > 0
+    if grid != "main_table":  # inference-only grids reuse Full DRIFT's training run
+        trained = {json.loads(p.read_text())["train_run"]
+                   for p in (shared / "runs" / f"{grid}-smoke").glob("*/seed_0/cell.json")}  # fmt: skip
+        assert len(trained) == (3 if grid == "latency" else 1)

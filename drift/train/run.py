@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import inspect
 import io
+import logging
 import time
+import warnings
 from pathlib import Path
 
 import lightning as L
@@ -31,6 +33,17 @@ from drift.train.module import PlannerModule, stage_weights
 from drift.train.rundir import check_run_dir, merge_metrics, prepare_run_dir, write_stage_times
 
 MODEL_FILE = "checkpoints/model.pt"
+# Lightning notices that are expected here and would bury the progress bars of a grid: no val
+# loader is given on purpose, a tiny epoch has fewer batches than the logging interval, workers
+# are 0 by default (deterministic, low memory), and a torch-internal pytree deprecation
+QUIET_WARNINGS = (
+    r".*validation_step.* but have no `val_dataloader`.*",
+    r".*smaller than the logging interval.*",
+    r".*does not have many workers.*",
+    r".*isinstance\(treespec, LeafSpec\).*",
+)
+for _pattern in QUIET_WARNINGS:
+    warnings.filterwarnings("ignore", message=_pattern)
 ANCHORS_FILE = "anchors.npz"
 ANCHOR_KMEANS_ITERATIONS = 100  # Lloyd iterations of the anchors' K-means (methods.md §2.1)
 
@@ -215,6 +228,8 @@ def train(
 ) -> Path:
     """Train both stages into the run directory ``out``; returns the final weights' path."""
     root = Path(out)
+    if not progress:  # quiet runs (grids, sweeps, tests): no per-stage banner lines either
+        logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     check_run_dir(root, cfg)  # a different config in this directory is refused, nothing written
     scenes_dir = Path(scenes_dir)
     pca = load_or_fit_pca(root, scenes_dir)
