@@ -196,10 +196,12 @@ class LossesConfig:
 
 @dataclass
 class TrainConfig:
-    # paper §IV-B: 50 + 50 (paper profile). cpu: 2 + 6 fits the component table's four trainings
-    # in the 45-minute budget on 2 cores (README "Measured" has the earlier 3 + 8 runs too)
+    # paper §IV-B: 50 + 50 (paper profile). cpu: 2 + 4 fits the component table's four trainings
+    # (two at a time, 1 thread each) in the 45-minute budget on 2 cores: ~0.7 s per stage-1 step
+    # and ~0.8 s per stage-2 step of 10k/32 = 312 steps per epoch (README "Measured" also has
+    # earlier 3 + 8 runs)
     stage1_epochs: int = 2
-    stage2_epochs: int = 6
+    stage2_epochs: int = 4
     batch_size: int = 32
     lr: float = 3e-4
     weight_decay: float = 0.01  # methods.md §1.7: Drifting Models' AdamW weight decay
