@@ -196,6 +196,19 @@ def write_grid_record(
     atomic_write_json(path, record)
 
 
+def prepare_experiment(
+    grid: Grid, profile: str, seeds: list[int], overrides: list[str], runs: Path
+) -> tuple[Path, list[Task]]:
+    """Resolve and check every cell (nothing is written when one is bad), then grid.json."""
+    experiment_dir = runs / experiment_name(grid, profile)
+    tasks = plan_tasks(grid, profile, seeds, overrides, experiment_dir)
+    for task in tasks:
+        check_existing(task)
+    experiment_dir.mkdir(parents=True, exist_ok=True)
+    write_grid_record(experiment_dir, grid, profile, seeds, overrides)
+    return experiment_dir, tasks
+
+
 def training_elsewhere(cfg: DictConfig, runs: Path) -> bool:
     """True when the cell's training run is unfinished and locked (another worker trains it)."""
     from drift.experiments.runs import is_trained, train_run_dir
@@ -224,12 +237,7 @@ def run_grid(
     """Run every cell of ``grid`` not yet done; returns the experiment directory."""
     overrides = list(overrides or [])
     runs = Path(runs)
-    experiment_dir = runs / experiment_name(grid, profile)
-    tasks = plan_tasks(grid, profile, seeds, overrides, experiment_dir)
-    for task in tasks:
-        check_existing(task)
-    experiment_dir.mkdir(parents=True, exist_ok=True)
-    write_grid_record(experiment_dir, grid, profile, seeds, overrides)
+    experiment_dir, tasks = prepare_experiment(grid, profile, seeds, overrides, runs)
     pending = [t for t in tasks if not t.done]
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(pending), desc=f"grid {grid.name}",
                unit="cell", disable=not progress, position=0)  # fmt: skip
@@ -315,12 +323,7 @@ def run_grid_jobs(
     if jobs <= 1:
         return run_grid(grid, profile, seeds, runs, splits, overrides, progress)
     runs = Path(runs)
-    experiment_dir = runs / experiment_name(grid, profile)
-    tasks = plan_tasks(grid, profile, seeds, overrides, experiment_dir)  # checks before spawning
-    for task in tasks:
-        check_existing(task)
-    experiment_dir.mkdir(parents=True, exist_ok=True)
-    write_grid_record(experiment_dir, grid, profile, seeds, overrides)
+    experiment_dir, tasks = prepare_experiment(grid, profile, seeds, overrides, runs)
     threads = max(1, (os.cpu_count() or 1) // jobs)
     context = multiprocessing.get_context("spawn")
     args = (str(grid.path), profile, seeds, str(runs), splits, overrides, threads)
