@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from drift.data.cache import SceneCache
 from drift.experiments.grid import load_grid
@@ -127,9 +128,11 @@ def test_killed_grid_resumes_to_the_same_results(
     tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
 ) -> None:
     """SIGKILL while the second model trains; the rerun keeps the finished cells (untouched),
-    completes the interrupted one, and every score equals an uninterrupted run's."""
+    completes the interrupted one, and every score equals an uninterrupted run's. The second
+    model (w/o Road) adopts the first one's stage 1, which equals training it alone."""
     from drift.config import load_config
     from drift.experiments.runs import train_run_dir
+    from drift.train.run import train
 
     grid = tmp_path / "grid.yaml"
     grid.write_text(
@@ -138,14 +141,14 @@ def test_killed_grid_resumes_to_the_same_results(
         "  - {name: mean48, label: Mean, from: full, inference: [model.aggregator.name=mean]}\n"
         "  - {name: no_road, label: w/o Road, train: [losses.road.enabled=false]}\n"
     )
-    extra = ["--jobs", "1", "--set=train.stage1_epochs=4"]
+    extra = ["--jobs", "1", "--set=train.stage2_epochs=4"]
     straight = tmp_path / "straight"
     done = ablate(straight, drt_cache.root, scored_cache, *extra, grid=str(grid))
     assert done.returncode == 0, done.stderr[-3000:]
 
     killed = tmp_path / "killed"
-    cfg = load_config("smoke", [*TINY, "train.stage1_epochs=4", "losses.road.enabled=false"])
-    second = train_run_dir(killed / "runs", cfg) / "checkpoints" / "stage1" / "last.ckpt"
+    cfg = load_config("smoke", [*TINY, "train.stage2_epochs=4", "losses.road.enabled=false"])
+    second = train_run_dir(killed / "runs", cfg) / "checkpoints" / "stage2" / "last.ckpt"
     command = ablate_command(killed, drt_cache.root, scored_cache, *extra, grid=str(grid))
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
@@ -160,9 +163,17 @@ def test_killed_grid_resumes_to_the_same_results(
     resumed = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert finished.stat().st_mtime_ns == stamp  # not recomputed
-    assert list(second.parents[2].glob("logs/stage1-resume*"))  # resumed, not restarted
+    run = second.parents[2]
+    assert list(run.glob("logs/stage2-resume*"))  # resumed, not restarted
     assert _scores(experiment) == _scores(straight / "runs" / "kill-smoke")
     assert len(_scores(experiment)) == 6
+    # stage 1 adopted from Full (road is a stage-2 loss) and equal to training it alone
+    assert "stage1_from" in json.loads((run / "train_time.json").read_text())
+    train(cfg, tmp_path / "alone", drt_cache.root, progress=False)
+    adopted = torch.load(run / "checkpoints" / "stage1" / "weights.pt", weights_only=True)
+    alone = torch.load(tmp_path / "alone" / "checkpoints" / "stage1" / "weights.pt",
+                       weights_only=True)  # fmt: skip
+    assert all(torch.equal(adopted[k], alone[k]) for k in alone)
 
 
 def test_paired_bootstrap() -> None:

@@ -211,11 +211,20 @@ def prepare_experiment(
 
 def training_elsewhere(cfg: DictConfig, runs: Path) -> bool:
     """True when the cell's training run is unfinished and locked (another worker trains it)."""
-    from drift.experiments.runs import is_trained, train_run_dir
+    from drift.experiments.runs import is_trained, stage1_done, stage1_siblings, train_run_dir
 
     run_dir = train_run_dir(runs, cfg)
     if is_trained(run_dir) or not run_dir.parent.exists():
         return False
+    if _locked(run_dir):
+        return True
+    # a run that would adopt a stage 1 another worker is still training waits for it
+    return not stage1_done(run_dir) and any(
+        _locked(s) and not stage1_done(s) for s in stage1_siblings(runs, cfg)
+    )
+
+
+def _locked(run_dir: Path) -> bool:
     lock = FileLock(str(run_dir) + ".lock", timeout=0)
     try:
         lock.acquire()

@@ -8,7 +8,10 @@ the holder dies), so two workers never train it at the same time; the second wai
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,6 +19,7 @@ from typing import Any
 from filelock import FileLock
 from omegaconf import DictConfig, OmegaConf
 
+from drift.data.atomic import atomic_write_bytes, atomic_write_json
 from drift.errors import DriftError
 
 TRAIN_DIR = "_train"
@@ -66,6 +70,66 @@ def config_hash(cfg: DictConfig) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
 
 
+# config entries stage 1 never reads (paper §IV-B: stage 1 is the drift loss alone): two runs
+# that differ only in these share one stage 1 (the Table IV pair Full / w/o Road)
+STAGE2_ONLY = (
+    ("losses", "trajectory"),
+    ("losses", "road"),
+    ("losses", "stage2_weights"),
+    ("train", "stage2_epochs"),
+)
+STAGE1_FILES = ("pca.npz", "anchors.npz", "checkpoints/stage1/weights.pt")
+
+
+def stage1_key(config: DictConfig | dict) -> str:
+    """Hash of what stage 1 depends on: the config without its seed and stage-2-only entries."""
+    data: Any = (
+        OmegaConf.to_container(config, resolve=True)
+        if isinstance(config, DictConfig)
+        else copy.deepcopy(config)
+    )
+    data.pop("seed", None)
+    for section, key in STAGE2_ONLY:
+        data.get(section, {}).pop(key, None)
+    text = OmegaConf.to_yaml(OmegaConf.create(data))
+    return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
+
+
+def stage1_siblings(runs: str | Path, cfg: DictConfig) -> list[Path]:
+    """Other training runs of the same profile and seed whose stage 1 is ``cfg``'s stage 1."""
+    own = train_run_dir(runs, cfg)
+    key = stage1_key(cfg)
+    found = []
+    for config_path in sorted(own.parents[1].glob(f"*/seed_{int(cfg.seed)}/config.yaml")):
+        run_dir = config_path.parent
+        if run_dir == own:
+            continue
+        if stage1_key(OmegaConf.to_container(OmegaConf.load(config_path))) == key:
+            found.append(run_dir)
+    return found
+
+
+def stage1_done(run_dir: Path) -> bool:
+    return (run_dir / "checkpoints" / "stage1" / "done").exists()
+
+
+def adopt_stage1(run_dir: Path, donor: Path) -> None:
+    """Copy a finished stage 1 (PCA, anchors, weights, logs) from ``donor``: training it again
+    would give the same weights (same seed, data and code; drift/train/run.py is deterministic)."""
+    for name in STAGE1_FILES:
+        source = donor / name
+        if source.exists():
+            (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(run_dir / name, source.read_bytes())
+    for logs in sorted((donor / "logs").glob("stage1*")):
+        shutil.copytree(logs, run_dir / "logs" / logs.name, dirs_exist_ok=True)
+    times = donor / "train_time.json"
+    if times.exists():
+        stage1 = {k: v for k, v in json.loads(times.read_text()).items() if k == "stage1_s"}
+        atomic_write_json(run_dir / "train_time.json", stage1 | {"stage1_from": str(donor)})
+    (run_dir / "checkpoints" / "stage1" / "done").write_text(f"copied from {donor}\n")
+
+
 def train_run_dir(runs: str | Path, cfg: DictConfig) -> Path:
     return Path(runs) / TRAIN_DIR / str(cfg.profile) / config_hash(cfg) / f"seed_{int(cfg.seed)}"
 
@@ -91,6 +155,10 @@ def ensure_trained(
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(run_dir) + ".lock"):
         if not is_trained(run_dir):
+            if not stage1_done(run_dir) and not (run_dir / "config.yaml").exists():
+                donor = next((d for d in stage1_siblings(runs, cfg) if stage1_done(d)), None)
+                if donor is not None:
+                    adopt_stage1(run_dir, donor)
             train(cfg, run_dir, splits.train, None, progress=progress)
     return run_dir
 
