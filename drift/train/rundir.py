@@ -30,10 +30,11 @@ def git_sha() -> str:
         if not sha:
             return "unknown"
         status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-            text=True, timeout=5, cwd=Path(__file__).resolve().parents[2],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!reports"],
+            capture_output=True, text=True, timeout=5, cwd=Path(__file__).resolve().parents[2],
         )  # fmt: skip
-        return sha + ("-dirty" if status.stdout.strip() else "")  # uncommitted changes ran
+        # uncommitted changes to tracked files ran; reports/ is generated output, not code
+        return sha + ("-dirty" if status.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
