@@ -68,9 +68,17 @@ def predict_checkpoint(
             f"{run_dir}: no final weights {weights_path.name}; finish drift-train first"
         )
     pca = TrajectoryPCA.load(run_dir / "pca.npz")
-    # the Aggregation Head's α groups are those it was trained with; an inference α mix is
-    # pooled by the nearest trained group (components/aggregators/learned.py)
-    built = apply_overrides(cfg, [f"model.inference.alphas={list(trained.model.inference.alphas)}"])
+    # the model is built with the proposal set it was trained with (the Aggregation Head's α
+    # groups, a diffusion head's slot α); an inference α mix or count is pooled by the nearest
+    # trained group (components/aggregators/learned.py)
+    trained_set = trained.model.inference
+    built = apply_overrides(
+        cfg,
+        [
+            f"model.inference.alphas={list(trained_set.alphas)}",
+            f"model.inference.counts={list(trained_set.counts)}",
+        ],
+    )
     anchors_path = run_dir / ANCHORS_FILE  # a generator's fitted anchors (drift/train/run.py)
     anchors = load_anchors(anchors_path) if anchors_path.exists() else None
     model = build_model(built, pca, anchors)
