@@ -346,7 +346,7 @@ def robustness_table(experiment: Experiment) -> Table:
         rows += [[name, f"{best[0]} (best)", f"{100 * best[1]:.2f}"],
                  [name, f"{worst[0]} (worst)", f"{100 * worst[1]:.2f}"],
                  [name, f"avg. of {len(values)} seeds", f"{100 * mean:.2f}"],
-                 [name, "max. |deviation| from the mean", f"{100 * deviation:.2f}"]]  # fmt: skip
+                 [name, "max. abs. deviation from the mean", f"{100 * deviation:.2f}"]]  # fmt: skip
         csv_rows += [{"metric": name, "seed": label, "score": v} for label, v in values]
     caption = f"{experiment.grid.get('title', experiment.name)}; paper Table III"
     notes = ["Scores ×100. One trained model; only the proposal noise seed changes."]
