@@ -125,7 +125,8 @@ def test_killed_trial_fails_and_is_retried(env):
     victim = None
     while victim is None and time.monotonic() < deadline and proc.poll() is None:
         running = [t for t in _trials(storage, "killed") if t.state == TrialState.RUNNING]
-        victim = next((t for t in running if sweep.WORKER_ATTR in t.user_attrs), None)
+        # "overrides" is set once every param is suggested: the kill lands inside the training
+        victim = next((t for t in running if "overrides" in t.user_attrs), None)
         time.sleep(0.05)
     assert victim is not None, (env.root / "killed0.log").read_text()[-3000:]
     time.sleep(1.0)  # well inside the trial's training
@@ -142,6 +143,7 @@ def test_killed_trial_fails_and_is_retried(env):
     assert trials[victim.number].state == TrialState.FAIL
     retries = [t for t in trials.values() if t.system_attrs.get("failed_trial") == victim.number]
     assert len(retries) == 1
+    assert trials[victim.number].params == victim.params  # every param was stored before
     assert retries[0].params == victim.params and retries[0].state == TrialState.COMPLETE
     assert sum(t.state in sweep.FINISHED for t in trials.values()) == 1
     assert not [t for t in trials.values() if t.state == TrialState.RUNNING]
