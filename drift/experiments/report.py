@@ -264,7 +264,10 @@ def scored_table(experiment: Experiment, version: str) -> Table:
     tokens = common_tokens(cells, metric)
     ref_scores = reference.per_scene(metric, tokens) if reference and tokens else None
     show_other = version == "v1" and experiment.kind == "ablation"
-    header = ["Variant" if experiment.kind == "ablation" else "Method", *[c for c, _ in columns],
+    first = {"ablation": "Variant", "comparison": "Method", "robustness": "Seed"}.get(
+        experiment.kind, experiment.grid.get("x_label") or "Cell"
+    )
+    header = [first, *[c for c, _ in columns],
               name, "95% CI", f"Δ {name} [95% CI]"]  # fmt: skip
     if show_other:
         header += ["EPDMS", "Δ EPDMS [95% CI]"]
