@@ -106,6 +106,9 @@ def test_component_table_end_to_end(
     assert len(trained) == 4  # no model trained twice, even with two workers
     for run in trained:  # each trained once: no resumed attempt in its logs
         assert not list(run.parents[1].glob("logs/*resume*"))
+    # w/o Road waited for Full's stage 1 and adopted it (road is a stage-2 loss)
+    adopted = [json.loads((r.parents[1] / "train_time.json").read_text()) for r in trained]
+    assert sum("stage1_from" in t for t in adopted) == 1
     # drift-report rebuilds the same tables from the run directories alone
     again = subprocess.run(
         [sys.executable, "-m", "drift.cli.report", "--runs", str(tmp_path / "runs"),

@@ -209,19 +209,38 @@ def prepare_experiment(
     return experiment_dir, tasks
 
 
-def training_elsewhere(cfg: DictConfig, runs: Path) -> bool:
-    """True when the cell's training run is unfinished and locked (another worker trains it)."""
-    from drift.experiments.runs import is_trained, stage1_done, stage1_siblings, train_run_dir
-
-    run_dir = train_run_dir(runs, cfg)
-    if is_trained(run_dir) or not run_dir.parent.exists():
-        return False
-    if _locked(run_dir):
-        return True
-    # a run that would adopt a stage 1 another worker is still training waits for it
-    return not stage1_done(run_dir) and any(
-        _locked(s) and not stage1_done(s) for s in stage1_siblings(runs, cfg)
+def training_elsewhere(task: Task, tasks: list[Task], runs: Path) -> bool:
+    """True when the cell should wait: its training run is locked (another worker trains it), or
+    it would adopt a stage 1 that an earlier cell of the grid (or another locked run) has not
+    finished yet: Full DRIFT leads, w/o Road adopts its stage 1 once done."""
+    from drift.experiments.runs import (
+        is_trained,
+        stage1_done,
+        stage1_key,
+        stage1_siblings,
+        train_run_dir,
     )
+    from drift.train.run import stages
+
+    cfg = task.cfg
+    run_dir = train_run_dir(runs, cfg)
+    if is_trained(run_dir):
+        return False
+    if run_dir.parent.exists() and _locked(run_dir):
+        return True
+    if stage1_done(run_dir) or stages(cfg)[0][0] != 1:
+        return False
+    key = stage1_key(cfg)
+    for other in tasks[: tasks.index(task)]:
+        if other.cfg is None or other.seed != task.seed:  # stage 1 is shared per seed only
+            continue
+        leader = train_run_dir(runs, other.cfg)
+        if leader != run_dir and not stage1_done(leader) and not is_trained(leader):
+            if stage1_key(other.cfg) == key:
+                return True
+    if not run_dir.parent.exists():
+        return False
+    return any(_locked(s) and not stage1_done(s) for s in stage1_siblings(runs, cfg))
 
 
 def _locked(run_dir: Path) -> bool:
@@ -257,7 +276,7 @@ def run_grid(
                 pending.remove(task)
                 bar.update(1)
                 continue
-            if task.cfg is not None and training_elsewhere(task.cfg, runs):
+            if task.cfg is not None and training_elsewhere(task, tasks, runs):
                 continue  # its model is being trained by another worker: take another cell
             task.root.mkdir(parents=True, exist_ok=True)
             lock = FileLock(str(task.root / ".lock"), timeout=0)
