@@ -55,15 +55,6 @@ class Cell:
     latency: bool = False
     x: Any = None
 
-    @property
-    def trains(self) -> bool:
-        return self.agent is None
-
-    @property
-    def seeded(self) -> bool:
-        """Agents are deterministic and untrained: one run serves every training seed."""
-        return self.agent is None
-
 
 @dataclass(frozen=True)
 class Grid:

@@ -22,9 +22,8 @@ import numpy as np
 
 from drift.data.atomic import atomic_write_bytes
 from drift.errors import DriftError
+from drift.scoring.evaluate import BOOTSTRAP_SAMPLES
 
-BOOTSTRAP_SAMPLES = 10_000
-BOOTSTRAP_SEED = 0
 # paper Tables I and IV: v1 columns in the paper's order (navsim.md §5.3 names)
 V1_COLUMNS = (
     ("NC", "no_at_fault_collisions"),
@@ -156,18 +155,16 @@ def load_experiment(root: str | Path) -> Experiment:
 
 
 # ---- statistics -------------------------------------------------------------------------------
-def paired_bootstrap(
-    row: np.ndarray, reference: np.ndarray, samples: int = BOOTSTRAP_SAMPLES,
-    seed: int = BOOTSTRAP_SEED,
-) -> tuple[float, float, float]:  # fmt: skip
-    """Mean difference row − reference and its percentile 95% interval, scenes resampled
-    together (the same indices for both), seeded so reruns print the same."""
+def paired_bootstrap(row: np.ndarray, reference: np.ndarray) -> tuple[float, float, float]:
+    """Mean difference row − reference and its percentile 95% interval: the scorer's seeded
+    bootstrap of the per-scene differences, so both rows are resampled with the same scenes."""
+    from drift.scoring.evaluate import bootstrap_ci
+
     diff = np.asarray(row, float) - np.asarray(reference, float)
     if len(diff) == 0:
         return math.nan, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    means = diff[rng.integers(0, len(diff), size=(samples, len(diff)))].mean(axis=1)
-    return float(diff.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+    low, high = bootstrap_ci(diff)
+    return float(diff.mean()), low, high
 
 
 def bootstrap_mean(values: np.ndarray) -> tuple[float, float]:
@@ -271,6 +268,12 @@ def scored_table(experiment: Experiment, version: str) -> Table:
               name, "95% CI", f"Δ {name} [95% CI]"]  # fmt: skip
     if show_other:
         header += ["EPDMS", "Δ EPDMS [95% CI]"]
+    other_tokens = common_tokens(cells, "epdms") if show_other else []
+    other_ref = (
+        reference.per_scene("epdms", other_tokens)
+        if reference is not None and other_tokens
+        else None
+    )
     rows, csv_rows = [], []
     for cell in cells:
         scores = cell.per_scene(metric, tokens)
@@ -293,11 +296,10 @@ def scored_table(experiment: Experiment, version: str) -> Table:
             f"{name}_seed_sd": cell.seed_spread(metric),
         }  # fmt: skip
         if show_other:
-            other_tokens = common_tokens(cells, "epdms")
             other = cell.per_scene("epdms", other_tokens) if other_tokens else np.array([])
             row.append(pct(float(other.mean())) if len(other) else "–")
-            if reference is not None and cell is not reference and len(other):
-                d2, l2, h2 = paired_bootstrap(other, reference.per_scene("epdms", other_tokens))
+            if other_ref is not None and cell is not reference and len(other):
+                d2, l2, h2 = paired_bootstrap(other, other_ref)
                 row.append(f"{signed(d2)} {interval(l2, h2, sign=True)}")
                 entry.update({"EPDMS": float(other.mean()), "delta_EPDMS": d2,
                               "delta_EPDMS_ci_low": l2, "delta_EPDMS_ci_high": h2})  # fmt: skip

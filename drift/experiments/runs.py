@@ -66,6 +66,10 @@ def config_hash(cfg: DictConfig) -> str:
     """Hash of the resolved config without its seed (the seed is the run's folder)."""
     data: Any = OmegaConf.to_container(cfg, resolve=True)
     data.pop("seed", None)
+    return _hash(data)
+
+
+def _hash(data: dict) -> str:
     text = OmegaConf.to_yaml(OmegaConf.create(data))
     return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
 
@@ -91,8 +95,7 @@ def stage1_key(config: DictConfig | dict) -> str:
     data.pop("seed", None)
     for section, key in STAGE2_ONLY:
         data.get(section, {}).pop(key, None)
-    text = OmegaConf.to_yaml(OmegaConf.create(data))
-    return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
+    return _hash(data)
 
 
 def stage1_siblings(runs: str | Path, cfg: DictConfig) -> list[Path]:
