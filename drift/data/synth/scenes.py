@@ -141,14 +141,23 @@ class SceneCutter:
             self._rear_tracks[agent] = np.column_stack([rear, np.arctan2(pull[:, 1], pull[:, 0])])
         return self._rear_tracks[agent]
 
-    def ego_states(self, agent: int, rows: np.ndarray) -> np.ndarray:
-        """(n, 7) rear-axle x, y, heading, vx, vy, ax, ay for consecutive rows of a vehicle."""
+    def ego_states(self, agent: int, rows: np.ndarray, context: bool = False) -> np.ndarray:
+        """(n, 7) rear-axle x, y, heading, vx, vy, ax, ay for consecutive rows of a vehicle.
+
+        ``context``: the yaw rate behind ay takes central differences with the rows just outside
+        ``rows`` too, so that an instant has one ay whichever window it is cut in (a log has
+        one value per frame, navsim.md §1.2); without it the window's end rows use one-sided
+        differences (the candidate filters, kept as they selected the benchmark's scenes)."""
         offset = self._row_offset(agent, rows[0])
-        track = self.rear_axle_track(agent)[offset : offset + len(rows)]
+        full = self.rear_axle_track(agent)
+        track = full[offset : offset + len(rows)]
         state = self.log.row_state[rows]
+        lo, hi = offset, offset + len(rows)
+        if context:
+            lo, hi = max(lo - 1, 0), min(hi + 1, len(full))
         yaw_rate = (
-            np.gradient(np.unwrap(track[:, 2]), STEP_LENGTH)
-            if len(rows) > 1
+            np.gradient(np.unwrap(full[lo:hi, 2]), STEP_LENGTH)[offset - lo : offset - lo + len(rows)]
+            if hi - lo > 1
             else np.zeros(len(rows))
         )
         # vx: SUMO's speed; vy: sublane lateral speed; ax: SUMO's acceleration; ay = v · yaw rate
@@ -266,7 +275,7 @@ class SceneCutter:
         log = self.log
         rows = cand.rows[offset * FRAME_STEPS : offset * FRAME_STEPS + NUM_STATES]
         step = cand.step + offset * FRAME_STEPS
-        states = self.ego_states(cand.agent, rows)
+        states = self.ego_states(cand.agent, rows, context=True)
         frame_idx = np.arange(NUM_FRAMES) * FRAME_STEPS
         ego_poses = states[frame_idx, :3]
         blocks, lanes = self.route(cand.agent, rows)
