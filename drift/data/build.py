@@ -46,7 +46,11 @@ def _run_job(
             return hook(scene, layers, annotate_config or {})
 
     scenes, images, stats = source.build_shard(job, keep)
-    CacheWriter(out).write_shard(job.index, scenes, images, stats)
+    writer = CacheWriter(out)
+    for name in sorted({s.map_name for s in scenes}):  # sources that find their maps per shard
+        if not (Path(out) / "maps" / f"{name}.pkl").exists():
+            writer.write_map(source.map_layers(name))
+    writer.write_shard(job.index, scenes, images, stats)
     return len(scenes)
 
 
@@ -68,11 +72,12 @@ def build_cache(
     ``annotate`` names a hook ``f(scene, layers, annotate_config) -> keep`` run on every cut
     scene (metric-cache fields, curation); the build command passes the scorer's.
     """
-    if count < 1:
+    source = SOURCES.create(source_name)
+    open_count = getattr(source, "open_count", False)  # navsim: the scene filter decides
+    if count < 1 and not open_count:
         raise DriftError(f"--scenes {count}: need at least 1 scene")
     if workers < 1:
         raise DriftError(f"--workers {workers}: need at least 1")
-    source = SOURCES.create(source_name)
     out = Path(out)
     request = {
         "source": source_name,
@@ -102,13 +107,18 @@ def build_cache(
     jobs = source.plan(split, count, seed, image_width, source_config)
     atomic_write_json(request_path, request)
     writer = CacheWriter(out)
-    for name in sorted({n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}):
+    networks = {n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}
+    for name in sorted(n for n in networks if n is not None):
         if not (out / "maps" / f"{name}.pkl").exists():
             writer.write_map(source.map_layers(name))
     pending = [job for job in jobs if not writer.shard_done(job.index)]
-    done_scenes = sum(job.count for job in jobs) - sum(job.count for job in pending)
+    done_scenes = sum(writer.shard_count(job.index) for job in jobs if job not in pending)
     bar = tqdm(
-        total=count, initial=done_scenes, desc=f"build {split}", unit="scene", disable=not progress
+        total=count or None,
+        initial=done_scenes,
+        desc=f"build {split}",
+        unit="scene",
+        disable=not progress,
     )
     try:
         if workers == 1 or len(pending) <= 1:
@@ -131,6 +141,12 @@ def build_cache(
         )
     }
     manifest = writer.finalize(header, len(jobs))
+    if hasattr(source, "after_build"):
+        built = set(SceneCache(out).tokens)
+        failed = {p["token"] for p in writer.problems(len(jobs)) if p.get("token")}
+        extra = source.after_build(split, source_config, built, failed)
+        if extra:
+            manifest = writer.finalize(header, len(jobs), extra)
     return manifest
 
 
@@ -180,6 +196,9 @@ def annotation_hook(cfg: Any, split: str | None = None) -> tuple[str | None, dic
     curation = OmegaConf.to_container(cfg.data.curation, resolve=True)
     if not curation["metric_cache"] or (split is not None and split not in curation["splits"]):
         return None, None
+    if cfg.data.source == "navsim":
+        # NAVSIM's filters already select the scenes (navsim.md §1.7): metric cache only
+        curation["enabled"] = False
     return ANNOTATE_HOOK, curation
 
 

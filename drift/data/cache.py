@@ -70,6 +70,23 @@ class CacheWriter:
             return False
         return True
 
+    def shard_count(self, index: int) -> int:
+        """Scenes in a finished shard (0 when it is not finished)."""
+        if not self.shard_done(index):
+            return 0
+        return int(
+            json.loads((self.root / "shards" / f"{shard_stem(index)}.json").read_text())["count"]
+        )
+
+    def problems(self, num_shards: int) -> list[dict]:
+        """Per-scene problems the finished shards recorded (sources that skip bad scenes)."""
+        out = []
+        for i in range(num_shards):
+            marker = self.root / "shards" / f"{shard_stem(i)}.json"
+            if self.shard_done(i):
+                out += json.loads(marker.read_text()).get("stats", {}).get("problems", [])
+        return out
+
     def write_map(self, layers: MapLayers) -> None:
         path = self.root / "maps" / f"{layers.name}.pkl"
         layers._index = None  # the STRtree is rebuilt on read
@@ -106,8 +123,12 @@ class CacheWriter:
         atomic_write_json(self.root / "shards" / f"{stem}.json", meta)  # the commit marker
         return meta
 
-    def finalize(self, header: dict[str, Any], num_shards: int) -> dict[str, Any]:
-        """Write ``manifest.json`` over all shards and maps; returns it."""
+    def finalize(
+        self, header: dict[str, Any], num_shards: int, extra_problems: list[dict] | None = None
+    ) -> dict[str, Any]:
+        """Write ``manifest.json`` over all shards and maps; returns it. Problems the shards
+        recorded (plus ``extra_problems``) go to ``problems.json``, counted by kind in the
+        manifest."""
         shards = []
         for i in range(num_shards):
             if not self.shard_done(i):
@@ -124,6 +145,13 @@ class CacheWriter:
             digest.update(shard["images"]["sha256"].encode())
         candidates = sum(s.get("stats", {}).get("candidates", 0) for s in shards)
         kept = sum(s.get("stats", {}).get("kept", 0) for s in shards)
+        problems = [p for s in shards for p in s.get("stats", {}).get("problems", [])]
+        problems += extra_problems or []
+        kinds: dict[str, int] = {}
+        for p in problems:
+            kinds[p["kind"]] = kinds.get(p["kind"], 0) + 1
+        if problems:
+            atomic_write_json(self.root / "problems.json", problems)
         manifest = {
             **header,
             "selection": {
@@ -131,6 +159,7 @@ class CacheWriter:
                 "kept": kept,
                 "kept_fraction": kept / candidates if candidates else None,
             },
+            **({"problems": dict(sorted(kinds.items()))} if problems else {}),
             "schema_version": SCHEMA_VERSION,
             "count": sum(s["count"] for s in shards),
             "maps": maps,
