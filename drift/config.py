@@ -75,6 +75,29 @@ class CurationConfig:
 
 
 @dataclass
+class NavsimConfig:
+    """The real NAVSIM data (navsim.md §1–2; `drift-data build --source navsim`, README
+    "Real NAVSIM data"). Paths default to NAVSIM's own environment variables."""
+
+    openscene_root: str = "${oc.env:OPENSCENE_DATA_ROOT,''}"  # holds navsim_logs/, sensor_blobs/
+    maps_root: str = (
+        "${oc.env:NUPLAN_MAPS_ROOT,''}"  # nuplan-maps-v1.0.json, <location>/<v>/map.gpkg
+    )
+    sensor_root: str = ""  # default: <openscene_root>/sensor_blobs
+    # split → NAVSIM scene-filter YAML (train_test_split/scene_filter/<split>.yaml of the devkit)
+    filters: dict[str, str] = field(
+        default_factory=lambda: {
+            s: "${oc.env:NAVSIM_DEVKIT_ROOT,''}/navsim/planning/script/config/common/"
+            f"train_test_split/scene_filter/{s}.yaml"
+            for s in ("navtrain", "navtest", "navmini")
+        }
+    )
+    data_splits: dict[str, str] = field(default_factory=dict)  # extra split → trainval|test|mini
+    crop_rows: int = 0  # rows cut at top and bottom of the 1920×1080 frame before resizing
+    image_height: int = 0  # 0: nuPlan's aspect after the crop (16:9 without one)
+
+
+@dataclass
 class DataConfig:
     source: str = "synth"  # registry SOURCES
     root: str = "data"  # data directory; `--data-dir` or DRIFT_DATA change it
@@ -87,6 +110,7 @@ class DataConfig:
         ]
     )
     synth: SynthConfig = field(default_factory=SynthConfig)
+    navsim: NavsimConfig = field(default_factory=NavsimConfig)
     curation: CurationConfig = field(default_factory=CurationConfig)
 
 

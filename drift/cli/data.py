@@ -14,8 +14,10 @@ def _parser() -> argparse.ArgumentParser:
 
     build = sub.add_parser("build", help="build one split of a source into a scene cache")
     build.add_argument("--source", default="synth", help="registered source (default: synth)")
-    build.add_argument("--split", required=True, help="train, val or test")
-    build.add_argument("--scenes", type=int, required=True, help="number of scenes")
+    build.add_argument("--split", required=True, help="train, val, test; navsim: navtest, …")
+    build.add_argument(
+        "--scenes", type=int, default=None, help="number of scenes (navsim: the filter decides)"
+    )
     build.add_argument("--seed", type=int, default=0, help="split seed: demand, sampling, tokens")
     build.add_argument("--out", required=True, help="cache directory (resumes if interrupted)")
     build.add_argument("--workers", type=int, default=1, help="parallel shard builders (processes)")
@@ -24,6 +26,30 @@ def _parser() -> argparse.ArgumentParser:
     )
     build.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     build.add_argument("--no-progress", action="store_true")
+    navsim = build.add_argument_group("navsim source (README: Real NAVSIM data)")
+    navsim.add_argument("--openscene-root", help="OPENSCENE_DATA_ROOT: navsim_logs/, sensor_blobs/")
+    navsim.add_argument("--maps-root", help="NUPLAN_MAPS_ROOT: nuplan-maps-v1.0.json and the GPKGs")
+    navsim.add_argument("--sensor-root", help="default: OPENSCENE_ROOT/sensor_blobs")
+    navsim.add_argument("--filter", help="NAVSIM scene-filter YAML of the split (navtest.yaml)")
+
+    export = sub.add_parser(
+        "export-navsim",
+        help="write a scene cache in NAVSIM's formats: log pickles, GPKG maps, JPEGs, filter",
+    )
+    export.add_argument("--scenes", required=True, help="scene cache directory")
+    export.add_argument("--out", required=True, help="directory (OPENSCENE_DATA_ROOT layout)")
+    export.add_argument(
+        "--data-split", default=None, help="navsim_logs/<this>/ (default: the cache's split)"
+    )
+    export.add_argument(
+        "--map-alias",
+        action="append",
+        default=[],
+        metavar="NETWORK=LOCATION",
+        help="write a network's map under a nuPlan location name (the official GPKGMapsDB "
+        "accepts only the four nuPlan locations)",
+    )
+    export.add_argument("--no-progress", action="store_true")
 
     prepare = sub.add_parser(
         "prepare", help="build every split the profile needs into the data dir"
@@ -70,6 +96,28 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _pair(text: str, flag: str) -> tuple[str, str]:
+    from drift.errors import DriftError
+
+    key, sep, value = text.partition("=")
+    if not sep or not key or not value:
+        raise DriftError(f"{flag} {text!r}: expected NAME=VALUE")
+    return key, value
+
+
+def _navsim_overrides(args: argparse.Namespace) -> list[str]:
+    """The navsim flags as config overrides (data.navsim.*)."""
+    out = []
+    for flag, key in (
+        ("openscene_root", "openscene_root"),
+        ("maps_root", "maps_root"),
+        ("sensor_root", "sensor_root"),
+    ):
+        if getattr(args, flag):
+            out.append(f"data.navsim.{key}={getattr(args, flag)}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "build":
@@ -77,15 +125,36 @@ def main(argv: list[str] | None = None) -> int:
 
         from drift.config import load_config
         from drift.data.build import annotation_hook, build_cache
+        from drift.errors import DriftError
 
-        cfg = load_config(args.profile, [f"data.source={args.source}", *args.overrides])
+        overrides = [f"data.source={args.source}", *_navsim_overrides(args), *args.overrides]
+        cfg = load_config(args.profile, overrides)
+        if args.filter:  # a split's filter may be one the profile does not name yet
+            from omegaconf import open_dict
+
+            with open_dict(cfg.data.navsim.filters):
+                cfg.data.navsim.filters[args.split] = args.filter
+        if args.scenes is None and cfg.data.source != "navsim":
+            raise DriftError(f"--scenes is required for source {cfg.data.source}")
         source_config = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
         annotate, annotate_config = annotation_hook(cfg, args.split)
         manifest = build_cache(
-            cfg.data.source, args.split, args.scenes, args.seed, args.out, cfg.data.image_width,
-            source_config, args.workers, not args.no_progress, annotate, annotate_config,
+            cfg.data.source, args.split, args.scenes or 0, args.seed, args.out,
+            cfg.data.image_width, source_config, args.workers, not args.no_progress, annotate,
+            annotate_config,
         )  # fmt: skip
         print(f"{args.out}: {manifest['count']} scenes, content hash {manifest['content_hash']}")
+        if manifest.get("problems"):
+            kinds = ", ".join(f"{k} ({n})" for k, n in manifest["problems"].items())
+            print(f"{args.out}: skipped: {kinds}; details in {args.out}/problems.json")
+    elif args.command == "export-navsim":
+        from drift.data.navsim.export import export_navsim
+
+        aliases = dict(_pair(a, "--map-alias") for a in args.map_alias)
+        summary = export_navsim(
+            args.scenes, args.out, args.data_split, aliases, progress=not args.no_progress
+        )
+        print(summary)
     elif args.command == "prepare":
         from drift.config import load_config
         from drift.data.build import data_root, ensure_splits

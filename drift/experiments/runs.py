@@ -66,6 +66,9 @@ def config_hash(cfg: DictConfig) -> str:
     """Hash of the resolved config without its seed (the seed is the run's folder)."""
     data: Any = OmegaConf.to_container(cfg, resolve=True)
     data.pop("seed", None)
+    for source in ("synth", "navsim"):  # only the configured source's block shapes the data
+        if source != data["data"]["source"]:
+            data["data"].pop(source, None)
     return _hash(data)
 
 
