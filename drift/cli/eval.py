@@ -37,7 +37,18 @@ def _eval_parser() -> argparse.ArgumentParser:
         description="score predictions on a scene cache (drift-eval golden --help: check the scorer)",
     )
     parser.add_argument("--scenes", required=True, help="scene cache directory")
-    parser.add_argument("--predictions", required=True, help="predictions .npz (tokens, poses)")
+    parser.add_argument(
+        "--predictions",
+        required=True,
+        help="predictions .npz (tokens, poses) or a NAVSIM v1 submission .pkl",
+    )
+    parser.add_argument(
+        "--submission-entry",
+        type=int,
+        default=None,
+        metavar="K",
+        help="prediction set K of a multi-seed .pkl submission (default 0)",
+    )
     parser.add_argument("--out", required=True, help="directory for scores_*.csv and summary.json")
     parser.add_argument("--metrics", default="pdms,epdms", help="comma list of pdms, epdms")
     parser.add_argument("--workers", type=int, default=1)
@@ -60,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "golden":
         return golden(argv[1:])
     from drift.data.cache import SceneCache
-    from drift.data.predictions import load_predictions
+    from drift.data.navsim.submission import load_any_predictions
     from drift.errors import DriftError
     from drift.scoring.evaluate import evaluate, write_scores
 
@@ -69,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     if not metrics or set(metrics) - {"pdms", "epdms"}:
         raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")
     cache = SceneCache(args.scenes)
-    predictions = load_predictions(args.predictions)
+    predictions = load_any_predictions(args.predictions, args.submission_entry)
     results = evaluate(
         args.scenes,
         predictions,
@@ -85,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         "content_hash": cache.content_hash,
         "predictions": str(args.predictions),
     }
+    if args.submission_entry is not None:
+        meta["submission_entry"] = args.submission_entry
     summary = write_scores(args.out, results, meta)
     for name in metrics:
         s = summary[name]

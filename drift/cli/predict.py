@@ -26,6 +26,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--scenes", required=True, help="scene cache directory")
     parser.add_argument("--out", required=True, help="predictions .npz to write")
+    parser.add_argument(
+        "--navsim-submission",
+        metavar="PKL",
+        help="also write these predictions as a NAVSIM v1 leaderboard submission.pkl",
+    )
+    for flag in ("team-name", "authors", "email", "institution", "country"):
+        parser.add_argument(
+            f"--{flag}", default="", help="submission header (with --navsim-submission)"
+        )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     if args.checkpoint:
@@ -36,11 +45,23 @@ def main(argv: list[str] | None = None) -> int:
             progress=not args.no_progress,
         )  # fmt: skip
         print(f"{args.out}: {n} trajectories of {args.checkpoint} (seed {args.seed})")
-        return 0
-    from drift.experiments.predict import predict_agent
+    else:
+        from drift.experiments.predict import predict_agent
 
-    n = predict_agent(args.agent, args.scenes, args.out, progress=not args.no_progress)
-    print(f"{args.out}: {n} trajectories of agent {args.agent}")
+        n = predict_agent(args.agent, args.scenes, args.out, progress=not args.no_progress)
+        print(f"{args.out}: {n} trajectories of agent {args.agent}")
+    if args.navsim_submission:
+        from drift.data.navsim.submission import submission_from_predictions
+
+        header = {
+            "team_name": args.team_name,
+            "authors": args.authors,
+            "email": args.email,
+            "institution": args.institution,
+            "country": args.country,
+        }
+        n = submission_from_predictions(args.out, args.navsim_submission, **header)
+        print(f"{args.navsim_submission}: NAVSIM v1 submission of {n} trajectories")
     return 0
 
 
