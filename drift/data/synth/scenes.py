@@ -156,7 +156,9 @@ class SceneCutter:
         if context:
             lo, hi = max(lo - 1, 0), min(hi + 1, len(full))
         yaw_rate = (
-            np.gradient(np.unwrap(full[lo:hi, 2]), STEP_LENGTH)[offset - lo : offset - lo + len(rows)]
+            np.gradient(np.unwrap(full[lo:hi, 2]), STEP_LENGTH)[
+                offset - lo : offset - lo + len(rows)
+            ]
             if hi - lo > 1
             else np.zeros(len(rows))
         )
