@@ -299,29 +299,57 @@ def cpu() -> Config:
 
 
 def paper() -> Config:
-    """The paper's protocol on real NAVSIM data (navtrain → navtest): needs the NAVSIM adapter.
+    """The paper's protocol on real NAVSIM data: navtrain → navtest (paper §IV, README "Real
+    NAVSIM data").
 
-    The `navsim` source is a later issue; until it lands this profile fails at build time with
-    the list of registered sources. Expected GPU time: see the paper reproduction issue.
+    Needs the downloaded data (``data.navsim.*`` or OPENSCENE_DATA_ROOT, NUPLAN_MAPS_ROOT and
+    NAVSIM_DEVKIT_ROOT for the scene filters) and a local V-JEPA 2 ViT-L in HF format:
+    ``--set model.encoder.args.vjepa2.weights=DIR`` (e.g. facebook/vjepa2-vitl-fpc64-256, saved
+    with ``save_pretrained``; nothing is downloaded at run time).
+
+    Model and data as the paper (§III, §IV-B) and Drive-JEPA, which it follows for the encoder
+    input (methods.md §4): the two most recent CAM_F0 frames, 28 rows cut at top and bottom,
+    resized to 512 × 256, fed to the ViT at its native 16 × 32 token grid, tokens pooled 2 × 2
+    and projected to 256; 50 epochs of stage 1 (frozen ViT, drift loss) and 50 of stage 2 (all
+    trainable, 1·traj + 0.1·drift + 0.2·road); 32 training proposals, α ~ U[0, 1]; inference
+    32 at α = 0.5 + 16 at α = 0.9; AdamW + cosine.
+
+    Expected: the paper reports 89.6 PDMS and 90.4 EPDMS on navtest (RTX 4090 latency 10.82 ms
+    for the proposal module, 66.43 ms for the full model). Not measured here (no NAVSIM data or
+    GPU in this project's machines). Estimate: building navtrain's cache reads ~300 GB of
+    JPEGs and writes ~160 GB (4 frames of 512 × 256 per scene; 103k scenes), hours on many
+    cores; training a ViT-L for 100 epochs over 103k scenes is of the order of days on one GPU
+    (NAVSIM's TransFuser takes ~24 h, navsim.md §6); scoring navtest's 12,146 scenes is about an
+    hour on 16 cores with ``--workers``.
     """
     cfg = Config(profile="paper")
-    # paper §IV-B: V-JEPA-pretrained ViT (set model.encoder.args.weights to a local HF folder,
-    # e.g. converted facebook/vjepa2-vitl-fpc64-256), 50 + 50 epochs
     cfg.model.dim = 256
     cfg.model.encoder = ComponentConfig(
-        "vjepa2", {"vjepa2": {"weights": None, "dim": 256, "pool": 2}}
+        "vjepa2",
+        {
+            "vjepa2": {
+                "weights": None,  # a local HF folder: --set model.encoder.args.vjepa2.weights=DIR
+                "dim": 256,
+                "pool": 2,  # methods.md §4: Drive-JEPA pools the token grid 2 × 2
+                "frames": 2,  # methods.md §4: previous + current cam_f0, one tubelet
+                "input_shape": "native",  # methods.md §5: true 16 × 32 RoPE grid for 256 × 512
+                "native_size": [256, 512],
+            }
+        },
     )
-    cfg.train.stage1_epochs = 50
-    cfg.train.stage2_epochs = 50
+    cfg.train.stage1_epochs = 50  # paper §IV-B
+    cfg.train.stage2_epochs = 50  # paper §IV-B
     cfg.train.batch_size = 64
     cfg.train.lr = 1e-4
     cfg.train.num_workers = 8
     cfg.data.source = "navsim"
-    cfg.data.image_width = 512
+    cfg.data.image_width = 512  # methods.md §4: 512 × 256 after the 28-row crop
+    cfg.data.navsim.image_height = 256
+    cfg.data.navsim.crop_rows = 28  # methods.md §4: [28:-28] of 1080 rows
     cfg.data.splits = [
         SplitSpec("navtrain", 103288, 0),
         SplitSpec("navtest", 12146, 0),
-    ]  # navsim.md §1.7
+    ]  # navsim.md §1.7: the filters' token counts (the filters decide; counts drive progress)
     return cfg
 
 
@@ -350,6 +378,10 @@ def structured(cfg: DictConfig) -> DictConfig:
     OmegaConf.set_struct(cfg, True)
     for part in ("encoder", "generator", "aggregator"):
         OmegaConf.set_struct(cfg.model[part].args, False)
+    # split-keyed maps: a user's own split needs its filter / data split, e.g.
+    # --set data.navsim.filters.mysplit=PATH (values stay typed str)
+    OmegaConf.set_struct(cfg.data.navsim.filters, False)
+    OmegaConf.set_struct(cfg.data.navsim.data_splits, False)
     return cfg
 
 

@@ -16,10 +16,19 @@ def test_profiles_load_and_document_runtime(profile: str) -> None:
     assert "Expected" in PROFILES[profile].__doc__
 
 
-def test_paper_profile_needs_the_navsim_source() -> None:
-    # the navsim adapter is not registered yet: the profile fails at parse time, listing sources
-    with pytest.raises(ConfigError, match="unknown source 'navsim'.*valid sources: synth"):
-        load_config("paper")
+def test_paper_profile_reads_navsim_and_says_what_is_missing(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    from drift.data.build import ensure_splits
+
+    for name in ("OPENSCENE_DATA_ROOT", "NUPLAN_MAPS_ROOT", "NAVSIM_DEVKIT_ROOT"):
+        monkeypatch.delenv(name, raising=False)
+    cfg = load_config("paper")
+    assert cfg.data.source == "navsim" and "Expected" in PROFILES["paper"].__doc__
+    assert [s.split for s in cfg.data.splits] == ["navtrain", "navtest"]
+    with pytest.raises(ConfigError.__mro__[1], match="data.navsim.openscene_root is not set"):
+        ensure_splits(cfg, tmp_path, progress=False)
+    # a user's own split gets its filter by --set (the map is open)
+    cfg = load_config("paper", ["data.navsim.filters.mysplit=/x/mysplit.yaml"])
+    assert cfg.data.navsim.filters.mysplit == "/x/mysplit.yaml"
 
 
 def test_override_is_typed_and_applied() -> None:
@@ -33,7 +42,7 @@ def test_override_is_typed_and_applied() -> None:
     [
         ("data.nope=1", "bad override 'data.nope=1'"),
         ("data.image_width=wide", "bad override 'data.image_width=wide'"),
-        ("data.source=carla", "unknown source 'carla'.*valid sources: synth"),
+        ("data.source=carla", "unknown source 'carla'.*valid sources: navsim, synth"),
         (
             "data.synth.networks=[Atlantis]",
             "unknown network 'Atlantis'.*valid networks: A10KW, DRT, bs3d, fkk_in",

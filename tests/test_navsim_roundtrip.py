@@ -284,3 +284,36 @@ def test_round_trip_200_scenes(tmp_path: Path) -> None:
                         assert abs(row[key] - other[key]) <= 1e-12
                     elif not (isinstance(row[key], float) and math.isnan(row[key])):
                         assert row[key] == other[key], (metric, token, key)
+
+
+@pytest.mark.slow
+def test_component_table_on_navsim_data(
+    original: SceneCache, drt_cache: SceneCache, tmp_path: Path
+) -> None:
+    """The paper's command path on NAVSIM-format data: drift-ablate builds its splits with the
+    navsim source (from exported embedded scenes), trains, scores and writes Table IV."""
+    import subprocess
+    import sys
+
+    from tests.test_ablate import TINY
+
+    root = tmp_path / "navsim"
+    export_navsim(drt_cache.root, root, progress=False)  # split "train"
+    export_navsim(original.root, root, progress=False)  # split "test"
+    navsim = [
+        "data.source=navsim", f"data.navsim.openscene_root={root}",
+        f"data.navsim.maps_root={root / 'maps'}",
+        f"data.navsim.filters.train={root / 'scene_filter' / 'train.yaml'}",
+        f"data.navsim.filters.test={root / 'scene_filter' / 'test.yaml'}",
+    ]  # fmt: skip
+    command = [
+        sys.executable, "-m", "drift.cli.ablate", "--grid", "component_table", "--profile",
+        "smoke", "--data-dir", str(tmp_path / "data"), "--runs", str(tmp_path / "runs"),
+        "--reports", str(tmp_path / "reports"), "--no-progress", "--jobs", "1",
+        *[f"--set={o}" for o in [*TINY, *navsim]],
+    ]  # fmt: skip
+    result = subprocess.run(command, capture_output=True, text=True, timeout=1500)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = (tmp_path / "reports" / "component_table-smoke.md").read_text()
+    assert "| Full DRIFT |" in report and f"scenes: {len(original)}" in report
+    assert (tmp_path / "data" / "navsim" / "smoke-test" / "manifest.json").exists()
