@@ -65,3 +65,30 @@ def scored_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ANNOTATE_HOOK, CURATION_OFF,
     )  # fmt: skip
     return out
+
+
+TINY_TRAIN = ["train.batch_size=8", "train.limit_train_batches=2", "train.log_every_n_steps=1"]
+
+
+def train_command(out: Path, scenes: Path, *extra: str) -> list[str]:
+    """drift-train --profile smoke at tiny size (2 batches per epoch) as a subprocess command."""
+    import sys
+
+    return [
+        sys.executable, "-m", "drift.cli.train", "--profile", "smoke", "--scenes", str(scenes),
+        "--out", str(out), "--no-progress", *[f"--set={o}" for o in [*TINY_TRAIN, *extra]],
+    ]  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory, drt_cache: SceneCache) -> Path:
+    """A smoke-profile run trained by drift-train in its own process on drt_cache (read-only:
+    tests that damage a run copy it first)."""
+    import subprocess
+
+    out = tmp_path_factory.mktemp("run") / "run"
+    result = subprocess.run(
+        train_command(out, drt_cache.root), capture_output=True, text=True, timeout=600
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return out

@@ -10,6 +10,8 @@ import importlib
 import json
 import multiprocessing
 import os
+import signal
+import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -17,7 +19,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from drift.data.atomic import atomic_write_json
+from drift.data.atomic import atomic_write_json, remove_stale_temps
 from drift.data.cache import CacheWriter, SceneCache
 from drift.errors import DriftError
 from drift.registry import SOURCES
@@ -107,6 +109,8 @@ def build_cache(
     jobs = source.plan(split, count, seed, image_width, source_config)
     atomic_write_json(request_path, request)
     writer = CacheWriter(out)
+    for folder in (out, out / "shards", out / "maps"):  # what a killed build was writing
+        remove_stale_temps(folder)
     networks = {n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}
     for name in sorted(n for n in networks if n is not None):
         if not (out / "maps" / f"{name}.pkl").exists():
@@ -161,19 +165,46 @@ def _run_pool(
 ) -> None:
     # spawn: libsumo runs one simulation per process and must not inherit a forked one
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context)
+    # SIGTERM (a scheduler's stop, `kill`) would end this process at once and leave the workers
+    # running as orphans; raised as KeyboardInterrupt it stops them below (finished shards kept)
+    on_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if on_main else None
+    try:
         futures = {
             pool.submit(_run_job, source_name, job, out, annotate, annotate_config) for job in jobs
         }
-        try:
-            while futures:
-                finished, futures = wait(futures, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    bar.update(future.result())
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
+        while futures:
+            finished, futures = wait(futures, return_when=FIRST_COMPLETED)
+            for future in finished:
+                bar.update(future.result())
+    except BaseException:
+        _stop_pool(pool)
+        raise
+    else:
+        pool.shutdown(wait=True)
+    finally:
+        if on_main:  # None: a handler not installed from Python; fall back to the default
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 10.0) -> None:
+    """Cancel what has not started and end the workers now (a shard in progress is lost, not
+    half-written: its files are atomic and the next run removes its temp files)."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(grace_s)
+        if process.is_alive():
+            process.kill()
+            process.join()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _diff(previous: dict | None, request: dict) -> str:

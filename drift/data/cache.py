@@ -101,8 +101,14 @@ class CacheWriter:
         stem = shard_stem(index)
         scene_bytes = pickle.dumps([s.to_record() for s in scenes], protocol=5)
         image_bytes = _npy_bytes(images.astype(np.uint8))
-        atomic_write_bytes(self.root / "shards" / f"{stem}.pkl", scene_bytes)
-        atomic_write_bytes(self.root / "shards" / f"{stem}.images.npy", image_bytes)
+        files = [self.root / "shards" / f"{stem}{ext}" for ext in (".pkl", ".images.npy")]
+        try:
+            atomic_write_bytes(files[0], scene_bytes)
+            atomic_write_bytes(files[1], image_bytes)
+        except BaseException:  # e.g. disk full on the images: no half shard (and its space) left
+            for path in files:
+                path.unlink(missing_ok=True)
+            raise
         meta = {
             "index": index,
             "count": len(scenes),

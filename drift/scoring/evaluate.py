@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from drift.data.atomic import atomic_write_bytes, atomic_write_json
+from drift.data.atomic import atomic_write_bytes, atomic_write_json, remove_stale_temps
 from drift.data.cache import SceneCache
 from drift.errors import DriftError
 
@@ -225,8 +225,13 @@ def _csv_bytes(
 def write_scores(
     out_dir: str | Path, results: dict[str, list[dict]], meta: dict[str, Any]
 ) -> dict[str, Any]:
-    """Write the CSVs (navsim.md §5.3 columns and average rows) and summary.json, atomically."""
+    """Write the CSVs (navsim.md §5.3 columns and average rows) and summary.json, atomically.
+
+    summary.json is written last and removed first: a run killed between the files never
+    leaves a summary beside CSVs it does not describe (an earlier run's summary included)."""
     out_dir = Path(out_dir)
+    remove_stale_temps(out_dir)  # the temp files of a killed earlier run
+    (out_dir / "summary.json").unlink(missing_ok=True)
     summary: dict[str, Any] = dict(meta)
     if "pdms" in results:
         atomic_write_bytes(
