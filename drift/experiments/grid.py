@@ -41,6 +41,7 @@ CELL_KEYS = {
 }  # fmt: skip
 NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 ABLATIONS_DIR = "ablations"
+SPLITS = ("train", "val", "test")  # drift/experiments/runs.py Splits
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,22 @@ def grid_path(name_or_path: str | Path) -> Path:
     )
 
 
+def _text(value: Any, where: str) -> str:
+    """A label-like value: a string (or a number, written as text), never a list or mapping."""
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise ConfigError(f"{where}: expected text, got {value!r}")
+    return str(value)
+
+
+def _typed(value: Any, kind: type, where: str) -> Any:
+    """``value`` if it has the YAML type ``kind`` (bool is not an int: ``latency: 'no'`` and
+    ``predict_seed: 1.5`` are refused, not read as True and 1)."""
+    if type(value) is not kind:
+        names = {bool: "true or false", int: "an integer", str: "a string"}
+        raise ConfigError(f"{where}: expected {names[kind]}, got {value!r}")
+    return value
+
+
 def _overrides(value: Any, where: str) -> tuple[str, ...]:
     if value is None:
         return ()
@@ -113,6 +130,8 @@ def load_grid(name_or_path: str | Path) -> Grid:
     except yaml.YAMLError as exc:
         first = str(exc).strip().splitlines()[0]
         raise ConfigError(f"{path}: not valid YAML ({first})") from None
+    except (OSError, UnicodeDecodeError) as exc:  # a directory, unreadable, not UTF-8 text
+        raise ConfigError(f"{path}: cannot read the grid file ({type(exc).__name__})") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: a grid is a mapping with name, kind and cells")
     unknown = sorted(set(raw) - GRID_KEYS)
@@ -136,9 +155,17 @@ def load_grid(name_or_path: str | Path) -> Grid:
             raise ConfigError(
                 f"{where} ({entry['name']}): unknown key(s) {', '.join(bad)}; valid: {', '.join(sorted(CELL_KEYS))}"
             )
-        name = str(entry["name"])
+        name = _text(entry["name"], f"{where}.name")
         if not NAME.match(name):
             raise ConfigError(f"{where}: cell name {name!r} may use letters, digits, _ . - only")
+        for key, kind in (("predict_seed", int), ("agent", str), ("from", str),
+                          ("privileged", bool), ("latency", bool)):  # fmt: skip
+            if key in entry:
+                _typed(entry[key], kind, f"{where} ({name}).{key}")
+        if "label" in entry:
+            _text(entry["label"], f"{where} ({name}).label")
+        if entry.get("predict_seed", 0) < 0:
+            raise ConfigError(f"{where} ({name}).predict_seed: must be >= 0")
         if name in by_name:
             raise ConfigError(f"{where}: duplicate cell name {name!r}")
         if "agent" in entry and ("train" in entry or "from" in entry):
@@ -170,17 +197,25 @@ def load_grid(name_or_path: str | Path) -> Grid:
             )
         )
     reference = raw.get("reference")
+    if reference is not None:
+        reference = _text(reference, f"{path}: reference")
     if reference is not None and reference not in by_name:
         raise ConfigError(f"{path}: reference {reference!r} names no cell of this grid")
+    grid_name = _text(raw.get("name", path.stem), f"{path}: name")
+    if not NAME.match(grid_name):
+        raise ConfigError(f"{path}: grid name {grid_name!r} may use letters, digits, _ . - only")
+    split = raw.get("split", "test")
+    if split not in SPLITS:
+        raise ConfigError(f"{path}: split {split!r}; valid: {', '.join(SPLITS)}")
     return Grid(
-        name=str(raw.get("name", path.stem)),
-        title=str(raw.get("title", path.stem)),
+        name=grid_name,
+        title=_text(raw.get("title", path.stem), f"{path}: title"),
         kind=kind,
         reference=reference,
-        split=str(raw.get("split", "test")),
+        split=split,
         cells=tuple(cells),
         path=path,
-        paper_table=str(raw.get("paper_table", "")),
-        x_label=str(raw.get("x_label", "")),
+        paper_table=_text(raw.get("paper_table", ""), f"{path}: paper_table"),
+        x_label=_text(raw.get("x_label", ""), f"{path}: x_label"),
         raw=raw,
     )

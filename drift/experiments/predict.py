@@ -36,6 +36,56 @@ def scene_noise(token: str, seed: int, shape: tuple[int, ...]) -> torch.Tensor:
     return torch.randn(shape, generator=generator)
 
 
+REWRITE_HINT = "rerun the run's drift-train command (it rewrites model.pt from its finished stages)"
+
+
+def load_weights(path: Path) -> dict[str, torch.Tensor]:
+    """A run's ``model.pt`` (a state dict of tensors); a truncated or foreign file is one line."""
+    from drift.errors import DriftError
+
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as exc:  # truncated zip, garbage, a pickle that is not plain tensors
+        text = str(exc).strip()
+        reason = text.splitlines()[0].split(". ")[0][:100] if text else type(exc).__name__
+        raise DriftError(f"{path}: not a readable checkpoint ({reason}); {REWRITE_HINT}") from None
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
+    ):
+        raise DriftError(f"{path}: not a state dict of tensors; {REWRITE_HINT}")
+    return state
+
+
+def check_state(
+    run_dir: Path, expected: dict[str, torch.Tensor], state: dict[str, torch.Tensor]
+) -> None:
+    """Refuse weights that do not fit the built model, naming the first mismatching parameter:
+    a ``--set`` that changes the architecture (``model.dim=64``), or an edited config.yaml."""
+    from drift.errors import DriftError
+
+    for name, tensor in expected.items():
+        if name not in state:
+            problem = "missing from the checkpoint"
+        elif tuple(state[name].shape) != tuple(tensor.shape):
+            problem = (
+                f"shape {tuple(state[name].shape)} in the checkpoint, {tuple(tensor.shape)} "
+                "in the model the config builds"
+            )
+        else:
+            continue
+        break
+    else:
+        extra = sorted(set(state) - set(expected))
+        if not extra:
+            return
+        name, problem = extra[0], "in the checkpoint but not in the model the config builds"
+    raise DriftError(
+        f"{run_dir}: the weights do not match the model its config builds (parameter {name}: "
+        f"{problem}); drop --set overrides that change the architecture, or restore the run's "
+        "config.yaml"
+    )
+
+
 def predict_checkpoint(
     run_dir: str | Path,
     scenes_dir: str | Path,
@@ -82,12 +132,13 @@ def predict_checkpoint(
     anchors_path = run_dir / ANCHORS_FILE  # a generator's fitted anchors (drift/train/run.py)
     anchors = load_anchors(anchors_path) if anchors_path.exists() else None
     model = build_model(built, pca, anchors)
-    state = torch.load(weights_path, weights_only=True, map_location="cpu")
+    state = load_weights(weights_path)
     is_drift = cfg.model.planner == "drift"
     if is_drift and not any(
         k.startswith("aggregator.") for k in model.state_dict()
     ):  # e.g. `mean` on the full model's checkpoint (paper Table IV)
         state = {k: v for k, v in state.items() if not k.startswith("aggregator.")}
+    check_state(run_dir, model.state_dict(), state)
     model.load_state_dict(state)
     model.eval()
     dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=is_drift)

@@ -258,8 +258,10 @@ def _parse_param(name: str, spec: Any, where: str) -> Param:
             raise ConfigError(
                 f"{where}: params.{name}: int needs integer 'low', 'high' (and 'step')"
             )
-        if not all(_is_number(v) for v in numbers):
-            raise ConfigError(f"{where}: params.{name}: {kind} needs numbers 'low' and 'high'")
+        if not all(_is_number(v) and np.isfinite(v) for v in numbers):
+            raise ConfigError(
+                f"{where}: params.{name}: {kind} needs finite numbers 'low' and 'high'"
+            )
         if not low < high:
             raise ConfigError(f"{where}: params.{name}: need low < high, got [{low}, {high}]")
         if not isinstance(log, bool):
@@ -396,6 +398,8 @@ def parse_space(data: Any, source: str = "space") -> Space:
         raise ConfigError(f"{source}: pruning needs 0 < p_threshold < 1 and chunk >= 1")
     sampler = _options(data, "sampler", SAMPLER_DEFAULTS, source)
     description = data.get("description") or ""
+    if not isinstance(description, str):
+        raise ConfigError(f"{source}: 'description' must be text, got {description!r}")
     space = Space(
         name=name, kind=kind, metric=metric, params=params, overrides=overrides, base=base,
         derived=derived, enqueue=tuple(dict(e) for e in raw_enqueue), pruning=pruning,
@@ -435,6 +439,8 @@ def load_space(path: str | Path) -> Space:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{path}: not valid YAML{at}") from None
+    except (OSError, UnicodeDecodeError) as exc:  # unreadable, not UTF-8 text
+        raise ConfigError(f"{path}: cannot read the sweep space ({type(exc).__name__})") from None
     return parse_space(data, str(path))
 
 

@@ -90,11 +90,16 @@ from drift.scoring.pdm_score import (
     V2_TTC_LAST_STEP,
     Result,
     _v2_score,
+    check_poses,
 )
 from drift.scoring.simulation import reference_proposal_states
 
 REF, AGENT, HUMAN = 0, 1, 2  # proposal roles
 ANGLE_MARGIN = 1e-9  # rad: closer to 30° / 150° than this, the exact nuPlan angle is recomputed
+# |cos| closer to 1 than this (angle within ~1.4e-6 rad of 0 or π): the reference's dot product
+# may round past ±1, where nuPlan's arccos gives NaN (neither ahead nor behind), so it is
+# recomputed too; clipping alone turned such a NaN into 0° ("ahead": a TTC violation)
+COS_MARGIN = 1e-12
 _DRIVABLE = (ROADBLOCK, INTERSECTION, CARPARK_AREA)
 _LANE_LIKE = (LANE, LANE_CONNECTOR)
 DEFAULT_CHUNK = 256  # requests per internal batch (bounds memory; larger gains little)
@@ -473,8 +478,8 @@ def _contained(
 # ---- nuPlan relative angle ----------------------------------------------------------------------
 def _relative_angles(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     """``metrics._relative_angle`` for (n, 3) poses and (n, 2) points; values within
-    ANGLE_MARGIN of 30° / 150° are recomputed with the reference function (whose BLAS dot
-    products may round differently)."""
+    ANGLE_MARGIN of 30° / 150°, or with |cos| within COS_MARGIN of 1, are recomputed with the
+    reference function (whose BLAS dot products may round differently)."""
     if len(poses) == 0:
         return np.zeros(0)
     hx, hy = np.cos(poses[:, 2]), np.sin(poses[:, 2])
@@ -488,6 +493,7 @@ def _relative_angles(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
         | (np.abs(angle - M.BEHIND_ANGLE) <= ANGLE_MARGIN)
         | (norm < 1e-100)
         | ~np.isfinite(angle)
+        | (np.abs(cos) >= 1.0 - COS_MARGIN)
     )
     for i in np.flatnonzero(near):
         angle[i] = M._relative_angle(poses[i], points[i])
@@ -1088,6 +1094,7 @@ def score_versions(
         poses = np.asarray(poses, dtype=np.float64)
         if len(poses) != len(caches):
             raise ValueError(f"{version}: {len(caches)} caches but {len(poses)} trajectories")
+        check_poses([c.token for c in caches], poses)
         prepared[version] = (caches, poses.reshape(len(caches), -1, 3) if len(caches) else poses)
     out: dict[str, list[Result]] = {v: [] for v in prepared}
     longest = max((len(c) for c, _ in prepared.values()), default=0)

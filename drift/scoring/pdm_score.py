@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from drift.errors import DriftError
 from drift.scoring import metrics as M
 from drift.scoring.comfort import comfort, extended_comfort, history_comfort, history_states
 from drift.scoring.constants import HEADING, X, Y
@@ -65,6 +66,26 @@ class Result:
     raw_progress_m: float = math.nan
     collision_time_idx: int = -1
     ttc_time_idx: int = -1
+
+
+# the predictions file holds float32 poses (drift/data/predictions.py): every finite value it
+# can hold is scored; NaN, inf and float64 values beyond it (whose products overflow to inf)
+# have no NAVSIM score: NAVSIM's own scorer raises on them and marks the token failed
+# (navsim.md §5.3: valid = False), here they are refused with the token
+MAX_POSE_VALUE = float(np.finfo(np.float32).max)
+
+
+def check_poses(tokens: list[str], poses: np.ndarray) -> None:
+    """Refuse (R, 8, 3) trajectories that are not finite float32 values, naming the scene."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(len(tokens), -1)
+    bad = ~(np.abs(poses) <= MAX_POSE_VALUE).all(axis=1)  # NaN compares False
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise DriftError(
+            f"scene {tokens[first]}: the trajectory holds NaN, inf or a value beyond ±3.4e38 "
+            f"({int(bad.sum())} of {len(tokens)} trajectories); give finite poses in metres and "
+            "radians"
+        )
 
 
 def _simulate(
@@ -139,6 +160,7 @@ def score_proposals_v1(cache: MetricCache, states: np.ndarray) -> dict[str, np.n
 
 def score_v1(cache: MetricCache, poses_local: np.ndarray) -> Result:
     """PDMS of an (8, 3) local trajectory (navsim.md §3.1): proposal 1 of [PDM-Closed, agent]."""
+    check_poses([cache.token], np.asarray(poses_local)[None])
     states = _simulate(cache, poses_local)
     out = score_proposals_v1(cache, states)
     metrics = {k: float(out[k][1]) for k in V1_KEYS}
@@ -216,6 +238,7 @@ def _v2_score(metrics: dict[str, float], ec: float) -> float:
 
 def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = True) -> Result:
     """v2 sub-metrics and the scorer's own pdm_score (EC excluded; see :func:`epdms`)."""
+    check_poses([cache.token], np.asarray(poses_local)[None])
     states = _simulate(cache, poses_local)
     observation = log_replay(cache.observation, cache.ego_state)
     values = _v2_metrics(cache, states, observation, with_history=True)

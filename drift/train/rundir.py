@@ -97,9 +97,19 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         raise DriftError(f"{run_dir}: not a run directory (no config.yaml); train with drift-train")
+    from omegaconf.errors import OmegaConfBaseException
+    from yaml import YAMLError
+
     from drift.config import Config, structured
 
-    return structured(OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path)))
+    try:
+        return structured(OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path)))
+    except (YAMLError, OmegaConfBaseException, UnicodeDecodeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DriftError(
+            f"{path}: not a valid run config ({first}); restore the config.yaml drift-train "
+            "wrote (it must match the run's weights)"
+        ) from None
 
 
 def merge_metrics(root: Path, stage_dirs: list[tuple[int, Path]]) -> None:
