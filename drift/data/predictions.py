@@ -5,6 +5,7 @@ float32 local rear-axle poses at 0.5 … 4.0 s; optional ``proposals`` (N, K, 8,
 from __future__ import annotations
 
 import io
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,20 @@ def save_predictions(
         **optional,
     }
     validate(Path(path), arrays)
+    atomic_write_bytes(path, npz_bytes(arrays))
+
+
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """What ``np.savez`` writes, but with a fixed zip timestamp: the same arrays give the same
+    bytes whenever they are written (np.savez stamps each member with the current time), so a
+    rerun's predictions file is byte-identical (docs/determinism.md)."""
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    atomic_write_bytes(path, buffer.getvalue())
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as archive:
+        for key, value in arrays.items():
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with archive.open(info, "w", force_zip64=True) as handle:
+                np.lib.format.write_array(handle, np.asanyarray(value), allow_pickle=False)
+    return buffer.getvalue()
 
 
 def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
