@@ -127,6 +127,7 @@ def _scores(root: Path) -> dict[str, str]:
     }
 
 
+@pytest.mark.slow  # ~1 min; test_train::test_resume_after_kill keeps a kill-and-resume test in CI
 def test_killed_grid_resumes_to_the_same_results(
     tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
 ) -> None:
@@ -228,6 +229,7 @@ def train60(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow  # every grid, ~3 min; CI runs the component_table grid after the tests
 @pytest.mark.parametrize(
     ("grid", "expect"),
     [

@@ -232,6 +232,7 @@ def test_fast_and_reference_paths_agree_on_embedded_scenes(scored_cache: Path) -
                         assert a[key] == value or (np.isnan(a[key]) and np.isnan(value))
 
 
+@pytest.mark.slow  # ~75 s; test_scene_cache covers worker-count independence of uncurated builds
 def test_curated_build_is_deterministic_across_worker_counts(tmp_path: Path) -> None:
     curation = {
         "metric_cache": True,

@@ -147,6 +147,7 @@ def test_first_idm_step_brakes_on_the_zero_lead_row(golden: dict) -> None:
     assert np.allclose(idm[:, 1, 0] - idm[:, 0, 0], 1.0)  # position uses the previous velocity
 
 
+@pytest.mark.slow  # a timing, not a gate in the default suite (drift-bench measures speed)
 def test_timing(golden: dict) -> None:
     """pdm_closed per scene: best of 5, CPU time of this process (robust to the background load),
     and wall time printed as well."""

@@ -148,6 +148,7 @@ def test_nan_loss_stops_and_keeps_last_good_checkpoint(
     assert not (tmp_path / "run" / "checkpoints" / "model.pt").exists()
 
 
+@pytest.mark.slow  # ~30 s, two spawned processes
 def test_ddp_spawn_two_processes_matches_one(drt_cache: SceneCache, tmp_path: Path) -> None:
     """ddp_spawn with 2 CPU processes × batch 4 against 1 process × batch 8, same scene order.
 
