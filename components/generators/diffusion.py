@@ -121,15 +121,33 @@ def ddim_step(
     return a_prev.sqrt() * x0 + (1.0 - a_prev).sqrt() * epsilon
 
 
-def normalize(points: torch.Tensor) -> torch.Tensor:
+def _box(
+    points: torch.Tensor, offset: torch.Tensor | None, extent: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """NORM_OFFSET and NORM_RANGE for ``points``: the given tensors (the generator's float32
+    buffers, already on the device: no host-to-device copy per call) when they have the points'
+    dtype and device, else new ones from the constants (the same values in every dtype)."""
+    if offset is None or offset.dtype != points.dtype or offset.device != points.device:
+        offset = points.new_tensor(NORM_OFFSET)
+    if extent is None or extent.dtype != points.dtype or extent.device != points.device:
+        extent = points.new_tensor(NORM_RANGE)
+    return offset, extent
+
+
+def normalize(
+    points: torch.Tensor, offset: torch.Tensor | None = None, extent: torch.Tensor | None = None
+) -> torch.Tensor:
     """(..., 2) metres → DiffusionDrive's [−1, 1] box (methods.md §2.1)."""
-    offset = points.new_tensor(NORM_OFFSET)
-    return 2.0 * (points + offset) / points.new_tensor(NORM_RANGE) - 1.0
+    offset, extent = _box(points, offset, extent)
+    return 2.0 * (points + offset) / extent - 1.0
 
 
-def denormalize(points: torch.Tensor) -> torch.Tensor:
+def denormalize(
+    points: torch.Tensor, offset: torch.Tensor | None = None, extent: torch.Tensor | None = None
+) -> torch.Tensor:
     """(..., 2) normalized → metres (the inverse of :func:`normalize`)."""
-    return (points + 1.0) / 2.0 * points.new_tensor(NORM_RANGE) - points.new_tensor(NORM_OFFSET)
+    offset, extent = _box(points, offset, extent)
+    return (points + 1.0) / 2.0 * extent - offset
 
 
 def waypoint_embedding(points: torch.Tensor) -> torch.Tensor:
@@ -303,6 +321,10 @@ class DiffusionGenerator(nn.Module):
         slots = None if slot_alphas is None else torch.tensor([float(a) for a in slot_alphas])
         self.register_buffer("slot_alphas", slots, persistent=False)
         self.register_buffer("alphas_cumprod", alphas_cumprod(), persistent=False)
+        # the normalization box on the module's device, float32 (a new_tensor per call would be
+        # a small host-to-device copy each time on a GPU)
+        self.register_buffer("norm_offset", torch.tensor(NORM_OFFSET), persistent=False)
+        self.register_buffer("norm_range", torch.tensor(NORM_RANGE), persistent=False)
         self.decoder = DiffusionDecoder(dim, heads, layers, dropout)
         self.pca = pca
 
@@ -350,23 +372,24 @@ class DiffusionGenerator(nn.Module):
                 f"generator diffusion: noise {tuple(noise.shape)}, expected {(batch, k, self.noise_dim)}"
             )
         noise = noise.reshape(batch, k, NUM_POSES, 2).to(scene_tokens.dtype)
-        anchors = normalize(self.anchors).expand(batch, -1, -1, -1)
+        box = (self.norm_offset, self.norm_range)
+        anchors = normalize(self.anchors, *box).expand(batch, -1, -1, -1)
         conditions = torch.stack([nav, ego], dim=1)
         cumprod = self.alphas_cumprod
         if self.training:
             timesteps = torch.randint(0, TRUNCATED_STEPS, (batch,), device=device)
             sample = add_noise(anchors, noise, timesteps, cumprod).clamp(-1.0, 1.0)
-            points = denormalize(sample)
+            points = denormalize(sample, *box)
             features, cls, reg = self.decoder(points, timesteps, scene_tokens, conditions)
         else:
             start = torch.full((batch,), INFERENCE_NOISE_STEP, device=device, dtype=torch.long)
             sample = add_noise(anchors, noise, start, cumprod)
             for index, step in enumerate(INFERENCE_STEPS):
-                points = denormalize(sample.clamp(-1.0, 1.0))
+                points = denormalize(sample.clamp(-1.0, 1.0), *box)
                 timesteps = torch.full((batch,), step, device=device, dtype=torch.long)
                 features, cls, reg = self.decoder(points, timesteps, scene_tokens, conditions)
                 if index + 1 < len(INFERENCE_STEPS):  # the DDIM update between the two calls
-                    sample = ddim_step(normalize(reg[-1]), step, sample, cumprod)
+                    sample = ddim_step(normalize(reg[-1], *box), step, sample, cumprod)
         positions = reg[-1]
         best = positions[torch.arange(batch, device=device), cls[-1].argmax(dim=-1)]
         return {
