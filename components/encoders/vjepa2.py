@@ -65,6 +65,27 @@ TINY_CONFIG: dict[str, Any] = {
     "num_pooler_layers": 1,
 }
 
+# methods.md §5: the ViT-L of facebook/vjepa2-vitl-fpc64-256 (hidden 1024, 24 layers, 16 heads,
+# mlp 4, patch 16, crop 256, tubelet 2), ~0.3B encoder parameters, for a randomly initialised
+# paper-size encoder (latency benchmarks: the time does not depend on the weights). The predictor
+# is dropped by the encoder, so it is built as small as allowed; frames_per_clip only matters for
+# pretraining ("does not impact inference", methods.md §5).
+VITL_CONFIG: dict[str, Any] = {
+    "hidden_size": 1024,
+    "num_attention_heads": 16,
+    "num_hidden_layers": 24,
+    "mlp_ratio": 4.0,
+    "patch_size": 16,
+    "crop_size": 256,
+    "frames_per_clip": 2,
+    "tubelet_size": 2,
+    "pred_hidden_size": 24,
+    "pred_num_attention_heads": 2,
+    "pred_num_hidden_layers": 1,
+    "pred_num_mask_tokens": 2,
+    "num_pooler_layers": 1,
+}
+
 
 def grid_position_ids(
     attention: nn.Module,
@@ -241,6 +262,16 @@ class VJEPA2Encoder(nn.Module):
     def tiny_kwargs(cls) -> dict:
         """Smallest sizes for tests (registry-parametrized): methods.md §5's tiny random config."""
         return {"config": dict(TINY_CONFIG), "dim": 16}
+
+    @classmethod
+    def random_init_args(cls, args: dict[str, Any]) -> dict[str, Any]:
+        """``args`` for a randomly initialised encoder of the same size (drift-bench latency):
+        without weights or config (the paper profile until weights= is set) the ViT-L config."""
+        args = dict(args)
+        if args.get("weights") is None and args.get("config") is None:
+            args.pop("weights", None)
+            args["config"] = dict(VITL_CONFIG)
+        return args
 
     def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
         """frames (B, 4, 3, H, W) in [0, 1] → normalised clip (B, frames, 3, h, w), the model's input."""

@@ -1,4 +1,13 @@
-"""drift-bench: throughput benchmarks.
+"""drift-bench: latency and throughput benchmarks.
+
+``drift-bench latency [--profile P] [--device cpu|cuda] [--k 1,8,16,48,96] [--run DIR]
+[--threads 1] [--out FILE.json] [--quick]`` times the planner at batch 1 under protocol
+drift-latency-v2 (drift/experiments/latency_bench.py): the proposal module and the full model,
+generators drift, diffusion and none, eager and torch.compile, fp32 and bf16, a K sweep; JSON for
+drift-report --bench.
+
+``drift-bench train-throughput [--profile P] [--device cpu|cuda] [--steps 30]`` times optimizer
+steps of training stage 2 on synthetic batches at the profile's batch size.
 
 ``drift-bench scorer --scenes DIR [--limit N] [--agent NAME]`` scores an agent's trajectories on
 the scenes of a scene cache with the reference PDM scorer and with the fast one (v1 + v2), and
@@ -13,11 +22,15 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drift.cli import run
 from drift.errors import DriftError
+
+if TYPE_CHECKING:
+    from drift.experiments.latency_bench import LatencySpec
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,7 +66,83 @@ def _parser() -> argparse.ArgumentParser:
         help="run PDM-Closed for scenes cached without it (slow; not timed)",
     )
     scorer.add_argument("--json", dest="json_out", default=None, help="also write the report here")
+
+    # no `choices=`: a bad value is a one-line DriftError (exit 2), checked by the library
+    latency = sub.add_parser("latency", help="planner latency at batch 1 (drift-latency-v2)")
+    latency.add_argument("--profile", default="cpu", help="smoke, cpu (default) or paper")
+    latency.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    latency.add_argument("--k", default="1,8,16,48,96", help="K sweep proposal counts")
+    latency.add_argument("--run", action="append", default=[], metavar="RUN_DIR",
+                         help="time trained runs (repeatable) instead of random-init models")  # fmt: skip
+    latency.add_argument("--threads", type=int, default=1, help="intra-op threads (default 1)")
+    latency.add_argument("--out", default=None, help="write the JSON report here (atomically)")
+    latency.add_argument("--quick", action="store_true",
+                         help="few calls (tests, CI); the JSON says so; not protocol numbers")  # fmt: skip
+    latency.add_argument("--compile", dest="compile_modes", default=None,
+                         help="eager,default[,reduce-overhead]; default: eager,default and on "
+                         "CUDA also reduce-overhead")  # fmt: skip
+    latency.add_argument("--precision", default="fp32,bf16", help="fp32,bf16[,fp16]")
+    latency.add_argument("--generators", default="drift,diffusion,none",
+                         help="random-init generators to time (default drift,diffusion,none)")  # fmt: skip
+    latency.add_argument("--seed", type=int, default=0)
+    latency.add_argument("--set", dest="overrides", action="append", default=[],
+                         metavar="KEY=VALUE", help="config override (repeatable)")  # fmt: skip
+    latency.add_argument("--budget-s", type=float, default=None,
+                         help="start no new measurement after this many seconds (skipped rows "
+                         "are marked)")  # fmt: skip
+
+    throughput = sub.add_parser("train-throughput", help="training steps per second (stage 2)")
+    throughput.add_argument("--profile", default="cpu", help="smoke, cpu (default) or paper")
+    throughput.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    throughput.add_argument("--steps", type=int, default=30, help="timed steps (default 30)")
+    throughput.add_argument("--warmup", type=int, default=5, help="untimed steps first (5)")
+    throughput.add_argument("--batch-size", type=int, default=None,
+                            help="default: the profile's train.batch_size")  # fmt: skip
+    throughput.add_argument("--stage", type=int, default=2, help="1 or 2 (default)")
+    throughput.add_argument("--precision", default="fp32", help="fp32 (default) or bf16 autocast")
+    throughput.add_argument("--threads", type=int, default=1, help="intra-op threads (default 1)")
+    throughput.add_argument("--seed", type=int, default=0)
+    throughput.add_argument("--set", dest="overrides", action="append", default=[],
+                            metavar="KEY=VALUE", help="config override (repeatable)")  # fmt: skip
+    throughput.add_argument("--quick", action="store_true", help="2 steps after 1 warm-up (tests)")
+    throughput.add_argument("--out", default=None, help="write the JSON report here")
     return parser
+
+
+def latency_spec(args: argparse.Namespace) -> LatencySpec:
+    """The checked LatencySpec of parsed ``drift-bench latency`` arguments (DriftError if bad)."""
+    from drift.config import PROFILES
+    from drift.experiments.latency_bench import (
+        COMPILE_MODES,
+        GENERATORS,
+        PRECISIONS,
+        LatencySpec,
+        parse_k,
+        parse_list,
+    )
+
+    if args.profile not in PROFILES:
+        raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
+    compile_modes = (
+        None if args.compile_modes is None
+        else parse_list(args.compile_modes, COMPILE_MODES, "--compile")
+    )  # fmt: skip
+    spec = LatencySpec(
+        profile=args.profile,
+        device=args.device,
+        ks=parse_k(args.k),
+        runs=list(args.run),
+        threads=args.threads,
+        quick=args.quick,
+        compile_modes=compile_modes,
+        precisions=parse_list(args.precision, tuple(PRECISIONS), "--precision"),
+        generators=parse_list(args.generators, GENERATORS, "--generators"),
+        seed=args.seed,
+        overrides=list(args.overrides),
+        budget_s=args.budget_s,
+    )
+    spec.check()
+    return spec
 
 
 def _versions(text: str) -> tuple[str, ...]:
@@ -133,6 +222,37 @@ def _from_scenes(
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "latency":
+        from drift.experiments.latency_bench import format_latency, run_latency
+
+        spec = latency_spec(args)
+        if args.out:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        report = run_latency(spec, args.out)
+        print(format_latency(report))
+        if args.out:
+            print(f"wrote {args.out}")
+        return 0
+    if args.command == "train-throughput":
+        from drift.config import PROFILES
+        from drift.data.atomic import atomic_write_json
+        from drift.experiments.throughput import format_throughput, train_throughput
+
+        if args.profile not in PROFILES:
+            raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
+        steps, warmup = (2, 1) if args.quick else (args.steps, args.warmup)
+        report = train_throughput(
+            profile=args.profile, device=args.device, steps=steps, warmup=warmup,
+            batch_size=args.batch_size, stage=args.stage, precision=args.precision,
+            threads=args.threads, seed=args.seed, overrides=list(args.overrides),
+            out=args.out,
+        )  # fmt: skip
+        report["quick"] = bool(args.quick)
+        print(format_throughput(report))
+        if args.out:
+            atomic_write_json(args.out, report)
+            print(f"wrote {args.out}")
+        return 0
     if args.command == "scorer":
         from drift.scoring.bench import bench_scorer, format_report
 

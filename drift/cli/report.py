@@ -1,7 +1,9 @@
 """drift-report: the paper's tables (Markdown, LaTeX, CSV) and figures from run directories.
 
 Reads only what drift-ablate wrote (<runs>/<experiment>/grid.json and its cells); cells not yet
-done are listed as missing, never estimated.
+done are listed as missing, never estimated. ``--bench FILE.json [...]`` renders drift-bench
+latency / train-throughput files instead (<out>/latency_bench-<profile>.{md,tex,csv}); without
+it, <runs>/bench/*.json are rendered along with the experiments.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="reports", help="report folder (default: reports)")
     parser.add_argument("--experiment", action="append", default=[],
                         help="only these experiment folders under --runs (repeatable)")  # fmt: skip
+    parser.add_argument("--bench", nargs="+", default=[], metavar="FILE.json",
+                        help="drift-bench latency / train-throughput JSON files: only these")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--wandb", action="store_true", help="also log the tables to wandb")
     parser.add_argument("--wandb-mode", default="offline", help="offline (default) or online")
@@ -27,12 +31,23 @@ def main(argv: list[str] | None = None) -> int:
 
     from drift.errors import DriftError
     from drift.experiments.report import (
+        build_bench_report,
         build_report,
         build_sweep_report,
+        find_bench,
         find_experiments,
         log_wandb,
     )
 
+    if args.bench:
+        if args.experiment:
+            raise DriftError("--bench and --experiment: give one of them")
+        written = build_bench_report(args.bench, args.out)
+        for path in written:
+            print(f"wrote {path}")
+        if args.wandb:
+            log_wandb(written, mode=args.wandb_mode)
+        return 0
     found = find_experiments(args.runs)
     if args.experiment:
         wanted = set(args.experiment)
@@ -44,12 +59,14 @@ def main(argv: list[str] | None = None) -> int:
             )
         found = [p for p in found if p.name in wanted]
     sweeps = [] if args.experiment else build_sweep_report(args.runs, args.out)
-    if not found and not sweeps:
+    bench_files = [] if args.experiment else find_bench(args.runs)
+    bench = build_bench_report(bench_files, args.out) if bench_files else []
+    if not found and not sweeps and not bench:
         raise DriftError(
-            f"{args.runs}: no experiment folders (grid.json) and no finished sweeps; run "
-            "drift-ablate or drift-sweep first"
+            f"{args.runs}: no experiment folders (grid.json), no finished sweeps and no "
+            "bench/*.json; run drift-ablate, drift-sweep or drift-bench latency first"
         )
-    written: list[Path] = list(sweeps)
+    written: list[Path] = [*sweeps, *bench]
     for experiment in found:
         written += build_report(experiment, args.out, figures=not args.no_figures)
     for path in written:

@@ -4,8 +4,10 @@ Protocol ``simple-timer-v1`` (ecosystem.md §4, the subset that needs no extra m
 (one scene of the split, its K proposals inside), ``model.eval()`` + ``torch.inference_mode()``,
 inputs prepared beforehand, 10 warm-up calls excluded, then 100 timed calls with
 ``time.perf_counter`` (CUDA synchronized before each clock read), median / p90 / IQR in ms,
-intra-op threads pinned (1 on CPU unless told). The full-protocol benchmark (precision and
-compile columns, K sweep, GPU script) is the latency issue's; its files replace these.
+intra-op threads pinned (1 on CPU unless told). The full protocol (``drift-latency-v2``:
+torch.utils.benchmark.Timer, precision and compile columns, K sweep, GPU script) is
+``drift-bench latency`` (drift/experiments/latency_bench.py, bench/gpu.sh); these grid cells keep
+the simple timer so that a grid needs no compile.
 """
 
 from __future__ import annotations
