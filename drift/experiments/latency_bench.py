@@ -46,6 +46,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from drift.errors import DriftError
+from drift.train.rundir import cpu_model
 
 PROTOCOL = "drift-latency-v2"
 WARMUP = 10  # ecosystem.md §4: at least 10 warm-up calls, excluded
@@ -142,16 +143,6 @@ class LatencySpec:
 
 
 # ---- the machine ------------------------------------------------------------------------------
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def _nvidia_smi() -> dict[str, str]:
     fields = ("driver_version", "clocks.sm", "clocks.max.sm", "clocks.mem", "power.limit")
     try:

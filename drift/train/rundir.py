@@ -39,16 +39,21 @@ def git_sha() -> str:
         return "unknown"
 
 
-def device_name() -> str:
-    if torch.cuda.is_available():
-        return torch.cuda.get_device_name(0)
-    try:  # Linux: the CPU model ("AMD EPYC 7B13"), more useful than the architecture
+def cpu_model() -> str:
+    """Linux: the CPU model ("AMD EPYC 7B13"), more useful than the architecture."""
+    try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def device_name() -> str:
+    if torch.cuda.is_available():
+        return torch.cuda.get_device_name(0)
+    return cpu_model()
 
 
 def environment() -> dict:
