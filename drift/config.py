@@ -231,8 +231,13 @@ class TrainConfig:
     weight_decay: float = 0.01  # methods.md §1.7: Drifting Models' AdamW weight decay
     warmup_fraction: float = 0.02  # of each stage's steps, linear warm-up before the cosine
     grad_clip: float = 2.0  # methods.md §1.3: the official Drifting training step clips at 2.0
-    # paper §IV-B: the pretrained ViT is frozen in stage 1; a from-scratch encoder trains in both
-    freeze_pretrained_encoder: bool = True
+    # the encoder backbone in stage 1. paper §IV-B: the pretrained ViT is frozen in stage 1, so
+    # every row of Table IV trains its encoder for the stage-2 epochs only (w/o Decoder has no
+    # stage 1). "frozen" keeps that equal budget for a from-scratch encoder too (its projection
+    # to the planner width still learns, as Drive-JEPA's); "frozen_if_pretrained" trains a
+    # from-scratch backbone in both stages (then Full DRIFT's encoder gets stage1 + stage2
+    # epochs and w/o Decoder's stage2 only: unequal rows); "trainable" never freezes it
+    stage1_encoder: str = "frozen"
     shuffle: bool = True  # the train loader's order (off: the DDP-equivalence test)
     num_workers: int = 0  # DataLoader workers (0: in the main process; deterministic, low memory)
     accelerator: str = "auto"
@@ -247,6 +252,9 @@ class TrainConfig:
     log_every_n_steps: int = 10
     limit_train_batches: float = 1.0  # a fraction or count of batches per epoch (debugging)
     predict_batch_size: int = 64
+
+
+STAGE1_ENCODER = ("frozen", "frozen_if_pretrained", "trainable")  # TrainConfig.stage1_encoder
 
 
 @dataclass
@@ -445,6 +453,10 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"losses.drift.{key}={drift_loss[key]!r}; valid: {', '.join(valid)}")
     if cfg.model.planner not in ("drift", "ego_mlp"):
         raise ConfigError(f"model.planner={cfg.model.planner!r}; valid: drift, ego_mlp")
+    if cfg.train.stage1_encoder not in STAGE1_ENCODER:
+        raise ConfigError(
+            f"train.stage1_encoder={cfg.train.stage1_encoder!r}; valid: {', '.join(STAGE1_ENCODER)}"
+        )
     if cfg.model.train_alpha not in ("uniform", "inference_mix"):
         raise ConfigError(
             f"model.train_alpha={cfg.model.train_alpha!r}; valid: inference_mix, uniform"

@@ -1,7 +1,9 @@
 """The LightningModule of both training stages (paper §IV-B).
 
-Stage 1: the DRIFT decoder (with f_ψ) learns from the drift loss alone; a pretrained encoder is
-frozen, a from-scratch one trains; the Aggregation Head is not used. Stage 2: everything trains on
+Stage 1: the DRIFT decoder (with f_ψ) learns from the drift loss alone; the encoder backbone is
+frozen (``train.stage1_encoder``: so every row of the component table trains its encoder for
+the same stage-2 epochs, as the paper's frozen pretrained ViT does); the Aggregation Head is not
+used. Stage 2: everything trains on
 1·traj + 0.1·drift + 0.2·road. Both use 32 proposals per scene with α ~ U[0, 1], AdamW and a
 cosine schedule (with a short linear warm-up) per stage. "drift" in the stage weights stands for
 the generator's own proposal loss (``proposal_loss``, e.g. DiffusionDrive's for `diffusion`).
@@ -69,6 +71,12 @@ def stage_weights(cfg: DictConfig, stage: int) -> dict[str, float]:
     return out
 
 
+def encoder_frozen_in_stage1(cfg: DictConfig, pretrained: bool) -> bool:
+    """Whether stage 1 freezes the encoder backbone (``train.stage1_encoder``, drift/config.py)."""
+    mode = str(cfg.train.stage1_encoder)
+    return mode == "frozen" or (mode == "frozen_if_pretrained" and pretrained)
+
+
 def create_losses(cfg: DictConfig, names: list[str]) -> dict[str, Any]:
     losses = {}
     for name in names:
@@ -93,7 +101,7 @@ class PlannerModule(L.LightningModule):
         self.is_drift = cfg.model.planner == "drift"
         self.total_steps: int | None = None  # optimizer steps of this stage (drift/train/run.py)
         if self.is_drift and stage == 1:
-            frozen = cfg.train.freeze_pretrained_encoder and self.model.encoder_pretrained
+            frozen = encoder_frozen_in_stage1(cfg, self.model.encoder_pretrained)
             # paper §IV-B: the pretrained ViT is frozen; its projection to the planner width
             # (new, untrained) keeps learning, as in Drive-JEPA
             backbone = getattr(self.model.encoder, "backbone", self.model.encoder)
