@@ -11,7 +11,9 @@ from components.losses.drift import DriftLoss
 from components.losses.drift_field import (
     FieldConfig,
     batch_scale,
+    centroid_weights,
     field_at_temperature,
+    log_affinity,
     multi_temperature_field,
     pairwise_distance,
 )
@@ -157,3 +159,41 @@ def test_padded_prior_and_scene_without_prior() -> None:
 def test_unknown_choice_is_refused() -> None:
     with pytest.raises(ValueError, match="valid: rbf, laplace"):
         FieldConfig(kernel="cosine")
+
+
+def _probe_clouds() -> dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """32 scenes × 32 proposals in d = 8 (issue 12 D): experts and 32 prior latents ~ N(0, 3²),
+    proposals either a σ = 1.5 cloud whose centre sits 2σ per coordinate off the expert, or a
+    wide σ = 4 cloud around it. (x, expert (B, 1, d), prior (B, 32, d)) per case."""
+    g = torch.Generator().manual_seed(0)
+    expert = torch.randn(32, 1, 8, generator=g) * 3.0
+    prior = torch.randn(32, 32, 8, generator=g) * 3.0
+    direction = torch.nn.functional.normalize(torch.randn(32, 1, 8, generator=g), dim=-1)
+    offset = expert + 1.5 * (2.0 * 8**0.5 * direction + torch.randn(32, 32, 8, generator=g))
+    wide = expert + 4.0 * torch.randn(32, 32, 8, generator=g)
+    return {"offset": (offset, expert, prior), "wide": (wide, expert, prior)}
+
+
+@pytest.mark.parametrize("case", ["offset", "wide"])
+def test_no_proposal_loses_its_attraction_at_low_temperature(case: str) -> None:
+    """Paper Eq. 4 row-normalizes the positive weights: they sum to 1 for every proposal, also
+    at τ = 0.02 in float32 where all of a proposal's affinities to the expert underflow. (Dividing
+    the clamped exponentials left 32 % / 5 % of these proposals with a weight sum < 0.5.)"""
+    x, expert, prior = _probe_clouds()[case]
+    one = torch.ones(32, 1, dtype=torch.bool)
+    prior_mask = torch.ones(32, 32, dtype=torch.bool)
+    scale = batch_scale(x, [(expert, one), (prior, prior_mask)])
+    c = scale / 8**0.5
+    xn, en = x / c, expert / c
+    dx, de = pairwise_distance(x, x) / scale, pairwise_distance(x, expert) / scale
+    attraction, _ = field_at_temperature(xn, en, one, dx, de, 0.02, FieldConfig())
+    to_expert = en - xn  # one positive: attraction = (Σ_m w_m) (y − x)
+    weight_sum = (attraction * to_expert).sum(-1) / to_expert.square().sum(-1)
+    assert (weight_sum - 1).abs().max() < 1e-5
+    # V_unc's 32 positives: the row-normalized weights sum to 1 as well
+    dp = pairwise_distance(x, prior) / scale
+    logits = -torch.cat([dx + 100 * torch.eye(32), dp], -1).square() / 0.02
+    mask = torch.ones(32, 64, dtype=torch.bool)
+    cfg = FieldConfig()
+    _, w_pos = centroid_weights(log_affinity(logits, mask, cfg), mask, 32, cfg)
+    assert (w_pos.sum(-1) - 1).abs().max() < 1e-5

@@ -9,6 +9,7 @@ Shapes: x (B, K, d) generated latents of B scenes; positives (B, P, d) with a ma
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -61,23 +62,48 @@ def batch_scale(x: torch.Tensor, targets: list[tuple[torch.Tensor, torch.Tensor]
     return (total / count).clamp_min(1e-3)
 
 
-def _affinity(logits: torch.Tensor, column_mask: torch.Tensor, cfg: FieldConfig) -> torch.Tensor:
-    """Doubly normalized affinities of a (B, K, M) logit matrix over [negatives | positives]."""
-    logits = torch.where(column_mask[:, None, :], logits, torch.full_like(logits, MASKED_LOGIT))
+def _masked(logits: torch.Tensor, column_mask: torch.Tensor) -> torch.Tensor:
+    return torch.where(column_mask[:, None, :], logits, torch.full_like(logits, MASKED_LOGIT))
+
+
+def log_affinity(logits: torch.Tensor, column_mask: torch.Tensor, cfg: FieldConfig) -> torch.Tensor:
+    """log A of the doubly normalized affinities of a (B, K, M) logit matrix over
+    [negatives | positives]; padded columns hold MASKED_LOGIT (A = 0).
+
+    Kept in the log domain: at τ = 0.02 a proposal's every affinity to a far positive set is
+    below float32's smallest number, and only the log keeps their ratios (issue 12 D).
+    """
+    logits = _masked(logits, column_mask)
     if cfg.normalization == "geometric":  # methods.md §1.2 step 3 and §1.3 step 5
-        row = torch.softmax(logits, dim=-1)
-        col = torch.softmax(logits, dim=-2)
-        affinity = (row * col).clamp_min(AFFINITY_FLOOR).sqrt()
-    else:  # methods.md §1.8: log-domain Sinkhorn, alternating row and column normalization
-        for _ in range(cfg.sinkhorn_iters):
-            logits = logits - torch.logsumexp(logits, dim=-1, keepdim=True)
-            logits = logits - torch.logsumexp(logits, dim=-2, keepdim=True)
-            # padded columns would be made uniform by the column step: keep them out
-            logits = torch.where(
-                column_mask[:, None, :], logits, torch.full_like(logits, MASKED_LOGIT)
-            )
-        affinity = logits.exp()
-    return affinity * column_mask[:, None, :].to(affinity.dtype)
+        log_rc = torch.log_softmax(logits, dim=-1) + torch.log_softmax(logits, dim=-2)
+        return _masked(0.5 * log_rc.clamp_min(math.log(AFFINITY_FLOOR)), column_mask)
+    for _ in range(cfg.sinkhorn_iters):  # methods.md §1.8: alternating row and column steps
+        logits = logits - torch.logsumexp(logits, dim=-1, keepdim=True)
+        logits = logits - torch.logsumexp(logits, dim=-2, keepdim=True)
+        # padded columns would be made uniform by the column step: keep them out
+        logits = _masked(logits, column_mask)
+    return logits
+
+
+def centroid_weights(
+    log_a: torch.Tensor, column_mask: torch.Tensor, k: int, cfg: FieldConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(w_neg (B, K, K), w_pos (B, K, P)): the weights of the negative and positive targets.
+
+    "paper" (§III-C, Eq. 4): A⁺_km / Σ_m A⁺_km and A⁻_kn / Σ_n A⁻_kn, each row summing to 1,
+    computed as a softmax over log A so that no proposal loses its attraction to underflow
+    (dividing exponentials that are all 0 in float32 gave weights summing to ≈ 0, issue 12 D).
+    A scene without any positive gets w_pos = 0. "official": the cross-weighting of Drifting
+    Models' Algorithm 2 (methods.md §1.2 step 4), row sums of w_pos and w_neg equal.
+    """
+    mask = column_mask[:, None, :].to(log_a.dtype)
+    if cfg.weighting == "paper":
+        w_neg = torch.softmax(log_a[..., :k], dim=-1)
+        w_pos = torch.softmax(log_a[..., k:], dim=-1) * mask[..., k:]
+        return w_neg, w_pos
+    affinity = log_a.exp() * mask
+    a_neg, a_pos = affinity[..., :k], affinity[..., k:]
+    return a_neg * a_pos.sum(-1, keepdim=True), a_pos * a_neg.sum(-1, keepdim=True)
 
 
 def field_at_temperature(
@@ -105,16 +131,7 @@ def field_at_temperature(
         distances = distances + diagonal
     logits = -(distances.square() if cfg.kernel == "rbf" else distances) / temperature
     column_mask = torch.cat([torch.ones_like(positive_mask[:, :1]).expand(-1, k), positive_mask], 1)
-    affinity = _affinity(logits, column_mask, cfg)
-    a_neg, a_pos = affinity[..., :k], affinity[..., k:]
-    neg_sum = a_neg.sum(-1, keepdim=True)
-    pos_sum = a_pos.sum(-1, keepdim=True)
-    if cfg.weighting == "paper":
-        w_pos = a_pos / pos_sum.clamp_min(1e-12)
-        w_neg = a_neg / neg_sum.clamp_min(1e-12)
-    else:  # methods.md §1.2 step 4: cross-weighting, row sums of w_pos and w_neg equal
-        w_pos = a_pos * neg_sum
-        w_neg = a_neg * pos_sum
+    w_neg, w_pos = centroid_weights(log_affinity(logits, column_mask, cfg), column_mask, k, cfg)
     attraction = w_pos @ positives - w_pos.sum(-1, keepdim=True) * x
     repulsion = w_neg @ x - w_neg.sum(-1, keepdim=True) * x
     return attraction, repulsion
