@@ -181,6 +181,9 @@ class TrajectoryLossConfig:
     enabled: bool = True
     gamma: float = 5.0  # methods.md §4: Drive-JEPA calls its arc-length L1 with 5.0
     wrap_heading: bool = False  # plain θ difference as Drive-JEPA (components/losses/trajectory.py)
+    # paper Eq. traj_loss: per pose the L1 norm |Δx| + |Δy| + |Δθ|; "drive_jepa" is Drive-JEPA's
+    # mean over the three channels (methods.md §4), a third of the paper's scale
+    reduction: str = "paper"
 
 
 @dataclass
@@ -451,6 +454,13 @@ def validate(cfg: DictConfig) -> None:
     ):
         if drift_loss[key] not in valid:
             raise ConfigError(f"losses.drift.{key}={drift_loss[key]!r}; valid: {', '.join(valid)}")
+    from components.losses.trajectory import REDUCTIONS
+
+    if cfg.losses.trajectory.reduction not in REDUCTIONS:  # checked before stage 1 starts
+        raise ConfigError(
+            f"losses.trajectory.reduction={cfg.losses.trajectory.reduction!r}; "
+            f"valid: {', '.join(REDUCTIONS)}"
+        )
     if cfg.model.planner not in ("drift", "ego_mlp"):
         raise ConfigError(f"model.planner={cfg.model.planner!r}; valid: drift, ego_mlp")
     if cfg.train.stage1_encoder not in STAGE1_ENCODER:

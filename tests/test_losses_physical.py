@@ -11,6 +11,7 @@ import torch
 
 from components.losses.road import RoadBoundaryLoss, boundary_distance, point_in_polygon
 from components.losses.trajectory import ArcLengthL1Loss
+from drift.config import load_config
 from drift.data.cache import SceneCache
 from drift.data.drivable import collate_segments, drivable_segments
 from drift.errors import ConfigError
@@ -287,16 +288,37 @@ def test_l1_by_hand_and_no_gradient_through_the_weights() -> None:
     predicted[1, :, 1] -= 0.6  # every y 0.6 m to the right
     predicted.requires_grad_(True)
     loss, logs = ArcLengthL1Loss()({"trajectory": predicted}, {"expert": expert})
-    l1 = np.array([(8 * 0.3 + 0.1) / 24, 8 * 0.6 / 24])  # mean over 8 poses × 3 channels
+    # paper Eq. traj_loss: |Δx| + |Δy| + |Δθ| per pose, averaged over the 8 poses
+    l1 = np.array([(8 * 0.3 + 0.1) / 8, 8 * 0.6 / 8])
     raw = np.array([1 / 12, 1 / 40])
     w = raw / raw.mean()
     assert loss.item() == pytest.approx(float((w * l1).mean()))
     assert logs["l1"] == pytest.approx(l1.mean())
     assert logs["ade"] == pytest.approx((0.3 * 8 + 0.6 * 8) / 16)
     loss.backward()
-    assert predicted.grad[0, 0, 0].item() == pytest.approx(w[0] / 24 / 2)  # d|e|/de = sign, /24, /B
-    assert predicted.grad[1, 0, 1].item() == pytest.approx(-w[1] / 24 / 2)
+    assert predicted.grad[0, 0, 0].item() == pytest.approx(w[0] / 8 / 2)  # d|e|/de = sign, /T, /B
+    assert predicted.grad[1, 0, 1].item() == pytest.approx(-w[1] / 8 / 2)
     assert expert.grad is not None and torch.all(expert.grad == -predicted.grad)  # only via |e|
+
+
+def test_paper_reduction_is_three_times_drive_jepa_and_the_equation() -> None:
+    """Default "paper": (1/B) Σ_b w_b (1/T) Σ_t ‖T̂_bt − T_bt‖₁ (paper Eq. traj_loss), three
+    times Drive-JEPA's mean over poses × channels (methods.md §4) on any batch."""
+    g = torch.Generator().manual_seed(0)
+    expert = torch.cumsum(torch.rand(6, 8, 3, generator=g, dtype=torch.float64) * 3.0, dim=1)
+    predicted = expert + torch.randn(6, 8, 3, generator=g, dtype=torch.float64)
+    batch = {"expert": expert}
+    paper, _ = ArcLengthL1Loss()({"trajectory": predicted}, batch)
+    drive_jepa, logs = ArcLengthL1Loss(reduction="drive_jepa")({"trajectory": predicted}, batch)
+    assert paper.item() == pytest.approx(3.0 * drive_jepa.item(), rel=1e-12)
+    e, p = expert.numpy(), predicted.numpy()
+    arc = np.linalg.norm(np.diff(e[:, :, :2], axis=1), axis=-1).sum(-1)  # Σ_{t=1..7}
+    w = 1.0 / (5.0 + arc)
+    w = w / w.mean()
+    by_hand = np.mean([w[b] * np.mean([np.abs(p[b, t] - e[b, t]).sum() for t in range(8)])
+                       for b in range(6)])  # fmt: skip
+    assert paper.item() == pytest.approx(by_hand, rel=1e-12)
+    assert logs["l1"] == pytest.approx(np.abs(p - e).mean(), rel=1e-12)
 
 
 def test_heading_plain_by_default_wrapped_on_request() -> None:
@@ -306,16 +328,21 @@ def test_heading_plain_by_default_wrapped_on_request() -> None:
     predicted[0, :, 2] = -3.1
     plain, _ = ArcLengthL1Loss()({"trajectory": predicted}, {"expert": expert})
     wrapped, _ = ArcLengthL1Loss(wrap_heading=True)({"trajectory": predicted}, {"expert": expert})
-    assert plain.item() == pytest.approx(6.2 * 8 / 24)
-    assert wrapped.item() == pytest.approx((2 * math.pi - 6.2) * 8 / 24)
+    assert plain.item() == pytest.approx(6.2 * 8 / 8)  # every pose's |Δθ|, the paper's L1
+    assert wrapped.item() == pytest.approx((2 * math.pi - 6.2) * 8 / 8)
     predicted[0, :, 2] = 3.1 - math.pi  # error −π wraps to +π (the interval is (−π, π])
     edge, _ = ArcLengthL1Loss(wrap_heading=True)({"trajectory": predicted}, {"expert": expert})
-    assert edge.item() == pytest.approx(math.pi * 8 / 24)
+    assert edge.item() == pytest.approx(math.pi * 8 / 8)
 
 
 def test_registered_and_checked() -> None:
     assert {"road", "trajectory"} <= set(LOSSES.names())
     with pytest.raises(ConfigError, match="gamma"):
         ArcLengthL1Loss(gamma=0.0)
+    with pytest.raises(ConfigError, match="valid: paper, drive_jepa"):
+        ArcLengthL1Loss(reduction="mean")
+    with pytest.raises(ConfigError, match=r"^losses.trajectory.reduction='mean'; valid: paper"):
+        load_config("cpu", ["losses.trajectory.reduction=mean"])  # before training starts
+    assert load_config("cpu").losses.trajectory.reduction == "paper"
     with pytest.raises(ValueError, match="expert"):
         ArcLengthL1Loss()({"trajectory": torch.zeros(2, 8, 3)}, {"expert": torch.zeros(2, 6, 3)})

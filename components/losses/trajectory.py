@@ -1,11 +1,14 @@
 """`trajectory`: the arc-length-weighted L1 imitation loss (paper §III-E, Eq. traj_loss).
 
-Drive-JEPA's ``l1_length_normalized_loss`` (methods.md §4), which the paper follows:
-
-    L1_b = mean over the 8 poses × 3 channels (x, y, θ) of |T̂ − T^GT|
+    L1_b = (1/T) Σ_t ‖T̂_{b,t} − T^GT_{b,t}‖₁  (paper Eq. traj_loss: |Δx| + |Δy| + |Δθ| per pose)
     ℓ_b  = Σ_{t=1..7} ‖T^GT_{t+1} − T^GT_t‖  (xy; the origin → first-waypoint segment is excluded)
     w_b  = 1 / (γ + ℓ_b), rescaled to mean 1 over the batch, no gradient
     L    = mean_b (w_b · L1_b)
+
+The paper follows Drive-JEPA's ``l1_length_normalized_loss`` (methods.md §4), whose L1_b is the
+mean over the 8 poses × 3 channels, a third of the paper's. Where they disagree the paper wins:
+``reduction="paper"`` is the default, ``"drive_jepa"`` Drive-JEPA's scale. The stage-2 weights
+1 / 0.1 / 0.2 (paper §IV-B) balance the three losses at the paper's scale.
 
 Short ground truths (slow or congested driving) weigh more, so a batch of mostly fast scenes
 does not leave the small errors of near-static plans unpunished.
@@ -21,6 +24,8 @@ from drift.errors import ConfigError
 from drift.registry import LOSSES
 
 GAMMA = 5.0  # methods.md §4: Drive-JEPA calls its `alpha` (the paper's γ) with 5.0
+# per-pose reduction over (x, y, θ): the paper's L1 norm (Eq. traj_loss) or Drive-JEPA's mean
+REDUCTIONS = ("paper", "drive_jepa")
 
 
 @LOSSES.register("trajectory")
@@ -34,13 +39,23 @@ class ArcLengthL1Loss:
       predicts θ = π·tanh(z) ∈ (−π, π) and the local-frame expert heading stays far from ±π but
       for U-turns). True wraps the difference to (−π, π] so a U-turn's expert at +π and a
       prediction at −π cost nothing; it changes only such scenes.
+    - ``reduction`` = "paper": each pose's error is |Δx| + |Δy| + |Δθ| (paper Eq. traj_loss),
+      averaged over the poses; "drive_jepa" averages the three channels too (methods.md §4),
+      giving a third of the paper's value and gradient.
     """
 
-    def __init__(self, gamma: float = GAMMA, wrap_heading: bool = False) -> None:
+    def __init__(
+        self, gamma: float = GAMMA, wrap_heading: bool = False, reduction: str = "paper"
+    ) -> None:
         if gamma <= 0.0:
             raise ConfigError(f"trajectory loss: gamma {gamma} must be positive (w = 1/(γ + ℓ))")
+        if reduction not in REDUCTIONS:
+            raise ConfigError(
+                f"losses.trajectory.reduction={reduction!r}; valid: {', '.join(REDUCTIONS)}"
+            )
         self.gamma = float(gamma)
         self.wrap_heading = bool(wrap_heading)
+        self.reduction = reduction
 
     def weights(self, expert: torch.Tensor) -> torch.Tensor:
         """(B, 8, ≥2) expert poses → (B,) weights 1/(γ + ℓ), batch mean 1, detached."""
@@ -61,7 +76,8 @@ class ArcLengthL1Loss:
             heading = error[..., 2]
             wrapped = heading - 2.0 * math.pi * torch.ceil((heading - math.pi) / (2.0 * math.pi))
             error = torch.cat([error[..., :2], wrapped[..., None]], dim=-1)
-        l1 = error.abs().mean(dim=(1, 2))  # (B,) over poses × channels
+        per_pose = error.abs().sum(-1) if self.reduction == "paper" else error.abs().mean(-1)
+        l1 = per_pose.mean(dim=1)  # (B,) over the poses
         loss = (self.weights(expert) * l1).mean()
         with torch.no_grad():
             ade = error[..., :2].norm(dim=-1).mean()
