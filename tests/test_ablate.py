@@ -207,7 +207,7 @@ def test_report_lists_missing_cells(tmp_path: Path) -> None:
               "profile": "smoke", "seeds": [0], "overrides": []}  # fmt: skip
     (experiment / "grid.json").write_text(json.dumps(record))
     paths = build_report(experiment, tmp_path / "reports")
-    text = paths[0].read_text()
+    text = next(p for p in paths if p.suffix == ".md").read_text()
     assert "Not done yet (no summary.json): A." in text
 
 

@@ -3,7 +3,9 @@
 Reads only what drift-ablate wrote (<runs>/<experiment>/grid.json and its cells); cells not yet
 done are listed as missing, never estimated. ``--bench FILE.json [...]`` renders drift-bench
 latency / train-throughput files instead (<out>/latency_bench-<profile>.{md,tex,csv}); without
-it, <runs>/bench/*.json are rendered along with the experiments.
+it, <runs>/bench/*.json are rendered along with the experiments. Each experiment's per-scene
+scores go to <out>/data/<experiment>.json.xz first and its tables are built from that file;
+``--from-data <out>/data`` rebuilds them from those files alone, byte for byte.
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="only these experiment folders under --runs (repeatable)")  # fmt: skip
     parser.add_argument("--bench", nargs="+", default=[], metavar="FILE.json",
                         help="drift-bench latency / train-throughput JSON files: only these")  # fmt: skip
+    parser.add_argument("--from-data", nargs="+", default=[], metavar="PATH",
+                        help="rebuild the tables from report data files (<out>/data/*.json.xz, "
+                             "or a folder of them) alone, without the runs")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--wandb", action="store_true", help="also log the tables to wandb")
     parser.add_argument("--wandb-mode", default="offline", help="offline (default) or online")
@@ -39,6 +44,24 @@ def main(argv: list[str] | None = None) -> int:
         log_wandb,
     )
 
+    if args.from_data:
+        if args.bench or args.experiment:
+            raise DriftError(
+                "--from-data rebuilds from data files alone: drop --bench / --experiment"
+            )
+        from drift.experiments.report import build_report_from_data
+        from drift.experiments.report_data import find_experiment_data
+
+        files = []
+        for item in args.from_data:
+            found_data = find_experiment_data(item) if Path(item).is_dir() else [Path(item)]
+            if not found_data:
+                raise DriftError(f"{item}: no report data files (*.json.xz) in this folder")
+            files += found_data
+        for data_path in files:
+            for path in build_report_from_data(data_path, args.out):
+                print(f"wrote {path}")
+        return 0
     if args.bench:
         if args.experiment:
             raise DriftError("--bench and --experiment: give one of them")

@@ -97,6 +97,7 @@ def plan_tasks(
 def _cell_record(
     task: Task, grid: Grid, split: str, train_dir: Path | None, scenes: dict[str, Path]
 ) -> dict[str, Any]:
+    from drift.train.run import training_budget
     from drift.train.rundir import environment
 
     return {
@@ -110,6 +111,7 @@ def _cell_record(
         "inference_overrides": list(task.cell.inference),
         "predict_seed": task.cell.predict_seed,
         "config_hash": config_hash(task.cfg) if task.cfg is not None else None,
+        "budget": training_budget(task.cfg) if task.cfg is not None else None,
         "train_run": str(train_dir) if train_dir is not None else None,
         "scenes": {name: str(path) for name, path in scenes.items()},
         "environment": environment(),

@@ -80,6 +80,21 @@ class CellRuns:
     def seeds(self) -> list[int]:
         return sorted(self.summaries)
 
+    @property
+    def fixed(self) -> bool:
+        """A reference agent: scored once, the same whatever the training seed."""
+        return any(r.get("agent") is not None for r in self.records.values())
+
+    def seed_scores(self, metric: str, tokens: list[str]) -> dict[int, np.ndarray]:
+        """seed → (scenes,) scores over ``tokens``."""
+        runs = self.scores.get(metric, {})
+        return {s: np.array([runs[s][t]["score"] for t in tokens], float) for s in sorted(runs)}
+
+    def budget(self) -> dict[str, int] | None:
+        """The training budget recorded by drift-ablate (cell.json), if every seed has one."""
+        budgets = [r.get("budget") for r in self.records.values()]
+        return budgets[0] if budgets and all(b == budgets[0] for b in budgets) else None
+
     def per_scene(self, metric: str, tokens: list[str]) -> np.ndarray:
         """(scenes,) score per token, averaged over the training seeds."""
         runs = self.scores.get(metric, {})
@@ -136,7 +151,8 @@ def load_experiment(root: str | Path) -> Experiment:
             privileged=bool(entry.get("privileged", False)),
             x=entry.get("x"),
         )
-        for seed_dir in sorted((root / cell.name).glob("seed_*")):
+        seed_dirs = [d for d in (root / cell.name).glob("seed_*") if d.name[5:].isdigit()]
+        for seed_dir in sorted(seed_dirs, key=lambda d: int(d.name[5:])):
             summary_path = seed_dir / "summary.json"
             if not summary_path.exists():
                 continue  # not done (or interrupted): reported as missing
@@ -158,13 +174,9 @@ def load_experiment(root: str | Path) -> Experiment:
 def paired_bootstrap(row: np.ndarray, reference: np.ndarray) -> tuple[float, float, float]:
     """Mean difference row − reference and its percentile 95% interval: the scorer's seeded
     bootstrap of the per-scene differences, so both rows are resampled with the same scenes."""
-    from drift.scoring.evaluate import bootstrap_ci
+    from drift.experiments.stats import paired_difference
 
-    diff = np.asarray(row, float) - np.asarray(reference, float)
-    if len(diff) == 0:
-        return math.nan, math.nan, math.nan
-    low, high = bootstrap_ci(diff)
-    return float(diff.mean()), low, high
+    return paired_difference(np.atleast_2d(row), np.atleast_2d(reference))
 
 
 def bootstrap_mean(values: np.ndarray) -> tuple[float, float]:
@@ -219,13 +231,9 @@ def metadata(experiment: Experiment) -> dict[str, Any]:
             shas.add(sha[:10] + ("-dirty" if sha.endswith("-dirty") else ""))
             devices.add(env.get("device", "unknown"))
             cpus.add(env.get("cpu_count"))
-            train_run = record.get("train_run")
-            if train_run and (Path(train_run) / "config.yaml").exists():
-                from omegaconf import OmegaConf
-
-                cfg = OmegaConf.load(Path(train_run) / "config.yaml")
-                if cfg.model.planner == "drift":
-                    epochs.add(f"{cfg.train.stage1_epochs}+{cfg.train.stage2_epochs}")
+            budget = record.get("budget")
+            if budget:
+                epochs.add(f"{budget['stage1_epochs']}+{budget['stage2_epochs']}")
             summary = cell.summaries[seed]
             if "pdms" in summary:
                 scenes.add(summary["pdms"]["scenes"])
@@ -237,7 +245,7 @@ def metadata(experiment: Experiment) -> dict[str, Any]:
         "scenes": ", ".join(str(s) for s in sorted(scenes)) or "–",
         "seeds": ", ".join(str(s) for s in record.get("seeds", [])),
         "epochs (stage 1 + stage 2)": ", ".join(sorted(epochs)) or "–",
-        "metric": "PDMS NAVSIM v1.1; EPDMS NAVSIM v2.2 one-stage",
+        "metric version": "PDMS NAVSIM v1.1; EPDMS NAVSIM v2.2 one-stage",
         "hardware": ", ".join(
             sorted(f"{d} ({c} CPUs)" for d, c in zip(devices, cpus, strict=False))
         )
@@ -251,6 +259,35 @@ def _missing(experiment: Experiment) -> list[str]:
     return [c.label for c in experiment.cells if not c.summaries]
 
 
+def budget_text(cell: CellRuns) -> tuple[str, str]:
+    """(epochs "stage 1 + stage 2", encoder epochs) of a row, "–" for agents and old runs."""
+    budget = cell.budget()
+    if budget is None:
+        return "–", "–"
+    epochs = f"{budget['stage1_epochs']} + {budget['stage2_epochs']}"
+    return epochs, str(budget["encoder_epochs"]) if budget["encoder_epochs"] else "–"
+
+
+def _row_stats(
+    cell: CellRuns, reference: CellRuns | None, metric: str, tokens: list[str]
+) -> dict[str, float]:
+    """Mean over seeds and scenes, its interval, the seed SD and the paired Δ to the reference,
+    seeds then scenes resampled (drift/experiments/stats.py)."""
+    from drift.experiments.stats import align_seeds, hierarchical_ci, paired_difference, seed_sd
+
+    runs = cell.seed_scores(metric, tokens)
+    matrix = np.stack(list(runs.values())) if runs and tokens else np.empty((0, 0))
+    low, high = hierarchical_ci(matrix) if matrix.size else (math.nan, math.nan)
+    out = {"value": float(matrix.mean()) if matrix.size else math.nan, "low": low,
+           "high": high, "sd": seed_sd(matrix) if matrix.size else math.nan,
+           "diff": math.nan, "dlow": math.nan, "dhigh": math.nan}  # fmt: skip
+    if reference is not None and cell is not reference and matrix.size:
+        row, ref = align_seeds(runs, reference.seed_scores(metric, tokens),
+                               cell.fixed, reference.fixed)  # fmt: skip
+        out["diff"], out["dlow"], out["dhigh"] = paired_difference(row, ref)
+    return out
+
+
 def scored_table(experiment: Experiment, version: str) -> Table:
     """Tables I / IV (v1 columns + PDMS) and II (v2 columns + EPDMS), Δ to the reference."""
     metric = "pdms" if version == "v1" else "epdms"
@@ -259,69 +296,87 @@ def scored_table(experiment: Experiment, version: str) -> Table:
     reference = experiment.reference
     cells = [c for c in experiment.done_cells() if metric in c.scores]
     tokens = common_tokens(cells, metric)
-    ref_scores = reference.per_scene(metric, tokens) if reference and tokens else None
     show_other = version == "v1" and experiment.kind == "ablation"
+    show_budget = version == "v1" and experiment.kind in ("ablation", "comparison")
+    trained_seeds = [len(c.seeds) for c in cells if not c.fixed]
+    multi_seed = bool(trained_seeds) and max(trained_seeds) > 1
     first = {"ablation": "Variant", "comparison": "Method", "robustness": "Seed"}.get(
         experiment.kind, experiment.grid.get("x_label") or "Cell"
     )
-    header = [first, *[c for c, _ in columns],
-              name, "95% CI", f"Δ {name} [95% CI]"]  # fmt: skip
+    header = [first]
+    if show_budget:
+        header += ["Epochs (s1 + s2)", "Encoder epochs"]
+    if multi_seed:
+        header.append("Seeds")
+    header += [*[c for c, _ in columns], name, "95% CI"]
+    if multi_seed:
+        header.append("SD (seeds)")
+    header.append(f"Δ {name} [95% CI]")
     if show_other:
         header += ["EPDMS", "Δ EPDMS [95% CI]"]
     other_tokens = common_tokens(cells, "epdms") if show_other else []
-    other_ref = (
-        reference.per_scene("epdms", other_tokens)
-        if reference is not None and other_tokens
-        else None
-    )
     rows, csv_rows = [], []
     for cell in cells:
-        scores = cell.per_scene(metric, tokens)
-        low, high = bootstrap_mean(scores)
-        value = float(scores.mean()) if len(scores) else math.nan
-        if ref_scores is not None and cell is not reference:
-            diff, dlow, dhigh = paired_bootstrap(scores, ref_scores)
-            delta = f"{signed(diff)} {interval(dlow, dhigh, sign=True)}"
+        stats = _row_stats(cell, reference, metric, tokens)
+        if cell is reference:
+            delta = "reference"
+        elif reference is None or math.isnan(stats["diff"]):
+            delta = "–"
         else:
-            diff = dlow = dhigh = math.nan
-            delta = "reference" if cell is reference else "–"
-        label = cell.label + (" †" if cell.privileged else "")
-        row = [label, *[pct(cell.metric_mean(metric, col)) for _, col in columns], pct(value),
-               interval(low, high), delta]  # fmt: skip
+            delta = f"{signed(stats['diff'])} {interval(stats['dlow'], stats['dhigh'], sign=True)}"
+        row = [cell.label + (" †" if cell.privileged else "")]
+        epochs, encoder_epochs = budget_text(cell)
+        if show_budget:
+            row += [epochs, encoder_epochs]
+        if multi_seed:
+            row.append("–" if cell.fixed else str(len(cell.seeds)))
+        row += [*[pct(cell.metric_mean(metric, col)) for _, col in columns], pct(stats["value"]),
+                interval(stats["low"], stats["high"])]  # fmt: skip
+        if multi_seed:
+            row.append(pct(stats["sd"]))
+        row.append(delta)
         entry: dict[str, Any] = {
-            "cell": cell.name, "label": cell.label, "seeds": len(cell.seeds),
+            "cell": cell.name, "label": cell.label, "seed_count": len(cell.seeds),
+            "epochs": epochs, "encoder_epochs": encoder_epochs,
             **{abbr: cell.metric_mean(metric, col) for abbr, col in columns},
-            name: value, f"{name}_ci_low": low, f"{name}_ci_high": high,
-            f"delta_{name}": diff, f"delta_{name}_ci_low": dlow, f"delta_{name}_ci_high": dhigh,
-            f"{name}_seed_sd": cell.seed_spread(metric),
+            name: stats["value"], f"{name}_ci_low": stats["low"], f"{name}_ci_high": stats["high"],
+            f"delta_{name}": stats["diff"], f"delta_{name}_ci_low": stats["dlow"],
+            f"delta_{name}_ci_high": stats["dhigh"], f"{name}_seed_sd": stats["sd"],
         }  # fmt: skip
         if show_other:
-            other = cell.per_scene("epdms", other_tokens) if other_tokens else np.array([])
-            row.append(pct(float(other.mean())) if len(other) else "–")
-            if other_ref is not None and cell is not reference and len(other):
-                d2, l2, h2 = paired_bootstrap(other, other_ref)
-                row.append(f"{signed(d2)} {interval(l2, h2, sign=True)}")
-                entry.update({"EPDMS": float(other.mean()), "delta_EPDMS": d2,
-                              "delta_EPDMS_ci_low": l2, "delta_EPDMS_ci_high": h2})  # fmt: skip
+            other = _row_stats(cell, reference, "epdms", other_tokens)
+            row.append(pct(other["value"]))
+            if cell is reference:
+                row.append("reference")
+            elif math.isnan(other["diff"]):
+                row.append("–")
             else:
-                row.append("reference" if cell is reference else "–")
-                entry["EPDMS"] = float(other.mean()) if len(other) else math.nan
+                row.append(f"{signed(other['diff'])} "
+                           f"{interval(other['dlow'], other['dhigh'], sign=True)}")  # fmt: skip
+            entry.update({"EPDMS": other["value"], "delta_EPDMS": other["diff"],
+                          "delta_EPDMS_ci_low": other["dlow"],
+                          "delta_EPDMS_ci_high": other["dhigh"],
+                          "EPDMS_seed_sd": other["sd"]})  # fmt: skip
         rows.append(row)
         csv_rows.append(entry)
-    notes = [f"Scores ×100 on {len(tokens)} scenes shared by every row; Δ is the paired "
-             "difference to the reference row with a 95% paired bootstrap interval "
-             f"({BOOTSTRAP_SAMPLES} resamples of the scenes)."]  # fmt: skip
+    if multi_seed:
+        notes = [f"Scores ×100 on {len(tokens)} scenes shared by every row, averaged over each "
+                 "row's training seeds; SD: standard deviation over seeds of each seed's mean. "
+                 "Intervals: two-stage percentile bootstrap, the seeds resampled, then the "
+                 f"scenes ({BOOTSTRAP_SAMPLES} resamples); Δ is the paired difference to the "
+                 "reference row (the same seeds and the same scenes resampled for both)."]  # fmt: skip
+    else:
+        notes = [f"Scores ×100 on {len(tokens)} scenes shared by every row; Δ is the paired "
+                 "difference to the reference row with a 95% paired bootstrap interval "
+                 f"({BOOTSTRAP_SAMPLES} resamples of the scenes)."]  # fmt: skip
+    if show_budget:
+        notes.append("Epochs (s1 + s2): the training epochs of stage 1 (drift loss, decoder) and "
+                     "stage 2 (all losses); encoder epochs: those in which the encoder backbone "
+                     "trains (train.stage1_encoder); the Aggregation Head trains in stage 2 "
+                     "only. A row with an inference change reuses its model's training.")  # fmt: skip
     if any(c.privileged for c in cells):
         notes.append("† privileged reference: sees the logged future (human) or the map, route "
                      "and agents (PDM-Closed); not a planner from sensors.")  # fmt: skip
-    seeds = {
-        len(c.seeds)
-        for c in cells
-        if c.summaries and c.records.get(c.seeds[0], {}).get("agent") is None
-    }
-    if seeds and max(seeds) > 1:
-        notes.append("Trained rows: per-scene scores averaged over the training seeds before "
-                     "the bootstrap; the CSV has the across-seed standard deviation.")  # fmt: skip
     missing = _missing(experiment)
     if missing:
         notes.append(f"Not done yet (no summary.json): {', '.join(missing)}.")
@@ -391,8 +446,14 @@ def _meta_lines(meta: dict[str, Any]) -> list[str]:
     return [f"{k}: {v}" for k, v in meta.items()]
 
 
-def markdown(tables: list[Table], meta: dict[str, Any], figures: list[Path], out: Path) -> str:
-    lines = [f"# {meta['experiment']}", "", "Generated by `drift-report` from the run directories; "
+RUNS_SOURCE = "from the run directories"
+
+
+def markdown(
+    tables: list[Table], meta: dict[str, Any], figures: list[Path], out: Path,
+    source: str = RUNS_SOURCE,
+) -> str:  # fmt: skip
+    lines = [f"# {meta['experiment']}", "", f"Generated by `drift-report` {source}; "
              "do not edit by hand.", ""]  # fmt: skip
     lines += [f"- {line}" for line in _meta_lines(meta)]
     for table in tables:
@@ -435,6 +496,9 @@ def csv_text(tables: list[Table], meta: dict[str, Any]) -> str:
         columns: list[str] = ["table"]
         for row in table.csv_rows:
             columns += [k for k in row if k not in columns]
+        clash = sorted(set(columns) & set(meta))
+        if clash:  # a row value must never be overwritten by the table's metadata
+            raise ValueError(f"table {table.title!r}: columns {clash} are also metadata keys")
         columns += list(meta)
         writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n")
         writer.writeheader()
@@ -506,9 +570,44 @@ def prior_figure(train_dir: str | Path, out: Path, scan: int = 500) -> str:
 
 
 def build_report(experiment_dir: str | Path, out: str | Path, figures: bool = True) -> list[Path]:
-    """Write <out>/<experiment>.{md,tex,csv} (+ figures); returns the written paths."""
+    """Write <out>/data/<experiment>.json.xz (the per-scene scores, drift/experiments/
+    report_data.py), then <out>/<experiment>.{md,tex,csv} from it (+ figures); returns the
+    written paths."""
+    from drift.experiments.report_data import (
+        SUFFIX,
+        experiment_data,
+        load_experiment_data,
+        write_experiment_data,
+    )
+
     experiment = load_experiment(experiment_dir)
     out = Path(out)
+    made = _figures(experiment, out) if figures else []
+    data = experiment_data(experiment, [p.relative_to(out).as_posix() for p in made])
+    data_path = write_experiment_data(data, out / "data" / f"{experiment.name}{SUFFIX}")
+    rebuilt, _ = load_experiment_data(data, experiment.root)
+    return [data_path, *write_tables(rebuilt, out, made), *made]
+
+
+def build_report_from_data(data_path: str | Path, out: str | Path) -> list[Path]:
+    """<out>/<experiment>.{md,tex,csv} from a report data file alone (no runs, no figures: the
+    figures it names are linked as they were made)."""
+    from drift.experiments.report_data import load_experiment_data, read_experiment_data
+
+    data_path = Path(data_path)
+    experiment, figures = load_experiment_data(read_experiment_data(data_path), data_path)
+    out = Path(out)
+    return write_tables(experiment, out, [out / f for f in figures])
+
+
+def data_source(name: str) -> str:
+    from drift.experiments.report_data import SUFFIX
+
+    return (f"from the per-scene scores in `data/{name}{SUFFIX}` (made from the run "
+            "directories; `drift-report --from-data` rebuilds this file from it)")  # fmt: skip
+
+
+def write_tables(experiment: Experiment, out: Path, made: list[Path]) -> list[Path]:
     meta = metadata(experiment)
     if experiment.kind == "robustness":
         tables = [robustness_table(experiment)]
@@ -520,17 +619,16 @@ def build_report(experiment_dir: str | Path, out: str | Path, figures: bool = Tr
         tables = [scored_table(experiment, "v1")]
         if experiment.kind == "ablation":
             tables.append(scored_table(experiment, "v2"))
-    made = _figures(experiment, out) if figures else []
     written = []
     for suffix, text in (
-        (".md", markdown(tables, meta, made, out)),
+        (".md", markdown(tables, meta, made, out, data_source(experiment.name))),
         (".tex", latex(tables, meta)),
         (".csv", csv_text(tables, meta)),
     ):
         path = out / f"{experiment.name}{suffix}"
         atomic_write_bytes(path, text.encode())
         written.append(path)
-    return written + made
+    return written
 
 
 def find_experiments(runs: str | Path) -> list[Path]:

@@ -57,6 +57,29 @@ def stages(cfg: DictConfig) -> list[tuple[int, int]]:
     return [(1, int(cfg.train.stage1_epochs)), (2, int(cfg.train.stage2_epochs))]
 
 
+def training_budget(cfg: DictConfig) -> dict[str, int]:
+    """Epochs per stage and of the encoder backbone (what a table row states, issue 12 F).
+
+    The backbone trains in stage 2 and, unless ``train.stage1_encoder`` freezes it, in stage 1
+    (drift/train/module.py). A pretrained encoder is one given local weights (``weights``)."""
+    from drift.train.module import encoder_frozen_in_stage1
+
+    epochs = dict(stages(cfg))
+    encoder = cfg.model.encoder
+    pretrained = bool((encoder.args.get(encoder.name) or {}).get("weights"))
+    has_encoder = cfg.model.planner == "drift"
+    stage1 = epochs.get(1, 0)
+    return {
+        "stage1_epochs": stage1,
+        "stage2_epochs": epochs.get(2, 0),
+        "encoder_epochs": (
+            epochs.get(2, 0) + (0 if encoder_frozen_in_stage1(cfg, pretrained) else stage1)
+            if has_encoder
+            else 0
+        ),
+    }
+
+
 class EpochSampler(torch.utils.data.Sampler[int]):
     """A shuffled order that is a function of (seed, epoch) only: Lightning calls set_epoch
     before each epoch, so a run resumed at epoch e sees the order the uninterrupted run saw."""
