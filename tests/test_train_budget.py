@@ -57,3 +57,22 @@ def test_default_budget_is_equal_across_component_rows() -> None:
 def test_bad_stage1_encoder_is_one_line() -> None:
     with pytest.raises(ConfigError, match="train.stage1_encoder='thawed'; valid: frozen"):
         load_config("smoke", ["train.stage1_encoder=thawed"])
+
+
+def test_latency_cells_load_weights_strictly(tiny_run, drt_cache, tmp_path) -> None:
+    """A grid latency cell times the trained model or refuses (issue 12 G: was strict=False)."""
+    import shutil
+
+    from drift.errors import DriftError
+    from drift.experiments.latency import model_latency
+
+    result = model_latency(tiny_run, drt_cache.root, iterations=2)
+    assert result["proposals"] == 48 and result["module"]["calls"] == 2
+    damaged = tmp_path / "run"
+    shutil.copytree(tiny_run, damaged)
+    weights = damaged / "checkpoints" / "model.pt"
+    state = torch.load(weights, weights_only=True)
+    state.pop(next(k for k in state if k.startswith("generator.")))
+    torch.save(state, weights)
+    with pytest.raises(DriftError, match="the weights do not match the model its config builds"):
+        model_latency(damaged, drt_cache.root, iterations=2)

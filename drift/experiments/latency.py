@@ -53,23 +53,17 @@ def model_latency(
     iterations: int = ITERATIONS,
 ) -> dict[str, Any]:
     """Time a trained run's planner on the first scene of ``scenes_dir`` (batch 1)."""
-    from drift.config import apply_overrides
-    from drift.model.pca import TrajectoryPCA
+    from drift.experiments.predict import load_trained_planner
     from drift.model.planner import inference_alpha
     from drift.train.data import SceneDataset, collate
-    from drift.train.module import build_model
-    from drift.train.rundir import device_name, load_run_config
+    from drift.train.rundir import device_name
 
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        run_dir = Path(run_dir)
-        cfg = apply_overrides(load_run_config(run_dir), overrides)
-        pca = TrajectoryPCA.load(run_dir / "pca.npz")
-        model = build_model(cfg, pca)
-        state = torch.load(run_dir / "checkpoints" / "model.pt", weights_only=True)
-        model.load_state_dict(state, strict=False)
-        model.eval()
+        # the run's weights, loaded strictly with its anchors (drift-predict's loader): a
+        # latency row times the trained model, never a partly random one
+        cfg, model, pca = load_trained_planner(run_dir, overrides)
         device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
         model.to(device)
         dataset = SceneDataset(scenes_dir, pca, progress=False)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import DictConfig
 from tqdm import tqdm
 
 from drift.data.cache import SceneCache
@@ -86,24 +88,18 @@ def check_state(
     )
 
 
-def predict_checkpoint(
-    run_dir: str | Path,
-    scenes_dir: str | Path,
-    out: str | Path,
-    seed: int = 0,
-    overrides: list[str] | None = None,
-    progress: bool = True,
-) -> int:
-    """Predict every scene with a trained run's final weights; returns the number of scenes.
+def load_trained_planner(
+    run_dir: str | Path, overrides: list[str] | None = None
+) -> tuple[DictConfig, torch.nn.Module, Any]:
+    """(config with the inference ``overrides``, planner with the run's final weights loaded
+    strictly, PCA) of a trained run: what drift-predict and the grid's latency cells run.
 
     ``overrides`` change inference only (``model.aggregator.name=mean``,
-    ``model.inference.counts=[16,8]``, …); the weights are those of the run.
+    ``model.inference.counts=[16,8]``, …); weights that do not fit the built model are refused.
     """
     from drift.config import apply_overrides, validate
     from drift.errors import DriftError
     from drift.model.pca import TrajectoryPCA
-    from drift.model.planner import inference_alpha
-    from drift.train.data import SceneDataset, collate
     from drift.train.module import build_model
     from drift.train.run import ANCHORS_FILE, load_anchors
     from drift.train.rundir import load_run_config
@@ -133,14 +129,34 @@ def predict_checkpoint(
     anchors = load_anchors(anchors_path) if anchors_path.exists() else None
     model = build_model(built, pca, anchors)
     state = load_weights(weights_path)
-    is_drift = cfg.model.planner == "drift"
-    if is_drift and not any(
+    if cfg.model.planner == "drift" and not any(
         k.startswith("aggregator.") for k in model.state_dict()
     ):  # e.g. `mean` on the full model's checkpoint (paper Table IV)
         state = {k: v for k, v in state.items() if not k.startswith("aggregator.")}
     check_state(run_dir, model.state_dict(), state)
     model.load_state_dict(state)
     model.eval()
+    return cfg, model, pca
+
+
+def predict_checkpoint(
+    run_dir: str | Path,
+    scenes_dir: str | Path,
+    out: str | Path,
+    seed: int = 0,
+    overrides: list[str] | None = None,
+    progress: bool = True,
+) -> int:
+    """Predict every scene with a trained run's final weights; returns the number of scenes.
+
+    ``overrides`` change inference only (``model.aggregator.name=mean``,
+    ``model.inference.counts=[16,8]``, …); the weights are those of the run.
+    """
+    from drift.model.planner import inference_alpha
+    from drift.train.data import SceneDataset, collate
+
+    cfg, model, pca = load_trained_planner(run_dir, overrides)
+    is_drift = cfg.model.planner == "drift"
     dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=is_drift)
     if is_drift:
         inf = cfg.model.inference
