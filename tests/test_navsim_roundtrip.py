@@ -21,6 +21,7 @@ from drift.data.navsim.formats import FRAME_KEYS
 from drift.data.scene import CURRENT_STATE, NUM_FRAMES
 from tests.conftest import CURATION_OFF, tiny_synth_config
 from tests.test_navsim_gpkg import _copy_gpkg
+from tests.test_navsim_submission import NUMPY_123, pickle_globals
 
 pytest.importorskip("pyogrio")
 
@@ -84,6 +85,18 @@ def test_exported_pickles_have_navsim_keys(exported: Path) -> None:
         for frame in frames:
             assert tuple(frame) == FRAME_KEYS  # navsim.md §1.2, exactly and in order
             assert frame["log_name"] == path.stem
+
+
+def test_log_pickles_open_under_numpy_1x(exported: Path) -> None:
+    """NAVSIM pins numpy 1.23 (navsim.md §5.2), which has no numpy._core: the log pickles name
+    only globals it resolves, so its filter_scenes opens them."""
+    logs = sorted((exported / "navsim_logs" / "test").glob("*.pkl"))
+    for path in logs:
+        data = path.read_bytes()
+        found = pickle_globals(data)
+        assert not [m for m, _ in found if m == "numpy._core" or m.startswith("numpy._core.")]
+        assert found <= NUMPY_123, (path.name, found - NUMPY_123)
+        assert data[:2] == b"\x80\x04"  # protocol 4, NAVSIM's Python 3.9 default
 
 
 def test_inputs_are_bit_identical(original: SceneCache, reread: SceneCache) -> None:

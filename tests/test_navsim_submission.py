@@ -15,12 +15,15 @@ import numpy as np
 import pytest
 
 from drift.data.navsim import submission as sub
+from drift.data.navsim.pickles import dumps
 from drift.data.predictions import load_predictions
 from drift.errors import DriftError
 
 TRAJECTORY = ("navsim.common.dataclasses", "Trajectory")
 SAMPLING = ("nuplan.planning.simulation.trajectory.trajectory_sampling", "TrajectorySampling")
 NUMPY_1X = {("numpy.core.multiarray", "_reconstruct"), ("numpy", "ndarray"), ("numpy", "dtype")}
+# what NumPy 1.23 (NAVSIM's pin, navsim.md §5.2) resolves: the above and numpy scalars' rebuilder
+NUMPY_123 = NUMPY_1X | {("numpy.core.multiarray", "scalar")}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -127,6 +130,25 @@ def test_the_pickle_names_only_the_official_classes(tmp_path: Path) -> None:
     found = pickle_globals(data)
     assert {g for g in found if not g[0].startswith("numpy")} == {TRAJECTORY, SAMPLING}
     assert found - {TRAJECTORY, SAMPLING} == NUMPY_1X  # loadable by NAVSIM's numpy==1.23.4
+
+
+def test_shared_pickler_writes_numpy_1x_paths_or_refuses() -> None:
+    # arrays, object arrays of numpy strings and numpy scalars: NumPy 1.x paths only, read back
+    value = {
+        "a": np.arange(6.0).reshape(2, 3),
+        "names": np.array([np.str_("vehicle"), "pedestrian"], dtype=object),
+        "scalars": [np.float32(1.5), np.int64(-3), np.bool_(True)],
+    }
+    data = dumps(value)
+    assert data[:2] == b"\x80\x04"
+    found = pickle_globals(data)
+    assert found <= NUMPY_123 and ("numpy.core.multiarray", "scalar") in found
+    back = pickle.loads(data)
+    assert np.array_equal(back["a"], value["a"]) and list(back["names"]) == list(value["names"])
+    assert [type(v) for v in back["scalars"]] == [np.float32, np.int64, np.bool_]
+    # a numpy._core global without a NumPy 1.x path is refused, not written
+    with pytest.raises(DriftError, match=r"numpy\._core\.numeric\._frombuffer"):
+        dumps(np._core.numeric._frombuffer)
 
 
 def test_plain_pickle_load_after_install_shims(tmp_path: Path) -> None:

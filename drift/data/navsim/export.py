@@ -13,6 +13,8 @@ Scenes linked by ``predecessor_token`` (the same ego 0.5 s apart) share one log,
 written once and the reader recovers the predecessor link. Ego-frame annotations are written so
 that the reader's transform (navsim.md §1.6) returns the cache's float64 values bit-exactly, and
 quaternions so that NAVSIM's yaw returns the heading exactly (``formats.quaternion_of_yaw``).
+Log pickles name numpy's rebuilders by their NumPy 1.x paths (:mod:`drift.data.navsim.pickles`),
+which NAVSIM's pinned NumPy 1.23 and NumPy 2 both read.
 What the format cannot carry: the 10 Hz ego states between frames (the reader interpolates, as
 NAVSIM does), yellow lights (NAVSIM keeps is_red only), camera pixels bit-exactly (JPEG is lossy:
 quality 95, 4:4:4), the seven cameras besides CAM_F0 and the lidar (entries carry calibration
@@ -24,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import pickle
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,7 @@ from drift.data.navsim.formats import (
 )
 from drift.data.navsim.images import write_jpeg
 from drift.data.navsim.logs import write_filter
+from drift.data.navsim.pickles import dumps
 from drift.data.scene import (
     AGENT_TYPES,
     CURRENT_FRAME,
@@ -317,7 +319,8 @@ def export_navsim(
             location = aliases.get(frame["map_location"], frame["map_location"])
             frame["map_location"] = location
         path = out / LOGS_DIR / split / f"{log}.pkl"
-        atomic_write_bytes(path, pickle.dumps(frames, protocol=4))
+        # NumPy 1.x array paths: NAVSIM pins numpy 1.23, which has no numpy._core (pickles.py)
+        atomic_write_bytes(path, dumps(frames))
         frames_written += len(frames)
         for j, (token, f) in images.items():
             rgb = np.asarray(cache.images(token)[f])

@@ -10,8 +10,9 @@ the official paths, without shipping top-level ``navsim`` / ``nuplan`` packages 
 real installs: where the real classes import, they are written and read instead.
 
 Files are written with pickle protocol 4 (the default of NAVSIM's Python 3.9) and arrays in the
-NumPy 1.x layout (``numpy.core.multiarray._reconstruct``): NAVSIM pins ``numpy==1.23.4``, which
-cannot import the ``numpy._core`` path NumPy 2 writes; NumPy 2 reads both.
+NumPy 1.x layout (``numpy.core.multiarray._reconstruct``, :mod:`drift.data.navsim.pickles`):
+NAVSIM pins ``numpy==1.23.4``, which cannot import the ``numpy._core`` path NumPy 2 writes;
+NumPy 2 reads both.
 
 Reading never runs code: the unpickler resolves only the two classes and the numpy globals an
 array needs, and refuses a file that names anything else.
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from drift.data.atomic import atomic_write_bytes
+from drift.data.navsim.pickles import dumps
 from drift.data.predictions import NUM_POSES, load_predictions, validate
 from drift.errors import DriftError
 
@@ -44,7 +46,6 @@ HEADER_KEYS = ("team_name", "authors", "email", "institution", "country / region
 # navsim.md §1.4: Trajectory's default sampling, 8 poses at 0.5 s (0.5 … 4.0 s, t = 0 excluded)
 INTERVAL_LENGTH = 0.5
 TIME_HORIZON = 4.0
-PICKLE_PROTOCOL = 4
 _TOLERANCE = 1e-10  # nuPlan's PROXIMITY_ABS_TOL
 
 
@@ -179,37 +180,11 @@ def install_shims() -> None:
 
 # --- writing ----------------------------------------------------------------------------------
 
-_RECONSTRUCT = np.zeros(1).__reduce_ex__(PICKLE_PROTOCOL)[0]  # numpy's array rebuilder
-
-
-class _SubmissionPickler(pickle._Pickler):  # the Python pickler: its save_global can be steered
-    """Writes the shims under their official paths (no ``sys.modules`` entries needed) and numpy's
-    array rebuilder under its NumPy 1.x path, which every NumPy reads."""
-
-    GLOBALS = {
-        Trajectory: TRAJECTORY_PATH,
-        TrajectorySampling: SAMPLING_PATH,
-        _RECONSTRUCT: ("numpy.core.multiarray", "_reconstruct"),
-    }
-
-    def save_global(self, obj: Any, name: str | None = None) -> None:
-        try:
-            path = self.GLOBALS.get(obj)
-        except TypeError:  # unhashable
-            path = None
-        if path is None:
-            super().save_global(obj, name)
-            return
-        self.save(path[0])
-        self.save(path[1])
-        self.write(pickle.STACK_GLOBAL)
-        self.memoize(obj)
-
 
 def _submission_bytes(submission: dict) -> bytes:
-    buffer = io.BytesIO()
-    _SubmissionPickler(buffer, protocol=PICKLE_PROTOCOL).dump(submission)
-    return buffer.getvalue()
+    # the shims under their official paths (no sys.modules entries needed), numpy's arrays under
+    # their NumPy 1.x paths (drift.data.navsim.pickles)
+    return dumps(submission, {Trajectory: TRAJECTORY_PATH, TrajectorySampling: SAMPLING_PATH})
 
 
 def write_submission(
