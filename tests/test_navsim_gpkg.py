@@ -182,6 +182,127 @@ def test_all_nuplan_layers_are_listed(gpkg: Path) -> None:
     )
 
 
+# The geometry type of every layer nuPlan's map API reads, as in the real nuPlan maps:
+# nuplan-devkit nuplan/database/maps_db/map_api.py (NuPlanMapWrapper.vector_polygon_layers,
+# vector_line_layers = lane_connectors and boundaries, vector_point_layers = traffic_lights);
+# baseline_paths are linestrings and gen_lane_connectors_scaled_width_polygons polygons
+# (nuplan/common/maps/nuplan_map/lane_connector.py: baseline_path.linestring, polygon)
+NUPLAN_GEOMETRY = {
+    "lanes_polygons": "Polygon",
+    "intersections": "Polygon",
+    "generic_drivable_areas": "Polygon",
+    "walkways": "Polygon",
+    "carpark_areas": "Polygon",
+    "crosswalks": "Polygon",
+    "lane_group_connectors": "Polygon",
+    "lane_groups_polygons": "Polygon",
+    "road_segments": "Polygon",
+    "stop_polygons": "Polygon",
+    "gen_lane_connectors_scaled_width_polygons": "Polygon",
+    "lane_connectors": "LineString",
+    "boundaries": "LineString",
+    "baseline_paths": "LineString",
+    "traffic_lights": "Point",
+}
+
+
+def test_every_layer_nuplan_reads_has_its_geometry(bs3d: MapLayers, gpkg: Path) -> None:
+    # GPKGMapsDB.load_vector_layer reprojects every layer it reads with GeoDataFrame.to_crs: an
+    # attribute-only table (a plain DataFrame) or a layer without CRS fails there
+    for layer, geometry_type in NUPLAN_GEOMETRY.items():
+        info = pyogrio.read_info(gpkg, layer=layer)
+        assert info["geometry_type"] == geometry_type, layer
+        assert pyproj.CRS(info["crs"]) == pyproj.CRS(local_crs(bs3d)), layer
+    # lane connectors: their baseline path, in fid order; nuPlan's lookups by column
+    info, fids, wkb, data = pyogrio.raw.read(gpkg, layer="lane_connectors", return_fids=True)
+    connectors = [lane for lane in bs3d.lanes.values() if lane.layer != LANE]
+    assert fids.tolist() == [int(c.id) for c in connectors]
+    for geom, connector in zip(shapely.from_wkb(wkb), connectors, strict=True):
+        assert np.array_equal(shapely.get_coordinates(geom), connector.centerline)
+    assert set(data[list(info["fields"]).index("traffic_light_stop_line_fids")]) == {""}
+    # nuplan_map.py::_get_lane finds a lane by lane_fid, the lane's fid
+    info, fids, _, data = pyogrio.raw.read(gpkg, layer="lanes_polygons", return_fids=True)
+    assert data[list(info["fields"]).index("lane_fid")].tolist() == fids.tolist()
+    assert "stop_polygon_type_fid" in pyogrio.read_info(gpkg, layer="stop_polygons")["fields"]
+
+
+def _as_real_nuplan(src: Path, dst: Path, projected: str) -> None:
+    """``src`` rewritten in the real nuPlan maps' layout: geometry layers in lon/lat (EPSG:4326)
+    with ``meta`` naming the projected CRS, polygons as MultiPolygons, a ``creator_id`` column
+    on every layer (real maps carry more columns than nuPlan reads), no name / width columns and
+    no drift_* meta rows."""
+    pyogrio.set_gdal_config_options({"OGR_SQLITE_SYNCHRONOUS": "OFF"})  # a scratch file: fast
+    try:
+        for layer, _ in pyogrio.list_layers(src):
+            info, fids, wkb, data = pyogrio.raw.read(src, layer=layer, return_fids=True)
+            keep = [k for k, f in enumerate(info["fields"]) if f not in ("name", "width")]
+            fields, data = [info["fields"][k] for k in keep], [data[k] for k in keep]
+            geometry_type = info["geometry_type"]
+            if layer == "meta":
+                rows = dict(zip(data[0], data[1], strict=True))
+                rows = {k: v for k, v in rows.items() if not k.startswith("drift_")}
+                rows["projectedCoordSystem"] = projected
+                data = [np.array(list(rows), dtype=object), np.array(list(rows.values()), object)]
+                fids = np.arange(1, len(rows) + 1)
+            if wkb is not None:
+                to = pyproj.Transformer.from_crs(info["crs"], "EPSG:4326", always_xy=True)
+                geoms = shapely.transform(
+                    shapely.from_wkb(wkb), lambda xy, to=to: np.column_stack(to.transform(*xy.T))
+                )
+                if geometry_type == "Polygon":
+                    geoms = [shapely.MultiPolygon([g]) for g in geoms]
+                    geometry_type = "MultiPolygon"
+                wkb = shapely.to_wkb(np.array(geoms, dtype=object), flavor="iso")
+            pyogrio.raw.write(
+                dst,
+                wkb,
+                [np.asarray(fids, dtype=np.int64), *data, np.arange(len(fids), dtype=np.int64)],
+                ["fid", *fields, "creator_id"],
+                layer=layer,
+                driver="GPKG",
+                geometry_type=geometry_type,
+                crs="EPSG:4326" if wkb is not None else None,
+                promote_to_multi=False,
+            )
+    finally:
+        pyogrio.set_gdal_config_options({"OGR_SQLITE_SYNCHRONOUS": None})
+
+
+def test_reader_reads_the_real_nuplan_layout(bs3d: MapLayers, gpkg: Path, tmp_path) -> None:
+    real = tmp_path / "real.gpkg"
+    _as_real_nuplan(gpkg, real, bs3d.crs)
+    assert pyogrio.read_info(real, layer="lanes_polygons")["geometry_type"] == "MultiPolygon"
+    assert pyogrio.read_info(real, layer="lane_connectors")["geometry_type"] == "LineString"
+    assert "creator_id" in pyogrio.read_info(real, layer="lane_connectors")["fields"]
+    got = read_gpkg(real, "bs3d")
+    assert got.crs == bs3d.crs and got.origin_offset == (0.0, 0.0)
+    offset = np.asarray(bs3d.origin_offset)
+    for table in ("lanes", "roadblocks", "areas"):
+        ours, theirs = getattr(bs3d, table), getattr(got, table)
+        assert list(ours) == list(theirs), table
+        for object_id, obj in ours.items():
+            np.testing.assert_allclose(
+                theirs[object_id].polygon, obj.polygon + offset, rtol=0, atol=1e-6
+            )
+            assert theirs[object_id].layer == obj.layer
+    for object_id, lane in bs3d.lanes.items():
+        theirs = got.lanes[object_id]
+        np.testing.assert_allclose(theirs.centerline, lane.centerline + offset, rtol=0, atol=1e-6)
+        assert (theirs.incoming, theirs.outgoing) == (lane.incoming, lane.outgoing)
+        assert (theirs.left_neighbor, theirs.right_neighbor, theirs.roadblock_id) == (
+            lane.left_neighbor,
+            lane.right_neighbor,
+            lane.roadblock_id,
+        )
+    for object_id, rb in bs3d.roadblocks.items():
+        theirs = got.roadblocks[object_id]
+        assert (theirs.lane_ids, theirs.incoming, theirs.outgoing) == (
+            rb.lane_ids,
+            rb.incoming,
+            rb.outgoing,
+        )
+
+
 def test_read_without_extra_columns_like_real_nuplan(bs3d: MapLayers, gpkg: Path, tmp_path) -> None:
     # a nuPlan map has no name / width columns and no drift_* meta rows
     plain = tmp_path / "plain.gpkg"

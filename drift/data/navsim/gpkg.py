@@ -15,6 +15,11 @@ with shifted false easting/northing), both as the layers' CRS and as ``meta``'s
 Ids. nuPlan objects are identified by their integer ``fid``; our ids are decimal strings of
 integers. The writer writes ``fid = int(id)``, the reader uses ``str(fid)`` (navsim.md §2).
 
+Geometry types. Every layer nuPlan reads is a geometry layer (``GPKGMapsDB.load_vector_layer``
+calls ``to_crs`` on each), of the type the real maps have (:data:`GEOMETRY_TYPES`): lane
+connectors are linestrings (their baseline path), their polygons live in
+``gen_lane_connectors_scaled_width_polygons``.
+
 Extra columns. Besides nuPlan's columns the writer adds ``name`` (our source ids) and, on lanes,
 ``width``; the ``meta`` table gets ``drift_*`` rows with the original ``crs``/``origin_offset``.
 Real nuPlan maps lack them and the reader falls back to ``str(fid)`` names, width = polygon area /
@@ -57,7 +62,7 @@ from drift.errors import CacheError, DriftError
 
 # ---- layer names (navsim.md §2 "Layer names ↔ nuPlan semantic layers") ----------------------
 LANES = "lanes_polygons"  # LANE
-LANE_CONNECTORS = "lane_connectors"  # LANE_CONNECTOR attributes
+LANE_CONNECTORS = "lane_connectors"  # LANE_CONNECTOR attributes, baseline as geometry
 CONNECTOR_POLYGONS = "gen_lane_connectors_scaled_width_polygons"  # LANE_CONNECTOR polygons
 LANE_GROUPS = "lane_groups_polygons"  # ROADBLOCK
 LANE_GROUP_CONNECTORS = "lane_group_connectors"  # ROADBLOCK_CONNECTOR
@@ -78,6 +83,24 @@ EMPTY_LAYERS: dict[str, str] = {
     "road_segments": "Polygon",
     "generic_drivable_areas": "Polygon",
     "boundaries": "LineString",
+    "traffic_lights": "Point",  # map_api.py: NuPlanMapWrapper's one point layer
+}
+# columns nuPlan reads on an empty layer: nuplan_map.py::is_in_layer(TURN_STOP) selects on it
+EMPTY_LAYER_COLUMNS: dict[str, tuple[str, ...]] = {"stop_polygons": ("stop_polygon_type_fid",)}
+# The geometry type of every layer nuPlan reads, as in the real maps: nuplan-devkit
+# nuplan/database/maps_db/map_api.py (NuPlanMapWrapper: vector_polygon_layers,
+# vector_line_layers = lane_connectors and boundaries, vector_point_layers = traffic_lights);
+# baseline_paths are linestrings and gen_lane_connectors_scaled_width_polygons polygons
+# (nuplan_map/lane_connector.py: baseline_path.linestring, polygon = that row's geometry)
+GEOMETRY_TYPES: dict[str, str] = {
+    LANES: "Polygon",
+    LANE_CONNECTORS: "LineString",
+    CONNECTOR_POLYGONS: "Polygon",
+    LANE_GROUPS: "Polygon",
+    LANE_GROUP_CONNECTORS: "Polygon",
+    BASELINE_PATHS: "LineString",
+    **{name: "Polygon" for name in AREA_LAYERS},
+    **EMPTY_LAYERS,
 }
 NUPLAN_LAYERS: tuple[str, ...] = (
     LANES,
@@ -276,8 +299,10 @@ def _tables(layers: MapLayers) -> list[_Table]:
     for rb in groups:
         for k, lane_id in enumerate(rb.lane_ids):
             lane_index[lane_id] = len(rb.lane_ids) - 1 - k
-    table = _Table(LANES, "Polygon", _wkb_polygons(lane.polygon for lane in lanes))
+    table = _Table(LANES, GEOMETRY_TYPES[LANES], _wkb_polygons(lane.polygon for lane in lanes))
     table.ints("fid", [_fid(lane.id, "lane", name) for lane in lanes])
+    # nuplan_map.py::_get_lane looks a lane up by lane_fid (= its fid in the real maps)
+    table.ints("lane_fid", [_fid(lane.id, "lane", name) for lane in lanes])
     table.ints("lane_group_fid", [_fid(lane.roadblock_id, "roadblock", name) for lane in lanes])
     table.ints("lane_index", [lane_index.get(lane.id) for lane in lanes])
     table.floats("speed_limit_mps", [lane.speed_limit_mps for lane in lanes])
@@ -288,9 +313,14 @@ def _tables(layers: MapLayers) -> list[_Table]:
     table.strings("name", [lane.name for lane in lanes])  # extra column, not in nuPlan
     tables.append(table)
 
-    # LANE_CONNECTOR: lane_connectors attributes (navsim.md §2): exit_lane_fid = incoming lane,
-    # entry_lane_fid = outgoing lane
-    table = _Table(LANE_CONNECTORS, None, None)
+    # LANE_CONNECTOR: lane_connectors (navsim.md §2): exit_lane_fid = incoming lane,
+    # entry_lane_fid = outgoing lane; the geometry is the connector's baseline path, a linestring
+    # as in the real maps (GEOMETRY_TYPES), so that nuPlan's proximity query finds it
+    table = _Table(
+        LANE_CONNECTORS,
+        GEOMETRY_TYPES[LANE_CONNECTORS],
+        _wkb_lines(c.centerline for c in connectors),
+    )
     table.ints("fid", [_fid(c.id, "lane connector", name) for c in connectors])
     table.ints(
         "exit_lane_fid", [one(c.incoming, "lane connector incoming", c.id) for c in connectors]
@@ -303,17 +333,26 @@ def _tables(layers: MapLayers) -> list[_Table]:
         [_fid(c.roadblock_id, "roadblock connector", name) for c in connectors],
     )
     table.floats("speed_limit_mps", [c.speed_limit_mps for c in connectors])
+    # nuplan_map/lane_connector.py::has_traffic_lights / stop_lines: comma-separated stop-line
+    # fids; no stop lines are exported (stop_polygons is empty)
+    table.strings("traffic_light_stop_line_fids", [""] * len(connectors))
     table.floats("width", [c.width for c in connectors])  # extra column, not in nuPlan
     table.strings("name", [c.name for c in connectors])  # extra column, not in nuPlan
     tables.append(table)
     # navsim.md §2: connector polygons keyed by lane_connector_fid (own fid = the connector's)
-    table = _Table(CONNECTOR_POLYGONS, "Polygon", _wkb_polygons(c.polygon for c in connectors))
+    table = _Table(
+        CONNECTOR_POLYGONS,
+        GEOMETRY_TYPES[CONNECTOR_POLYGONS],
+        _wkb_polygons(c.polygon for c in connectors),
+    )
     table.ints("fid", [int(c.id) for c in connectors])
     table.ints("lane_connector_fid", [int(c.id) for c in connectors])
     tables.append(table)
 
     # ROADBLOCK: lane_groups_polygons; their lanes are found by lane_group_fid (navsim.md §2)
-    table = _Table(LANE_GROUPS, "Polygon", _wkb_polygons(rb.polygon for rb in groups))
+    table = _Table(
+        LANE_GROUPS, GEOMETRY_TYPES[LANE_GROUPS], _wkb_polygons(rb.polygon for rb in groups)
+    )
     table.ints("fid", [_fid(rb.id, "roadblock", name) for rb in groups])
     table.strings("name", [rb.name for rb in groups])  # extra column, not in nuPlan
     tables.append(table)
@@ -328,7 +367,9 @@ def _tables(layers: MapLayers) -> list[_Table]:
         if area.layer == INTERSECTION:
             intersection_fid.setdefault(area.id, int(area.id))
     table = _Table(
-        LANE_GROUP_CONNECTORS, "Polygon", _wkb_polygons(rb.polygon for rb in group_connectors)
+        LANE_GROUP_CONNECTORS,
+        GEOMETRY_TYPES[LANE_GROUP_CONNECTORS],
+        _wkb_polygons(rb.polygon for rb in group_connectors),
     )
     table.ints("fid", [_fid(rb.id, "roadblock connector", name) for rb in group_connectors])
     table.ints(
@@ -347,7 +388,11 @@ def _tables(layers: MapLayers) -> list[_Table]:
 
     # BASELINE_PATHS: one linestring per lane and per connector (navsim.md §2)
     paths = lanes + connectors
-    table = _Table(BASELINE_PATHS, "LineString", _wkb_lines(lane.centerline for lane in paths))
+    table = _Table(
+        BASELINE_PATHS,
+        GEOMETRY_TYPES[BASELINE_PATHS],
+        _wkb_lines(lane.centerline for lane in paths),
+    )
     table.ints("fid", list(range(1, len(paths) + 1)))
     table.ints("lane_fid", [int(lane.id) if lane.layer == LANE else None for lane in paths])
     table.ints(
@@ -359,13 +404,17 @@ def _tables(layers: MapLayers) -> list[_Table]:
     # INTERSECTION / CARPARK_AREA / CROSSWALK / WALKWAY polygons (navsim.md §2)
     for layer_name, layer in AREA_LAYERS.items():
         areas = layers.areas_of(layer)
-        table = _Table(layer_name, "Polygon", _wkb_polygons(a.polygon for a in areas))
+        table = _Table(
+            layer_name, GEOMETRY_TYPES[layer_name], _wkb_polygons(a.polygon for a in areas)
+        )
         table.ints("fid", [_fid(a.id, "area", name) for a in areas])
         table.strings("name", [a.name for a in areas])  # extra column, not in nuPlan
         tables.append(table)
     for layer_name, geometry_type in EMPTY_LAYERS.items():
         table = _Table(layer_name, geometry_type, np.array([], dtype=object))
         table.ints("fid", [])
+        for column in EMPTY_LAYER_COLUMNS.get(layer_name, ()):
+            table.ints(column, [])
         tables.append(table)
 
     # meta: key/value rows; navsim.md §2: projectedCoordSystem is the CRS the reader projects to
@@ -882,6 +931,7 @@ def read_gpkg(path: str | Path, name: str) -> MapLayers:
 
 
 __all__: tuple[str, ...] = (
+    "GEOMETRY_TYPES",
     "NUPLAN_LAYERS",
     "REQUIRED_LAYERS",
     "local_crs",
