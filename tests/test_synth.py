@@ -21,8 +21,8 @@ from drift.data.map import (
 from drift.data.route import driving_command, route_centerline
 from drift.data.scene import CURRENT_FRAME, CURRENT_STATE, NUM_FRAMES, NUM_STATES
 from drift.data.synth.networks import NETWORKS
-from drift.data.synth.regions import SPLITS
-from drift.data.synth.source import network_index, network_regions
+from drift.data.synth.regions import SPLITS, deal_cells
+from drift.data.synth.source import network_index, network_regions, region_edges
 from drift.errors import ConfigError
 from tests.conftest import tiny_synth_config
 
@@ -167,6 +167,27 @@ def test_regions_are_disjoint_by_roadblock(name: str) -> None:
         if block.layer == ROADBLOCK:
             assert len({regions[lane] for lane in block.lane_ids}) == 1  # a street is never split
     assert set(regions.values()) == set(SPLITS)  # every large network has all three splits
+
+
+@pytest.mark.parametrize("name", sorted(NETWORKS))
+def test_every_network_has_its_share_of_road_in_every_split(name: str) -> None:
+    # each split holds its fraction of each network's road km, even of small fkk_in (1.5 km)
+    synth = tiny_synth_config(networks=[name])
+    ix = network_index(name)
+    km = np.array([sum(ix.edge_length[e] for e in region_edges(name, s, synth)) for s in SPLITS])
+    shares = np.asarray(synth["split_fractions"]) / np.sum(synth["split_fractions"])
+    assert np.all(km > 0), dict(zip(SPLITS, km, strict=True))
+    np.testing.assert_allclose(km / km.sum(), shares, atol=0.03)
+
+
+def test_cell_deal_gives_every_split_road_when_three_cells_allow() -> None:
+    # fkk_in's shape at 400 m: one cell with 71 % of the road, three small ones (m)
+    km = {(0, 0): 1050.0, (0, 1): 210.0, (1, 0): 140.0, (1, 1): 70.0, (2, 2): 0.0}
+    split_of = deal_cells("toy", km, (0.7, 0.1, 0.2))
+    assert split_of[(0, 0)] == "train" and set(split_of.values()) == set(SPLITS)
+    assert split_of == deal_cells("toy", dict(reversed(km.items())), (0.7, 0.1, 0.2))
+    two = deal_cells("toy", {(0, 0): 500.0, (5, 5): 100.0}, (0.7, 0.1, 0.2))
+    assert sorted(two.values()) == ["test", "train"]  # two cells: val, the smallest share, goes
 
 
 def test_scene_ego_lanes_lie_in_the_split_region(tiny_cache: SceneCache) -> None:
