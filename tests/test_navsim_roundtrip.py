@@ -16,9 +16,10 @@ from omegaconf import OmegaConf
 from drift.config import load_config
 from drift.data.build import ANNOTATE_HOOK, build_cache
 from drift.data.cache import SceneCache
-from drift.data.navsim.export import export_navsim
-from drift.data.navsim.formats import FRAME_KEYS
+from drift.data.navsim.export import NETWORK_LOCATIONS, export_navsim, map_locations
+from drift.data.navsim.formats import FRAME_KEYS, NUPLAN_LOCATIONS, NUPLAN_MAP_VERSIONS
 from drift.data.scene import CURRENT_STATE, NUM_FRAMES
+from drift.errors import DriftError
 from tests.conftest import CURATION_OFF, tiny_synth_config
 from tests.test_navsim_gpkg import _copy_gpkg
 from tests.test_navsim_submission import NUMPY_123, pickle_globals
@@ -85,6 +86,7 @@ def test_exported_pickles_have_navsim_keys(exported: Path) -> None:
         for frame in frames:
             assert tuple(frame) == FRAME_KEYS  # navsim.md §1.2, exactly and in order
             assert frame["log_name"] == path.stem
+            assert frame["map_location"] == "us-nv-las-vegas-strip"  # DRT's nuPlan location
 
 
 def test_log_pickles_open_under_numpy_1x(exported: Path) -> None:
@@ -112,7 +114,8 @@ def test_inputs_are_bit_identical(original: SceneCache, reread: SceneCache) -> N
         np.testing.assert_array_equal(a.human_trajectory(), b.human_trajectory())
         # what the scorer reads
         np.testing.assert_array_equal(a.ego_poses, b.ego_poses)
-        assert (a.timestamp_us, a.map_name, a.predecessor_token) == (
+        # the map comes back under the nuPlan location it was exported as (DRT: Las Vegas)
+        assert (a.timestamp_us, NETWORK_LOCATIONS[a.map_name], a.predecessor_token) == (
             b.timestamp_us,
             b.map_name,
             b.predecessor_token,
@@ -206,7 +209,8 @@ def test_build_is_resumable_and_reports_bad_inputs(exported: Path, tmp_path: Pat
     versions = json.loads(versions_path.read_text())
     (root / "maps" / "broken-town" / "1.0").mkdir(parents=True)
     broken = root / "maps" / "broken-town" / "1.0" / "map.gpkg"
-    _copy_gpkg(root / "maps" / "DRT" / "1.0" / "map.gpkg", broken, skip=("lanes_polygons",))
+    drt = root / "maps" / "us-nv-las-vegas-strip" / "9.15.1915" / "map.gpkg"  # DRT's location
+    _copy_gpkg(drt, broken, skip=("lanes_polygons",))
     versions["broken-town"] = {"version": "1.0", "layers": {}}
     versions_path.write_text(json.dumps(versions))
     for log, location in ((logs[3], "broken-town"), (logs[4], "atlantis")):
@@ -234,16 +238,62 @@ def test_build_is_resumable_and_reports_bad_inputs(exported: Path, tmp_path: Pat
     assert read_back(root, out)["content_hash"] == manifest["content_hash"]
 
 
-def test_exported_map_lists_nuplan_layers(exported: Path) -> None:
+def test_export_holds_all_four_nuplan_locations(exported: Path) -> None:
+    """nuPlan's GPKGMapsDB opens the map of every location in its list when it starts and NAVSIM
+    asserts map_name in that list (navsim.md §2): all four exist, in the index with the v1.0
+    package's versions, each with every layer (geometry types: test_navsim_gpkg.py)."""
     import pyogrio
 
-    from drift.data.navsim.gpkg import NUPLAN_LAYERS
+    from drift.data.navsim.gpkg import NUPLAN_LAYERS, read_gpkg
+    from tests.test_navsim_gpkg import NUPLAN_GEOMETRY
 
     versions = json.loads((exported / "maps" / "nuplan-maps-v1.0.json").read_text())
+    assert versions == {
+        loc: {"version": NUPLAN_MAP_VERSIONS[loc], "layers": {}} for loc in NUPLAN_LOCATIONS
+    }
     for location, entry in versions.items():
         path = exported / "maps" / location / entry["version"] / "map.gpkg"
         names = {str(name) for name, _ in pyogrio.list_layers(path)}
         assert set(NUPLAN_LAYERS) <= names  # navsim.md §2 layer names
+        for layer, geometry_type in NUPLAN_GEOMETRY.items():
+            assert pyogrio.read_info(path, layer=layer)["geometry_type"] == geometry_type
+        layers = read_gpkg(path, location)
+        # the scenes' network where they drive, every other location without objects
+        assert bool(layers.lanes) == (location == "us-nv-las-vegas-strip"), location
+
+
+def test_every_network_has_its_own_location(original: SceneCache, tmp_path: Path) -> None:
+    # the four embedded networks on the four nuPlan locations, one each
+    assert sorted(map_locations(list(NETWORK_LOCATIONS))) == sorted(NETWORK_LOCATIONS)
+    assert sorted(NETWORK_LOCATIONS.values()) == sorted(NUPLAN_LOCATIONS)
+    assert map_locations(["las_vegas", "sg-one-north"]) == {  # NAVSIM data keeps its location
+        "las_vegas": "us-nv-las-vegas-strip",
+        "sg-one-north": "sg-one-north",
+    }
+    # aliases for networks the scenes do not use are accepted (one set of flags for any cache)
+    swap = {"DRT": "sg-one-north", "A10KW": "us-nv-las-vegas-strip", "fkk_in": "us-ma-boston"}
+    assert map_locations(["DRT"], swap) == {"DRT": "sg-one-north"}
+    root = tmp_path / "navsim"
+    summary = export_navsim(original.root, root, map_aliases=swap, progress=False)
+    assert "DRT as sg-one-north" in summary
+    log = next((root / "navsim_logs" / "test").glob("*.pkl"))
+    assert {f["map_location"] for f in pickle.loads(log.read_bytes())} == {"sg-one-north"}
+    for location in NUPLAN_LOCATIONS:
+        assert (root / "maps" / location / NUPLAN_MAP_VERSIONS[location] / "map.gpkg").is_file()
+    # bad aliases: one line naming the problem, nothing exported
+    cases = {
+        "both go to us-ma-boston": (["DRT", "bs3d"], {"DRT": "us-ma-boston"}),
+        "not a nuPlan location": (["DRT"], {"DRT": "berlin"}),
+        "no such map or network": (["DRT"], {"atlantis": "us-ma-boston"}),
+        "no nuPlan location; give --map-alias atlantis=LOCATION": (["atlantis"], {}),
+    }
+    for needle, (maps, aliases) in cases.items():
+        with pytest.raises(DriftError, match=needle) as err:
+            map_locations(maps, aliases)
+        assert "\n" not in str(err.value)
+    with pytest.raises(DriftError, match="not a nuPlan location"):
+        export_navsim(original.root, tmp_path / "bad", map_aliases={"DRT": "x"}, progress=False)
+    assert not (tmp_path / "bad").exists()
 
 
 def test_cli_export_and_build(original: SceneCache, tmp_path: Path, capsys) -> None:  # noqa: ANN001

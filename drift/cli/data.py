@@ -46,8 +46,9 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NETWORK=LOCATION",
-        help="write a network's map under a nuPlan location name (the official GPKGMapsDB "
-        "accepts only the four nuPlan locations)",
+        help="write a network's map under another of the four nuPlan locations, the only maps "
+        "nuPlan and NAVSIM open (default: DRT=us-nv-las-vegas-strip, bs3d=us-ma-boston, "
+        "fkk_in=us-pa-pittsburgh-hazelwood, A10KW=sg-one-north)",
     )
     export.add_argument("--no-progress", action="store_true")
 

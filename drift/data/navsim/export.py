@@ -5,9 +5,15 @@ Layout under ``out`` (OPENSCENE_DATA_ROOT and NUPLAN_MAPS_ROOT in one)::
 
     navsim_logs/<split>/<log>.pkl                 one log per chain of consecutive scenes
     sensor_blobs/<split>/<log>/CAM_F0/<token>.jpg  the history frames' front camera
-    maps/nuplan-maps-v1.0.json                    location → version
+    maps/nuplan-maps-v1.0.json                    the four nuPlan locations → version
     maps/<location>/<version>/map.gpkg             nuPlan layers (drift.data.navsim.gpkg)
     scene_filter/<split>.yaml                     NAVSIM SceneFilter listing every scene token
+
+Maps. nuPlan's map DB opens all four of its locations when it starts and NAVSIM accepts no other
+map name (navsim.md §2), so every network is written under one nuPlan location
+(:data:`NETWORK_LOCATIONS`, ``--map-alias`` overrides), every location without scenes gets a map
+with every layer and no objects, and the index names all four with the v1.0 package's versions.
+Read back, the scenes' ``map_name`` is that location.
 
 Scenes linked by ``predecessor_token`` (the same ego 0.5 s apart) share one log, so each frame is
 written once and the reader recovers the predecessor link. Ego-frame annotations are written so
@@ -33,10 +39,15 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_bytes
 from drift.data.cache import SceneCache
+from drift.data.map import MapLayers
 from drift.data.navsim.formats import (
     CAMERAS,
     LOGS_DIR,
+    MAP_ALIASES,
     MAP_VERSION,
+    NUPLAN_LOCATIONS,
+    NUPLAN_MAP_VERSIONS,
+    NUPLAN_UTM_CRS,
     SENSORS_DIR,
     global_to_local_boxes,
     local_to_global_boxes,
@@ -56,7 +67,15 @@ from drift.data.scene import (
 )
 from drift.errors import DriftError
 
-EXPORT_MAP_VERSION = "1.0"  # <location>/<version>/map.gpkg of an exported network
+# The nuPlan location each embedded network is written under: a choice of this project (nuPlan
+# and NAVSIM open only their four locations, navsim.md §2), one network per location so that no
+# two share a map, paired by character; --map-alias overrides
+NETWORK_LOCATIONS = {
+    "DRT": "us-nv-las-vegas-strip",  # Berlin arterials with signals: the Strip's arterials
+    "bs3d": "us-ma-boston",  # Braunschweig old town, narrow streets: Boston's
+    "fkk_in": "us-pa-pittsburgh-hazelwood",  # Ingolstadt, wide multi-lane junctions
+    "A10KW": "sg-one-north",  # the Berlin ring motorway area: the one left
+}
 UNKNOWN_COMMAND = np.array([0, 0, 0, 1], dtype=np.int64)  # navsim.md §1.2: (l, s, r, unknown)
 # sumo.md / drift.data.synth.camera: the nuPlan CAM_F0 rig at 1920 px, scaled to the frames
 CAM_F0 = {"fx": 1545.0, "cx": 960.0, "cy": 560.0, "translation": (1.62, -0.01, 1.52)}
@@ -288,6 +307,40 @@ def _log_frames(run: list[Scene], log: str, width: int, stats: dict) -> tuple[li
     return frames, images
 
 
+def map_locations(maps: list[str], aliases: dict[str, str] | None = None) -> dict[str, str]:
+    """The nuPlan location each of ``maps`` is written under: ``aliases`` (NETWORK=LOCATION, for
+    any of the cache's maps or of our networks, whether or not the scenes use it), else
+    :data:`NETWORK_LOCATIONS`, else the name itself when it is a nuPlan location (NAVSIM data,
+    ``las_vegas`` aliased as NAVSIM does). Two maps on one location, a target that is no nuPlan
+    location, or a map with no location raise :class:`DriftError` in one line."""
+    aliases = dict(aliases or {})
+    choices = ", ".join(NUPLAN_LOCATIONS)
+    known = sorted(set(maps) | set(NETWORK_LOCATIONS))
+    for name, location in aliases.items():
+        if name not in known:
+            raise DriftError(f"--map-alias {name}: no such map or network ({', '.join(known)})")
+        if location not in NUPLAN_LOCATIONS:
+            raise DriftError(
+                f"--map-alias {name}={location}: not a nuPlan location ({choices}); nuPlan's map "
+                "DB opens only these"
+            )
+    locations: dict[str, str] = {}
+    for name in maps:
+        location = aliases.get(name) or NETWORK_LOCATIONS.get(name) or MAP_ALIASES.get(name, name)
+        if location not in NUPLAN_LOCATIONS:
+            raise DriftError(
+                f"map {name}: no nuPlan location; give --map-alias {name}=LOCATION ({choices})"
+            )
+        other = next((n for n, loc in locations.items() if loc == location), None)
+        if other is not None:
+            raise DriftError(
+                f"maps {other} and {name} both go to {location}; nuPlan holds one map per "
+                f"location: give one of them another --map-alias ({choices})"
+            )
+        locations[name] = location
+    return locations
+
+
 def export_navsim(
     scenes: str | Path,
     out: str | Path,
@@ -296,17 +349,10 @@ def export_navsim(
     progress: bool = True,
 ) -> str:
     """Write ``scenes`` under ``out`` in NAVSIM's formats; returns a one-paragraph summary."""
-    from drift.data.navsim.gpkg import write_gpkg
-
     cache = SceneCache(scenes)
     out = Path(out)
     split = data_split or cache.split
-    aliases = dict(map_aliases or {})
-    unknown = sorted(set(aliases) - set(cache.manifest["maps"]))
-    if unknown:
-        raise DriftError(
-            f"--map-alias {unknown[0]}: no such map in {scenes} ({', '.join(cache.manifest['maps'])})"
-        )
+    locations = map_locations(list(cache.manifest["maps"]), map_aliases)  # validated first
     runs, broken = chains(cache)
     stats = {"inexact_headings": 0, "inexact_boxes": 0, "inexact_velocities": 0}
     jpegs = frames_written = 0
@@ -316,8 +362,7 @@ def export_navsim(
         log_names.append(log)
         frames, images = _log_frames(run, log, _width(cache, run[0]), stats)
         for frame in frames:
-            location = aliases.get(frame["map_location"], frame["map_location"])
-            frame["map_location"] = location
+            frame["map_location"] = locations[frame["map_location"]]
         path = out / LOGS_DIR / split / f"{log}.pkl"
         # NumPy 1.x array paths: NAVSIM pins numpy 1.23, which has no numpy._core (pickles.py)
         atomic_write_bytes(path, dumps(frames))
@@ -326,24 +371,35 @@ def export_navsim(
             rgb = np.asarray(cache.images(token)[f])
             write_jpeg(out / SENSORS_DIR / split / frames[j]["cams"]["CAM_F0"]["data_path"], rgb)
             jpegs += 1
-    versions = {}
-    for name in cache.manifest["maps"]:
-        location = aliases.get(name, name)
-        layers = cache.map(name)
-        write_gpkg(layers, out / "maps" / location / EXPORT_MAP_VERSION / "map.gpkg")
-        versions[location] = {"version": EXPORT_MAP_VERSION, "layers": {}}  # no raster layers
-    atomic_write_bytes(
-        out / "maps" / f"{MAP_VERSION}.json", json.dumps(versions, indent=2).encode()
-    )
+    write_maps(out / "maps", {loc: cache.map(name) for name, loc in locations.items()})
     write_filter(out / "scene_filter" / f"{split}.yaml", cache.tokens, log_names)
     inexact = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in stats.items() if v)
+    placed = ", ".join(f"{name} as {loc}" for name, loc in locations.items())
     return (
         f"{out}: {len(runs)} logs ({len(cache)} scenes, {frames_written} frames), {jpegs} CAM_F0 "
-        f"JPEGs, {len(versions)} maps; read back with --openscene-root {out} --maps-root "
-        f"{out / 'maps'} --split {split} --filter {out / 'scene_filter' / f'{split}.yaml'}"
+        f"JPEGs, maps {placed} (the other nuPlan locations without objects); read back with "
+        f"--openscene-root {out} --maps-root {out / 'maps'} --split {split} --filter "
+        f"{out / 'scene_filter' / f'{split}.yaml'}"
         + (f"; {broken} predecessor links not kept (frames disagree)" if broken else "")
         + (f"; not bit-exact: {inexact}" if inexact else "")
     )
+
+
+def write_maps(root: Path, layers: dict[str, MapLayers]) -> None:
+    """The nuPlan map package under ``root`` (NUPLAN_MAPS_ROOT): ``layers`` per location, a map
+    without objects for each other location (kept where an earlier export wrote one there), and
+    the index naming all four (navsim.md §1.1, §2)."""
+    from drift.data.navsim.gpkg import write_gpkg
+
+    for location in NUPLAN_LOCATIONS:
+        path = root / location / NUPLAN_MAP_VERSIONS[location] / "map.gpkg"
+        if location in layers:
+            write_gpkg(layers[location], path)
+        elif not path.exists():  # every layer, in the location's UTM zone, no objects
+            write_gpkg(MapLayers(location, {}, {}, {}, NUPLAN_UTM_CRS[location]), path)
+    # GPKGMapsDB reads <location>/<version>/map.gpkg from it; no raster layers are written
+    index = {loc: {"version": NUPLAN_MAP_VERSIONS[loc], "layers": {}} for loc in NUPLAN_LOCATIONS}
+    atomic_write_bytes(root / f"{MAP_VERSION}.json", json.dumps(index, indent=2).encode())
 
 
 def _width(cache: SceneCache, scene: Scene) -> int:

@@ -78,6 +78,22 @@ NUPLAN_LOCATIONS = (
     "us-nv-las-vegas-strip",
     "us-pa-pittsburgh-hazelwood",
 )
+# navsim.md §2: <location>/<version>/map.gpkg of the v1.0 map package (the per-location versions
+# of nuplan-maps-v1.0.json; nuPlan builds the path from them and checks nothing else)
+NUPLAN_MAP_VERSIONS = {
+    "sg-one-north": "9.17.1964",
+    "us-ma-boston": "9.12.1817",
+    "us-nv-las-vegas-strip": "9.15.1915",
+    "us-pa-pittsburgh-hazelwood": "9.17.1937",
+}
+# navsim.md §2: the UTM zone of each location (the projectedCoordSystem of its map), as proj
+# strings (EPSG:32648, 32619, 32611, 32617: WGS 84 / UTM north)
+NUPLAN_UTM_CRS = {
+    "sg-one-north": "+proj=utm +zone=48 +datum=WGS84 +units=m +no_defs",
+    "us-ma-boston": "+proj=utm +zone=19 +datum=WGS84 +units=m +no_defs",
+    "us-nv-las-vegas-strip": "+proj=utm +zone=11 +datum=WGS84 +units=m +no_defs",
+    "us-pa-pittsburgh-hazelwood": "+proj=utm +zone=17 +datum=WGS84 +units=m +no_defs",
+}
 LOGS_DIR = "navsim_logs"  # navsim.md §1.1: OPENSCENE_DATA_ROOT/navsim_logs/<split>/<log>.pkl
 SENSORS_DIR = "sensor_blobs"  # navsim.md §1.1: .../sensor_blobs/<split>/<log>/<CAM>/<tok>.jpg
 # navsim.md §1.7: the data split each standard NAVSIM split reads its logs from
