@@ -101,6 +101,46 @@ def test_log_pickles_open_under_numpy_1x(exported: Path) -> None:
         assert data[:2] == b"\x80\x04"  # protocol 4, NAVSIM's Python 3.9 default
 
 
+def _navsim_sensors(config: dict, iteration: int) -> list[str]:
+    """NAVSIM's SensorConfig.get_sensors_at_iteration (navsim/common/dataclasses.py)."""
+    return [
+        name
+        for name, include in config.items()
+        if (isinstance(include, bool) and include)
+        or (isinstance(include, list) and iteration in include)
+    ]
+
+
+def test_readme_names_the_sensor_config_that_loads(original: SceneCache, exported: Path) -> None:
+    """Only the history frames' CAM_F0 exists: NAVSIM's Scene loading (sensors of all 14 frames,
+    Scene.from_scene_dict_list) opens every scene with the README's SensorConfig, and would miss
+    files with build_all_sensors()."""
+    from drift.data.navsim.export_readme import SENSOR_CONFIG, sensor_config_call
+    from drift.data.navsim.logs import load_filter, load_log, scene_windows
+
+    call = "SensorConfig(cam_f0=[0, 1, 2, 3], cam_l0=False, cam_l1=False, cam_l2=False, "
+    call += "cam_r0=False, cam_r1=False, cam_r2=False, cam_b0=False, lidar_pc=False)"
+    assert sensor_config_call() == call and call in (exported / "README.md").read_text()
+    filt = load_filter(str(exported / "scene_filter" / "test.yaml"))
+    blobs = exported / "sensor_blobs" / "test"
+    configs = {"readme": SENSOR_CONFIG, "all": dict.fromkeys(SENSOR_CONFIG, True)}
+    missing, scenes = dict.fromkeys(configs, 0), 0
+    for path in sorted((exported / "navsim_logs" / "test").glob("*.pkl")):
+        frames = load_log(path)
+        for start in scene_windows(frames, filt):
+            scenes += 1
+            for k, frame in enumerate(frames[start : start + filt.num_frames]):
+                for key, config in configs.items():
+                    names = _navsim_sensors(config, k)
+                    files = [
+                        frame["cams"][n.upper()]["data_path"] for n in names if n != "lidar_pc"
+                    ]
+                    files += [frame["lidar_path"]] if "lidar_pc" in names else []
+                    missing[key] += sum(not (blobs / f).is_file() for f in files)
+    assert scenes == len(original)
+    assert missing["readme"] == 0 and missing["all"] > 0
+
+
 def test_inputs_are_bit_identical(original: SceneCache, reread: SceneCache) -> None:
     assert sorted(reread.tokens) == sorted(original.tokens)
     assert not reread.manifest.get("problems")

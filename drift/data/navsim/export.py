@@ -5,6 +5,7 @@ Layout under ``out`` (OPENSCENE_DATA_ROOT and NUPLAN_MAPS_ROOT in one)::
 
     navsim_logs/<split>/<log>.pkl                 one log per chain of consecutive scenes
     sensor_blobs/<split>/<log>/CAM_F0/<token>.jpg  the history frames' front camera
+    README.md                                     what exists, the SensorConfig that loads it
     maps/nuplan-maps-v1.0.json                    the four nuPlan locations → version
     maps/<location>/<version>/map.gpkg             nuPlan layers (drift.data.navsim.gpkg)
     scene_filter/<split>.yaml                     NAVSIM SceneFilter listing every scene token
@@ -40,6 +41,7 @@ from tqdm import tqdm
 from drift.data.atomic import atomic_write_bytes
 from drift.data.cache import SceneCache
 from drift.data.map import MapLayers
+from drift.data.navsim.export_readme import readme_text, sensor_config_call
 from drift.data.navsim.formats import (
     CAMERAS,
     LOGS_DIR,
@@ -373,11 +375,15 @@ def export_navsim(
             jpegs += 1
     write_maps(out / "maps", {loc: cache.map(name) for name, loc in locations.items()})
     write_filter(out / "scene_filter" / f"{split}.yaml", cache.tokens, log_names)
+    # which files exist and the one SensorConfig that loads them (export_readme.py)
+    readme = readme_text(out.resolve(), split, len(cache), len(runs), locations)
+    atomic_write_bytes(out / "README.md", readme.encode())
     inexact = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in stats.items() if v)
     placed = ", ".join(f"{name} as {loc}" for name, loc in locations.items())
     return (
         f"{out}: {len(runs)} logs ({len(cache)} scenes, {frames_written} frames), {jpegs} CAM_F0 "
-        f"JPEGs, maps {placed} (the other nuPlan locations without objects); read back with "
+        f"JPEGs (history frames only: load with {sensor_config_call()}, {out / 'README.md'}), "
+        f"maps {placed} (the other nuPlan locations without objects); read back with "
         f"--openscene-root {out} --maps-root {out / 'maps'} --split {split} --filter "
         f"{out / 'scene_filter' / f'{split}.yaml'}"
         + (f"; {broken} predecessor links not kept (frames disagree)" if broken else "")
