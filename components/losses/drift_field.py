@@ -137,6 +137,12 @@ def field_at_temperature(
     return attraction, repulsion
 
 
+def unit_rms(v: torch.Tensor) -> torch.Tensor:
+    """V_τ / λ_τ, λ_τ = sqrt(max(mean(V_τ²), 1e-8)) over every scene, proposal and dimension
+    (methods.md §1.3 step 5, §1.4)."""
+    return v / v.square().mean().clamp_min(1e-8).sqrt()
+
+
 def multi_temperature_field(
     x: torch.Tensor,
     positives: torch.Tensor,
@@ -164,7 +170,6 @@ def multi_temperature_field(
             xn, pn, positive_mask, distance_x, distance_pos, tau, cfg
         )
         v = (attraction - repulsion) * has_positive
-        magnitude = v.square().mean()
-        raw.append(magnitude)
-        total = total + v / magnitude.clamp_min(1e-8).sqrt()
+        raw.append(v.square().mean())
+        total = total + unit_rms(v)
     return total, raw
