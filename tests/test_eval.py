@@ -34,8 +34,33 @@ def cli(module: str, *args: str) -> subprocess.CompletedProcess:
 def test_every_scene_has_pdm_closed_fields(scored_cache: Path) -> None:
     for scene in SceneCache(scored_cache):
         assert scene.extras["pdm_states"].shape == (51, 11)
+        assert scene.extras["pdm_states_v2"].shape == (51, 11)  # navsim.md §4.1: v2-ranked
         assert scene.extras["pdm_centerline"].shape[1] == 3
         assert set(scene.extras["pdm_route_lane_ids"])
+
+
+def test_each_version_scores_against_its_own_reference(scored_cache: Path) -> None:
+    """from_scene reads pdm_states for v1 and pdm_states_v2 for v2; a cache built before the
+    v2 reference existed is refused for v2 in one line that says to rebuild (never scored
+    against the v1 reference), and still scores v1."""
+    from drift.errors import CacheError
+    from drift.scoring.metric_cache import from_scene
+
+    cache = SceneCache(scored_cache)
+    scene = cache.scene(cache.tokens[0])
+    layers = cache.map(scene.map_name)
+    scene.extras = dict(scene.extras)  # edited below: leave the cache's records alone
+    scene.extras["pdm_states_v2"] = scene.extras["pdm_states_v2"].copy()
+    scene.extras["pdm_states_v2"][:, 0] += 1.0  # tell the two apart
+    for version, key in (("v1", "pdm_states"), ("v2", "pdm_states_v2")):
+        np.testing.assert_array_equal(
+            from_scene(scene, layers, version).pdm_states, scene.extras[key]
+        )
+    del scene.extras["pdm_states_v2"]  # the format before the v2 reference
+    with pytest.raises(CacheError, match=r"no v2-ranked PDM-Closed reference.*rebuild") as info:
+        from_scene(scene, layers, "v2")
+    assert "\n" not in str(info.value) and scene.token in str(info.value)
+    from_scene(scene, layers, "v1")
 
 
 @pytest.mark.parametrize("agent", ["human", "constant_velocity", "pdm_closed"])

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -327,3 +328,100 @@ def test_pdm_closed_on_a_synthetic_chain_follows_the_centerline() -> None:
     assert result.debug["centerline_lanes"] == ["a", "b", "c", "d"]
     assert np.allclose(result.states[:, 1], 0.0) and np.all(np.diff(result.states[:, 0]) > 0)
     assert result.times_us[-1] == 5_000_000
+
+
+# ---- the v2-ranked reference (navsim.md §3.14 step 7, §4.1) ---------------------------------------
+GOLDEN_V2 = GOLDEN.with_name("golden_v2.json")
+
+
+@pytest.fixture(scope="module")
+def golden_v2() -> dict:
+    if not GOLDEN_V2.exists():
+        pytest.skip("golden_v2.json is missing")
+    return json.loads(GOLDEN_V2.read_text())
+
+
+def _built(golden_v2: dict, name: str, prev: bool) -> tuple[dict, np.ndarray, object]:
+    """A golden v2 frame through the build path (golden_scene → add_pdm_closed): its official
+    (HEAD, v2-ranked) reference and the scene with both of ours."""
+    from drift.scoring.golden import golden_scene
+
+    scene = _scene(golden_v2, name)
+    block = scene["metric_cache_prev" if prev else "metric_cache"]
+    official = np.array([p["rear_axle"] for p in block["pdm_closed_trajectory"]])
+    return scene, official, golden_scene(scene, "v2", prev=prev, pdm_from="ours")
+
+
+@pytest.mark.parametrize("prev", [False, True], ids=["now", "prev"])
+@pytest.mark.parametrize("name", ["straight_free", "static_obstacle", "intersection_straight",
+                                  "intersection_red", "curve", "initial_overlap"])  # fmt: skip
+def test_v2_reference_matches_heads_metric_cache(golden_v2: dict, name: str, prev: bool) -> None:
+    """Every golden v2 frame (12): our v2-ranked reference is HEAD's cached PDM-Closed trajectory;
+    the v1-ranked one is v1.1's (checked on golden_v1 above)."""
+    _, official, built = _built(golden_v2, name, prev)
+    np.testing.assert_allclose(built.extras["pdm_states_v2"][:, :3], official, atol=TOLERANCE)
+
+
+@pytest.mark.parametrize("name", ["static_obstacle", "curve"])
+def test_v1_ranking_picks_another_proposal_on_two_official_frames(
+    golden_v2: dict, name: str
+) -> None:
+    """On these prev frames HEAD's v2 ranking picks another proposal than v1's: the v1-ranked
+    reference is 10 m / 30 m away from HEAD's, and the prev-frame EP it gives is off by up to
+    0.24 / 0.39; the v2-ranked one gives the official prev-frame EP and pdm_score."""
+    from drift.scoring.golden import golden_map_layers
+    from drift.scoring.metric_cache import from_scene
+    from drift.scoring.pdm_score import score_v2
+
+    scene, official, built = _built(golden_v2, name, prev=True)
+    assert np.abs(built.extras["pdm_states"][:, :3] - official).max() > 5.0
+    layers = golden_map_layers(scene)
+    v2 = from_scene(built, layers, "v2")
+    with_v1_reference = replace(v2, pdm_states=np.asarray(built.extras["pdm_states"]))
+    wrong = 0
+    for case in scene["cases"]:
+        expected = case["official_prev_frame"]
+        ours = score_v2(v2, case["trajectory_local_prev"])
+        assert ours.metrics["ego_progress"] == pytest.approx(expected["ego_progress"], abs=1e-6)
+        other = score_v2(with_v1_reference, case["trajectory_local_prev"])
+        wrong += abs(other.metrics["ego_progress"] - expected["ego_progress"]) > 1e-3
+    assert wrong >= 3
+
+
+def test_v2_ranking_reusing_v1_equals_the_v2_scorer_alone(golden: dict) -> None:
+    """The second ranking reuses v1's ego areas, NC, raw progress and TTC (cut at step 31): every
+    v2 metric and score equal to a v2 scoring from scratch, on every golden scene and on a red
+    light under the ego."""
+    from drift.scoring.pdm_score import score_proposals_v2
+
+    results = [pdm_closed(*_inputs(s)) for s in golden["scenes"]]
+    results.append(pdm_closed(_chain_map(), _ego(10.0, v=8.0), 0, ["A", "B", "C", "D"], [], ["a"]))
+    for result in results:
+        debug = result.debug
+        alone = score_proposals_v2(debug["scoring_cache"], debug["simulated"])
+        assert alone.keys() == debug["metrics_v2"].keys()
+        for key, value in alone.items():
+            np.testing.assert_array_equal(debug["metrics_v2"][key], value, err_msg=key)
+
+
+def test_red_light_under_the_ego_gives_the_v2_tie_to_proposal_0() -> None:
+    """The ego stands in a red lane connector at t = 0: the red light is ignored as a lead (the
+    ego is within it) but TLC is 0 for every proposal, so every v2 score is 0 and np.argmax's first
+    maximum, proposal 0 (centerline, 0.2 × the speed limit), is the v2 reference; v1 has no TLC and
+    picks a faster one. Scored against each, the same agent trajectory gets another EP."""
+    from drift.scoring.pdm_score import score_v2
+    from tests.scoring_scenes import build_cache, straight_trajectory
+
+    result = pdm_closed(_chain_map(), _ego(10.0, v=8.0), 0, ["A", "B", "C", "D"], [], ["a"])
+    assert result.debug["collided"] == ["red_light_a"]
+    assert np.all(result.debug["metrics_v2"]["traffic_light_compliance"] == 0.0)
+    assert np.all(result.debug["scores_v2"] == 0.0) and result.debug["chosen_v2"] == 0
+    assert result.debug["chosen"] != 0
+    assert result.states_v2[-1, 0] < result.states[-1, 0] - 5.0  # the slow proposal stops short
+    cache = build_cache(8.0, ego_x=10.0, version="v2")
+    agent = straight_trajectory(6.0)  # ahead of the v2 reference, behind the v1 one
+    ep = {
+        key: score_v2(replace(cache, pdm_states=states), agent).metrics["ego_progress"]
+        for key, states in (("v1", result.states), ("v2", result.states_v2))
+    }
+    assert ep["v2"] == 1.0 and ep["v1"] < 0.75, ep

@@ -16,12 +16,14 @@ import numpy as np
 
 from drift.data.map import MapLayers
 from drift.data.scene import CURRENT_FRAME, CURRENT_STATE, TL_RED, Scene
-from drift.scoring.metric_cache import _frame_boxes, ego_state_vector
+from drift.scoring.metric_cache import PDM_STATES_KEY, _frame_boxes, ego_state_vector
 from drift.scoring.pdm_closed import pdm_closed
 
 
 def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
-    """Run PDM-Closed on the scene (navsim.md §3.14) and store its fields in ``scene.extras``."""
+    """Run PDM-Closed on the scene (navsim.md §3.14) and store its fields in ``scene.extras``:
+    the reference ranked by the v1 scorer (``pdm_states``, PDMS) and by the v2 scorer
+    (``pdm_states_v2``, EPDMS; navsim.md §4.1), from one simulation of the 15 proposals."""
     ego = ego_state_vector(
         scene.ego_pose, scene.ego_velocity[CURRENT_FRAME], scene.ego_acceleration[CURRENT_FRAME]
     )
@@ -39,7 +41,8 @@ def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
         _frame_boxes(scene, CURRENT_FRAME),
         red,
     )
-    scene.extras["pdm_states"] = result.states.astype(np.float64)
+    scene.extras[PDM_STATES_KEY["v1"]] = result.states.astype(np.float64)
+    scene.extras[PDM_STATES_KEY["v2"]] = result.states_v2.astype(np.float64)
     scene.extras["pdm_centerline"] = result.centerline.astype(np.float64)
     scene.extras["pdm_route_lane_ids"] = list(result.route_lane_ids)
     scene.extras["pdm_route_roadblock_ids"] = list(result.route_roadblock_ids)

@@ -14,7 +14,7 @@ from pathlib import Path
 from drift.data.map import CARPARK_AREA, INTERSECTION, Area, Lane, MapLayers, Roadblock
 from drift.data.scene import Scene
 from drift.errors import DriftError
-from drift.scoring.metric_cache import from_golden
+from drift.scoring.metric_cache import PDM_STATES_KEY, from_golden
 from drift.scoring.pdm_score import epdms, score_v1, score_v2
 
 V1_KEYS = (
@@ -196,8 +196,9 @@ def golden_scene(
     scene: dict, version: str = "v1", prev: bool = False, pdm_from: str = "official"
 ) -> Scene:
     """A golden scene description (navsim_frames, agents_global_2hz, map) in the project's scene
-    format. PDM-Closed's cached fields come from the official metric cache (``pdm_from="official"``)
-    or from our own PDM-Closed (``"ours"``)."""
+    format. PDM-Closed's cached fields come from the official metric cache (``pdm_from="official"``:
+    only the ``version``'s reference, the one the file holds) or from our own PDM-Closed
+    (``"ours"``: both references)."""
     import numpy as np
 
     from drift.data.scene import AGENT_TYPES, NUM_FRAMES, NUM_STATES, TL_GREEN, TL_RED
@@ -256,8 +257,10 @@ def golden_scene(
     block = scene["metric_cache_prev" if prev else "metric_cache"]
     extras: dict = {}
     if pdm_from == "official":
+        # the file's own reference: golden_v1's metric cache is v1.1's (v1-ranked), golden_v2's
+        # is HEAD's (v2-ranked, navsim.md §4.1), so it goes under that version's key only
         extras = {
-            "pdm_states": np.stack(
+            PDM_STATES_KEY[version]: np.stack(
                 [
                     [p["rear_axle"][0], p["rear_axle"][1], p["rear_axle"][2]] + [0.0] * 8
                     for p in block["pdm_closed_trajectory"]

@@ -43,6 +43,9 @@ AGENT_CLASSES = ("vehicle", "pedestrian", "bicycle")  # navsim.md §1.6: nuPlan 
 RED_LIGHT_PREFIX = "red_light_"  # navsim.md §4.1: red-light tokens
 V1_OBSERVATION_FRAMES = 11  # navsim.md §3.5: 2 Hz frames 0 … 5.0 s → 51 maps
 V2_OBSERVATION_FRAMES = 9  # navsim.md §3.5: 0 … 4.0 s → 41 maps
+# scene.extras keys of PDM-Closed's reference trajectory per version: NAVSIM v1.1's metric cache
+# ranks its 15 proposals with the v1 scorer, HEAD's with the v2 one (navsim.md §3.14 step 7, §4.1)
+PDM_STATES_KEY = {"v1": "pdm_states", "v2": "pdm_states_v2"}
 
 
 @dataclass
@@ -298,11 +301,34 @@ def red_light_steps(
     return out
 
 
+def _pdm_reference(scene, version: str) -> np.ndarray:  # noqa: ANN001 (Scene)
+    """The version's PDM-Closed reference from ``scene.extras`` (PDM_STATES_KEY), refused in one
+    line when the cache lacks it: never the other version's reference in its place."""
+    from drift.errors import CacheError
+
+    extras = scene.extras
+    if PDM_STATES_KEY["v1"] not in extras and PDM_STATES_KEY["v2"] not in extras:
+        raise CacheError(
+            f"scene {scene.token}: no PDM-Closed fields in the cache (built without the metric "
+            "cache, e.g. a training split); score a split built with data.curation.metric_cache"
+        )
+    if PDM_STATES_KEY[version] not in extras:
+        raise CacheError(
+            f"scene {scene.token}: the cache holds no {version}-ranked PDM-Closed reference "
+            f"('{PDM_STATES_KEY[version]}'; caches built before EPDMS had its own reference hold "
+            "only v1's); rebuild the cache with drift-data build to score this version"
+        )
+    return np.asarray(extras[PDM_STATES_KEY[version]], dtype=float)
+
+
 def from_scene(scene, layers: MapLayers, version: str = "v1") -> MetricCache:  # noqa: ANN001 (Scene)
     """The metric cache of one scene-cache record (navsim.md §3.5); PDM-Closed's fields come from
-    ``scene.extras`` (written at build time), the rest is computed here."""
+    ``scene.extras`` (written at build time), the rest is computed here. The reference trajectory
+    is the version's own: ``pdm_states`` (v1-ranked) for v1, ``pdm_states_v2`` (v2-ranked) for v2
+    (navsim.md §4.1)."""
     from drift.data.scene import CURRENT_FRAME, NUM_HISTORY_FRAMES
 
+    reference = _pdm_reference(scene, version)
     n_frames = V1_OBSERVATION_FRAMES if version == "v1" else V2_OBSERVATION_FRAMES
     frames = [_frame_boxes(scene, CURRENT_FRAME + k) for k in range(n_frames)]
     num_steps = 5 * (n_frames - 1) + 1
@@ -314,13 +340,6 @@ def from_scene(scene, layers: MapLayers, version: str = "v1") -> MetricCache:  #
     )
     ids, types, polygons = drivable_map(layers, centre_of(scene.ego_pose))
     extras = scene.extras
-    if "pdm_states" not in extras:
-        from drift.errors import CacheError
-
-        raise CacheError(
-            f"scene {scene.token}: no PDM-Closed fields in the cache (built without the metric "
-            "cache, e.g. a training split); score a split built with data.curation.metric_cache"
-        )
     past_times = scene.timestamp_us + (np.arange(NUM_HISTORY_FRAMES) - CURRENT_FRAME) * 500_000
     past = np.stack(
         [
@@ -338,9 +357,8 @@ def from_scene(scene, layers: MapLayers, version: str = "v1") -> MetricCache:  #
         map_polygons=polygons,
         route_lane_ids=list(extras["pdm_route_lane_ids"]),
         centerline=np.asarray(extras["pdm_centerline"], dtype=float),
-        pdm_times_us=scene.timestamp_us
-        + np.arange(len(extras["pdm_states"]), dtype=np.int64) * 100_000,
-        pdm_states=np.asarray(extras["pdm_states"], dtype=float),
+        pdm_times_us=scene.timestamp_us + np.arange(len(reference), dtype=np.int64) * 100_000,
+        pdm_states=reference,
         past_times_us=past_times.astype(np.int64),
         past_states=past,
         human_trajectory=scene.human_trajectory().astype(np.float64),

@@ -242,6 +242,8 @@ def traffic_light_compliance(observation: Observation, states: np.ndarray) -> np
     tlc = np.ones(len(states))
     for p in range(len(states)):
         for t, (_, polys) in enumerate(observation.red_lights[: states.shape[1]]):
+            if not len(polys):  # no red light at this step: nothing to meet
+                continue
             ego = Polygon(corners[p, t])
             if any(ego.intersects(Polygon(poly)) for poly in polys):
                 tlc[p] = 0.0

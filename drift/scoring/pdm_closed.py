@@ -10,15 +10,21 @@ What ``MetricCacheProcessor.compute_metric_cache`` runs once per scene, step by 
    at constant velocity along their (possibly flipped) heading, static objects fixed, red on-route
    lane connectors as obstacles; 26 maps at 0.2 s, indexed by t // 2;
 6. the IDM unroll of 3 paths (centerline, −1 m, +1 m) × 5 speed-limit fractions;
-7. simulation (:func:`drift.scoring.simulation.simulate_proposals`), scoring with the v1 PDMScorer
-   (:func:`drift.scoring.pdm_score.score_proposals_v1`), argmax, the winner extended to 50 steps.
+7. simulation (:func:`drift.scoring.simulation.simulate_proposals`), scoring, argmax (the first
+   maximum), the winner extended to 50 steps. NAVSIM v1.1's metric cache ranks with the v1
+   PDMScorer (:func:`drift.scoring.pdm_score.score_proposals_v1`), HEAD's with the v2 one
+   (:func:`drift.scoring.pdm_score.score_proposals_v2`, navsim.md §3.14 step 7 and §4.1: "the v2
+   reference trajectory is not v1's"). Both are made here from one simulation of the same 15
+   proposals (the unroll and the simulator are the same in both versions, navsim.md §4.8): the
+   v1-ranked reference serves PDMS, the v2-ranked one EPDMS.
 
 The proposals are scored on **the forecast** (``self._observation`` of the planner, as in
 ``AbstractPDMClosedPlanner._get_closed_loop_trajectory``), not on the 10 Hz ground-truth observation
 that the metric cache stores for scoring agents. NAVSIM's scorer skips red-light tokens in NC and
 TTC and starts both ignore lists with the tracks that overlap the ego at t = 0
-(``collided_track_ids``); our v1 scorer has no such list, so those tracks and the red lights are
-left out of the observation it is given, which is equivalent.
+(``collided_track_ids``); our scorers have no such list, so those tracks and the red lights are
+left out of the boxes they are given, which is equivalent. The red lights reach the v2 scorer's
+TLC as ``red_lights``, which reads no ignore list (see :func:`scoring_observation`).
 
 Deliberate replications of NAVSIM quirks (each marked ``quirk`` below): the leading agent at step 1
 is the zero-initialised row (so the first IDM step brakes with a 1 m gap); one
@@ -64,7 +70,7 @@ from drift.scoring.constants import (
 )
 from drift.scoring.ego import ego_centres, ego_corners
 from drift.scoring.metric_cache import MetricCache, Observation, drivable_map
-from drift.scoring.pdm_score import score_proposals_v1
+from drift.scoring.pdm_score import score_proposals_v1, score_proposals_v2
 from drift.scoring.route_correction import correct_route, dedupe_route
 from drift.scoring.simulation import interpolate_states, simulate_proposals
 
@@ -104,7 +110,8 @@ class PDMClosedResult:
 
     times_us: np.ndarray  # (51,) int64, t0 + 0.1 s * k
     # (51, 11): x, y, heading of the chosen proposal extended to 5 s; other columns 0 (§3.14 step 7)
-    states: np.ndarray
+    states: np.ndarray  # ranked by the v1 scorer (NAVSIM v1.1's metric cache: PDMS)
+    states_v2: np.ndarray  # ranked by the v2 scorer (HEAD's metric cache: EPDMS, navsim.md §4.1)
     # (K, 3) PDMPath states x, y, unwrapped heading (what EP / LK project onto)
     centerline: np.ndarray
     route_lane_ids: list[str]  # lanes and lane connectors of the corrected route
@@ -396,6 +403,7 @@ class _Forecast:
     maps: list[np.ndarray]  # 26 × (N,) shapely polygons
     box_coords: np.ndarray  # (26, B, 5, 2) rings of the B = N − red boxes
     collided: np.ndarray  # (N,) bool, ``collided_track_ids``
+    red_rings: list[np.ndarray] = field(default_factory=list)  # (P_i, 2) of each red light
 
     def __getitem__(self, time_idx: int) -> np.ndarray:
         return self.maps[time_idx // OBSERVATION_SAMPLE_RES]
@@ -526,20 +534,24 @@ def build_forecast(
         maps=maps,
         box_coords=box_coords,
         collided=collided,
+        red_rings=[np.asarray(layers.lanes[c].polygon, dtype=np.float64) for c in red_ids],
     )
 
 
 def scoring_observation(
     forecast: _Forecast, num_steps: int = OBSERVATION_SAMPLES + OBSERVATION_SAMPLE_RES
 ) -> Observation:
-    """The forecast as the Observation our v1 scorer reads: ``num_steps`` (52) 10 Hz steps, step t
-    being map t // 2; red lights and the tracks overlapping the ego at t = 0 are left out (NAVSIM's
-    scorer skips red-light tokens and starts its NC / TTC ignore lists with
-    ``collided_track_ids``)."""
+    """The forecast as the Observation our scorers read: ``num_steps`` (52) 10 Hz steps, step t
+    being map t // 2; red lights and the tracks overlapping the ego at t = 0 are left out of the
+    boxes (NAVSIM's scorer skips red-light tokens in NC / TTC and starts both ignore lists with
+    ``collided_track_ids``). The red lights are the v2 scorer's ``red_lights`` at every step, the
+    ones the ego starts in included: TLC reads every red-light token of ``observation[t]`` and no
+    ignore list (navsim.md §4.1); the v1 scorer does not read them."""
     keep = np.flatnonzero(~forecast.is_red & ~forecast.collided)
     tokens = [forecast.tokens[i] for i in keep]
     ids = np.arange(len(keep), dtype=np.int64)
     per_map = [(ids, forecast.box_coords[m][keep, :4]) for m in range(len(forecast.maps))]
+    red_tokens = [t for t, red in zip(forecast.tokens, forecast.is_red, strict=True) if red]
     return Observation(
         tokens=tokens,
         types=[forecast.types[i] for i in keep],
@@ -547,6 +559,7 @@ def scoring_observation(
         first_heading=forecast.heading[keep].copy(),
         first_speed=forecast.speed[keep].copy(),
         steps=[per_map[t // OBSERVATION_SAMPLE_RES] for t in range(num_steps)],
+        red_lights=[(list(red_tokens), list(forecast.red_rings)) for _ in range(num_steps)],
     )
 
 
@@ -750,25 +763,33 @@ def pdm_closed(
         pdm_times_us=times_us,
         pdm_states=np.zeros((len(times_us), STATE_SIZE)),
     )
+    # simulate once, rank twice (navsim.md §3.14 step 7): np.argmax takes the first maximum, so
+    # a tie (e.g. TLC 0 for every proposal when the ego starts on a red connector) goes to 0
     metrics = score_proposals_v1(cache, simulated)
+    metrics_v2 = score_proposals_v2(cache, simulated, v1=metrics)  # reuses v1's areas, NC, TTC
     chosen = int(np.argmax(metrics["score"]))
-    trajectory = generator.extend(chosen)
-    raw = np.zeros((NUM_TRAJECTORY_POSES + 1, STATE_SIZE))
-    raw[:, :3] = trajectory
+    chosen_v2 = int(np.argmax(metrics_v2["score"]))
+    raw = _extended(generator, chosen)
+    raw_v2 = raw if chosen_v2 == chosen else _extended(generator, chosen_v2)
     # the stored InterpolatedTrajectory sampled at its own 0.1 s time points
     states = interpolate_states(times_us, raw, times_us)
+    states_v2 = interpolate_states(times_us, raw_v2, times_us)
     return PDMClosedResult(
         times_us=times_us,
         states=states,
+        states_v2=states_v2,
         centerline=centerline.states,
         route_lane_ids=route_lanes,
         route_roadblock_ids=route_ids,
         debug={
             "chosen": chosen,
+            "chosen_v2": chosen_v2,
             "starting_lane": start,
             "centerline_lanes": centerline_lanes,
             "scores": np.asarray(metrics["score"]),
+            "scores_v2": np.asarray(metrics_v2["score"]),
             "metrics": metrics,
+            "metrics_v2": metrics_v2,
             "proposals": proposals.copy(),
             "simulated": simulated,
             "leading": generator.lead.copy(),
@@ -776,8 +797,18 @@ def pdm_closed(
             "forecast_tokens": forecast.tokens,
             "collided": [t for t, c in zip(forecast.tokens, forecast.collided, strict=True) if c],
             "raw_states": raw,
+            "raw_states_v2": raw_v2,
+            "scoring_cache": cache,
         },
     )
+
+
+def _extended(generator: _Generator, proposal: int) -> np.ndarray:
+    """(51, 11) the proposal extended to 50 steps with its IDM (x, y, heading; rest 0). Extending
+    one proposal reads and writes only its own rows, so a second one can follow."""
+    raw = np.zeros((NUM_TRAJECTORY_POSES + 1, STATE_SIZE))
+    raw[:, :3] = generator.extend(proposal)
+    return raw
 
 
 # --------------------------------------------------------------------------------------------------

@@ -188,34 +188,61 @@ def _centre_in_intersection(smap: M.ScoringMap, states: np.ndarray) -> np.ndarra
 
 
 # ---- v2 ---------------------------------------------------------------------------------------
-def _v2_metrics(
-    cache: MetricCache, states: np.ndarray, observation: Observation, with_history: bool
+def _v2_shared(
+    cache: MetricCache, states: np.ndarray, observation: Observation, smap: M.ScoringMap
 ) -> dict[str, np.ndarray]:
-    smap = M.ScoringMap(cache)
+    """What v2 computes as v1 does: ego areas, NC, raw progress, TTC over steps 0…31."""
     trees = M._step_trees(observation)
     areas = M.ego_areas(smap, states)
-    centre_in_box = _centre_in_intersection(smap, states)
     nc, collision_idx = M.no_at_fault_collisions(observation, trees, states, areas)
     rear_in_box = _rear_in_intersection(smap, states)
     ttc, ttc_idx = M.time_to_collision(
         observation, trees, states, areas, rear_in_box, V2_TTC_LAST_STEP
     )
+    raw = M.raw_progress(cache.centerline, states)
+    return {"areas": areas, "nc": nc, "collision_idx": collision_idx, "ttc": ttc,
+            "ttc_idx": ttc_idx, "raw": raw}  # fmt: skip
+
+
+def _v2_shared_from_v1(v1: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """:func:`_v2_shared` from v1's metrics of the same states on the same observation: ego
+    areas, NC and raw progress are v1's; TTC runs the same loop over t, only stopping at 31
+    instead of 40 (navsim.md §3.10), so its first violation is v1's when that is ≤ 31."""
+    ttc_idx = np.where(v1["ttc_time_idx"] <= V2_TTC_LAST_STEP, v1["ttc_time_idx"], -1)
+    return {"areas": v1["ego_areas"], "nc": v1["no_at_fault_collisions"],
+            "collision_idx": v1["collision_time_idx"], "ttc": np.where(ttc_idx >= 0, 0.0, 1.0),
+            "ttc_idx": ttc_idx, "raw": v1["raw_progress_m"]}  # fmt: skip
+
+
+def _v2_metrics(
+    cache: MetricCache,
+    states: np.ndarray,
+    observation: Observation,
+    with_history: bool,
+    v1: dict[str, np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
+    """v2 metrics of every proposal; ``v1``: :func:`score_proposals_v1` of the same states on the
+    same cache, whose shared parts are reused instead of recomputed."""
+    smap = M.ScoringMap(cache)
+    shared = _v2_shared(cache, states, observation, smap) if v1 is None else _v2_shared_from_v1(v1)
+    areas = shared["areas"]
+    centre_in_box = _centre_in_intersection(smap, states)
     history = None
     if with_history and cache.past_states is not None:
         history = history_states(cache.past_times_us, cache.past_states)
     out = {
-        "no_at_fault_collisions": nc,
+        "no_at_fault_collisions": shared["nc"],
         "drivable_area_compliance": M.drivable_area_compliance(areas),
         "driving_direction_compliance": M.driving_direction_compliance(
             states, areas, centre_in_box
         ),
         "traffic_light_compliance": M.traffic_light_compliance(observation, states),
-        "time_to_collision_within_bound": ttc,
+        "time_to_collision_within_bound": shared["ttc"],
         "lane_keeping": M.lane_keeping(cache.centerline, states, centre_in_box),
         "history_comfort": history_comfort(history, states),
-        "_raw": M.raw_progress(cache.centerline, states),
-        "_collision_idx": collision_idx,
-        "_ttc_idx": ttc_idx,
+        "_raw": shared["raw"],
+        "_collision_idx": shared["collision_idx"],
+        "_ttc_idx": shared["ttc_idx"],
     }
     # navsim.md §4.3: EP normalised by the best masked progress, raw value not masked, 5 m
     multiplier = np.prod([out[k] for k in V2_MULTIPLIERS], axis=0)
@@ -224,6 +251,23 @@ def _v2_metrics(
         np.clip(out["_raw"] / best, 0, 1) if best > PROGRESS_THRESHOLD_M else np.ones(len(states))
     )
     return out
+
+
+def score_proposals_v2(
+    cache: MetricCache, states: np.ndarray, v1: dict[str, np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
+    """v2 metrics and pdm_score of every simulated proposal (P, 41, 11), EP normalised across them:
+    how HEAD's PDM-Closed ranks its 15 proposals (navsim.md §3.14 step 7 [v2], §4.1).
+
+    ``AbstractPDMClosedPlanner`` builds ``PDMScorer(proposal_sampling)`` with HEAD's default
+    ``PDMScorerConfig`` and ranks by its ``pdm_score`` column: no history (HC = 1), EC left out
+    (denominator 14), no human filter, TTC over steps 0…31, TLC on the observation's red lights.
+    ``v1``: :func:`score_proposals_v1` of the same states and cache, to reuse (same result)."""
+    values = _v2_metrics(cache, states, cache.observation, with_history=False, v1=v1)
+    multiplier = np.prod([values[k] for k in V2_MULTIPLIERS], axis=0)
+    weighted = sum(w * values[k] for k, w in V2_WEIGHTS.items()) / sum(V2_WEIGHTS.values())
+    values["score"] = multiplier * weighted  # = _v2_score(..., EC NaN) per proposal
+    return values
 
 
 def _v2_score(metrics: dict[str, float], ec: float) -> float:
