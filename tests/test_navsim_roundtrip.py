@@ -361,6 +361,32 @@ def test_cli_export_and_build(original: SceneCache, tmp_path: Path, capsys) -> N
 
 
 @pytest.mark.slow
+def test_scenes_of_all_four_networks(tmp_path: Path) -> None:
+    """Issue 12's case: scenes of every embedded network export to one folder whose logs name
+    nuPlan locations only, each network's map at its own location, read back whole (1 minute)."""
+    synth = tiny_synth_config(networks=list(NETWORK_LOCATIONS), shard_size=4, sim_duration_s=150.0)
+    orig = tmp_path / "orig" / "test"
+    build_cache("synth", "test", 16, 0, orig, 64, synth, 1, False, ANNOTATE_HOOK, CURATION_OFF)
+    cache = SceneCache(orig)
+    assert sorted(cache.manifest["maps"]) == sorted(NETWORK_LOCATIONS)  # every network's map
+    root = tmp_path / "navsim"
+    export_navsim(orig, root, progress=False)
+    for path in (root / "navsim_logs" / "test").glob("*.pkl"):
+        for frame in pickle.loads(path.read_bytes()):
+            assert frame["map_location"] in NUPLAN_LOCATIONS
+    from drift.data.navsim.source import load_map
+
+    for network, location in NETWORK_LOCATIONS.items():
+        layers = load_map(str(root / "maps"), location)
+        assert list(layers.lanes) == list(cache.map(network).lanes), network
+    reread = tmp_path / "reread" / "test"
+    manifest = read_back(root, reread)
+    assert not manifest.get("problems") and manifest["count"] == len(cache)
+    by_token = {s.token: s.map_name for s in SceneCache(reread)}
+    assert by_token == {t: NETWORK_LOCATIONS[cache.scene(t).map_name] for t in cache.tokens}
+
+
+@pytest.mark.slow
 def test_round_trip_200_scenes(tmp_path: Path) -> None:
     """Issue 6's acceptance size: 200 curated embedded test scenes (about 6 minutes)."""
     synth = tiny_synth_config(networks=["DRT", "bs3d"], shard_size=50, sim_duration_s=240.0)

@@ -380,10 +380,12 @@ def export_navsim(
     atomic_write_bytes(out / "README.md", readme.encode())
     inexact = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in stats.items() if v)
     placed = ", ".join(f"{name} as {loc}" for name, loc in locations.items())
+    empty = [loc for loc in NUPLAN_LOCATIONS if loc not in locations.values()]
+    placed += f"; no scenes on {', '.join(empty)}" if empty else ""
     return (
         f"{out}: {len(runs)} logs ({len(cache)} scenes, {frames_written} frames), {jpegs} CAM_F0 "
         f"JPEGs (history frames only: load with {sensor_config_call()}, {out / 'README.md'}), "
-        f"maps {placed} (the other nuPlan locations without objects); read back with "
+        f"maps {placed}; read back with "
         f"--openscene-root {out} --maps-root {out / 'maps'} --split {split} --filter "
         f"{out / 'scene_filter' / f'{split}.yaml'}"
         + (f"; {broken} predecessor links not kept (frames disagree)" if broken else "")

@@ -47,7 +47,8 @@ def readme_text(out: Path, split: str, scenes: int, logs: int, locations: dict[s
   locations (nuPlan's map DB opens every one of them when it starts):
 {placed}
 
-  the other locations hold a map with every layer and no objects. A map's coordinates are its
+  every other location holds a map with every layer and no objects (or the map an earlier
+  export into this folder wrote there). A map's coordinates are its
   network's, in the CRS its `meta` layer names (`projectedCoordSystem`), not the location's.
 - `scene_filter/{split}.yaml`: a NAVSIM `SceneFilter` naming every scene token.
 
