@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 from functools import lru_cache
 
 import numpy as np
@@ -66,28 +67,30 @@ def region_edges(name: str, split: str, synth: dict) -> list[str]:
 
 
 def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> list[ShardJob]:
-    """Shards of ``synth['shard_size']`` scenes, each on one network chosen by in-split road km."""
+    """Shards of at most ``synth['shard_size']`` scenes, each on one network: every network of
+    ``synth['networks']`` gets its share of the ``count`` scenes by in-split road km, and every
+    prefix of the shards holds each network's share within one shard (``allocate``)."""
     if split not in SPLITS:
         raise DriftError(
             f"unknown split {split!r} for source synth; valid splits: {', '.join(SPLITS)}"
         )
     networks = list(synth["networks"])
-    km = np.array(
-        [
-            sum(network_index(n).edge_length[e] for e in region_edges(n, split, synth))
-            for n in networks
-        ]
-    )
-    if km.sum() == 0:
+    km = [
+        sum(network_index(n).edge_length[e] for e in region_edges(n, split, synth))
+        for n in networks
+    ]
+    if sum(km) == 0:
         raise DriftError(
             f"no road of split {split!r} in networks {networks}; add networks or change region_cell_m"
         )
-    rng = np.random.default_rng(_seed_of("plan", split, seed))
-    by_km = [networks[i] for i in np.argsort(-km, kind="stable") if km[i] > 0]
-    size = int(synth["shard_size"])
-    jobs = []
-    for index, first in enumerate(range(0, count, size)):
-        network = networks[int(rng.choice(len(networks), p=km / km.sum()))]
+    # the seed only breaks ties (equal remainders, equal deadlines): a fixed rank per network
+    rank = [
+        int(r) for r in np.random.default_rng(_seed_of("plan", split, seed)).permutation(len(km))
+    ]
+    by_km = [networks[i] for i in np.argsort(-np.asarray(km), kind="stable") if km[i] > 0]
+    jobs, first = [], 0
+    for index, (which, size) in enumerate(allocate(km, count, int(synth["shard_size"]), rank)):
+        network = networks[which]
         jobs.append(
             ShardJob(
                 index=index,
@@ -96,13 +99,53 @@ def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> li
                 network=network,
                 demand_seed=_seed_of("demand", split, seed, index),
                 first_index=first,
-                count=min(size, count - first),
+                count=size,
                 image_width=image_width,
                 synth=dict(synth),
                 fallbacks=tuple(n for n in by_km if n != network),
             )
         )
+        first += size
     return jobs
+
+
+def allocate(
+    km: list[float], count: int, shard_size: int, rank: list[int]
+) -> list[tuple[int, int]]:
+    """(network index, scenes) of each shard, in build order.
+
+    Each network gets its share ``count · km / Σkm`` of the scenes, rounded by largest remainder
+    (within one scene), cut into near-equal shards of at most ``shard_size`` scenes: so a small
+    build still spreads over the networks (60 test scenes: DRT 32, A10KW 15, bs3d 12, fkk_in 1),
+    at the cost of at most one smaller shard (one more simulation) per network. The shards are
+    ordered by earliest eligible deadline first (EEVDF, Stoica & Abdel-Wahab 1995, TR-95-22):
+    among the networks that have not had more than their share of the scenes so far, the one whose
+    next shard's end falls due first. Its lag bound keeps every prefix of S scenes within one
+    shard of ``S · quota / count`` scenes per network, so within one shard and one scene of
+    ``S · km / Σkm``; ``rank`` (lower first) breaks ties."""
+    shares = [Fraction(k) / Fraction(sum(km)) for k in km]  # exact: the same plan on any machine
+    quota = [int(count * share) for share in shares]
+    left_over = sorted(range(len(km)), key=lambda j: (-(count * shares[j] - quota[j]), rank[j]))
+    for j in left_over[: count - sum(quota)]:
+        quota[j] += 1
+    shards = [_near_equal(n, shard_size) for n in quota]
+    weight = [Fraction(n, count) for n in quota]  # all networks end together: EEVDF's steady case
+    taken, held, done, order = [0] * len(km), [0] * len(km), 0, []
+    while done < count:
+        eligible = [
+            j for j in range(len(km)) if taken[j] < len(shards[j]) and weight[j] * done >= held[j]
+        ]  # never empty: the lags weight · done − held sum to 0, a finished network's is < 0
+        j = min(eligible, key=lambda j: ((held[j] + shards[j][taken[j]]) / weight[j], rank[j]))
+        size = shards[j][taken[j]]
+        order.append((j, size))
+        taken[j], held[j], done = taken[j] + 1, held[j] + size, done + size
+    return order
+
+
+def _near_equal(scenes: int, shard_size: int) -> list[int]:
+    """``scenes`` in the fewest shards of at most ``shard_size``, their sizes one apart at most."""
+    shards = -(-scenes // shard_size)
+    return [scenes // shards + (k < scenes % shards) for k in range(shards)]
 
 
 def _plausible(states: np.ndarray, synth: dict) -> bool:
