@@ -182,7 +182,8 @@ NAMED = {
     "jumps_1000m": np.stack([np.arange(1, 9) * 1000.0, np.zeros(8), np.zeros(8)], axis=-1),
     "heading_flips": BASE + np.stack([np.zeros(8), np.zeros(8), np.arange(8) % 2 * np.pi], -1),
     # found by the property test above: the ego reverses at 33 m/s and a track's centroid lies
-    # on its heading line, where nuPlan's arccos is NaN; the fast path clipped it to 0° (TTC 0)
+    # on its heading line, where nuPlan's unclipped arccos can be NaN; the fast path clipped it
+    # to 0° (TTC 0) while the reference did not: both clip now (navsim.md §3.7)
     "back_300km": np.stack([np.full(8, -3e5), np.full(8, -3e5), np.zeros(8)], axis=-1),
     "back_1e6_heading_1e6": np.stack([np.full(8, -1e6), np.full(8, -1e6), np.full(8, 1e6)], -1),
 }

@@ -632,3 +632,70 @@ def test_ttc_track_centred_on_the_rear_axle_is_not_ahead() -> None:
     result = score("v1", {"agents": [track("twin", 0.0, 0.0, vx=10.0)]}, straight_trajectory(10.0))
     assert result.metrics[NC] == 1.0
     assert result.metrics[TTC] == 1.0
+
+
+ON_LINE_THETA = 0.7  # rad: a heading whose cos / sin are inexact (at 0 the dot product is exact)
+ON_LINE_ORIGIN = np.array([500.0, 300.0])  # rear axle, global
+
+
+def _on_line_track() -> tuple[float, np.ndarray]:
+    """A box on the ego's heading line (heading ON_LINE_THETA, its centre d m ahead of the rear
+    axle) whose shapely centroid gives a dot product that rounds past 1 on this CPU, in the
+    reference's expression and in the fast path's: (d, centroid). Searched, as which d round
+    up depends on the CPU's arithmetic."""
+    from shapely.geometry import Polygon
+
+    from drift.data.geometry import box_corners
+
+    heading = np.array([np.cos(ON_LINE_THETA), np.sin(ON_LINE_THETA)])
+    # the box's rear (d − 2.4) behind the front of the t = 0 box projected 0.9 s at 10 m/s
+    # (13.05 m) and ahead of the braking ego's front at 0.9 s (11.6 m)
+    for d in np.linspace(14.3, 15.3, 2001):
+        centre = ON_LINE_ORIGIN + d * heading
+        box = np.array([[*centre, ON_LINE_THETA, 4.8, 2.0]])
+        centroid = np.asarray(Polygon(box_corners(box)[0]).centroid.coords[0])
+        v = centroid - ON_LINE_ORIGIN
+        norm = np.sqrt(v[0] * v[0] + v[1] * v[1])
+        reference = heading @ (v / np.linalg.norm(v))  # nuPlan's expression, unclipped
+        fast = heading[0] * (v[0] / norm) + heading[1] * (v[1] / norm)
+        if reference > 1.0 and fast > 1.0:
+            return float(d), centroid
+    raise AssertionError("no on-line point whose dot product rounds past 1 on this CPU")
+
+
+@BOTH
+def test_ttc_track_on_the_heading_line_is_ahead_whatever_the_rounding(version: str) -> None:
+    """navsim.md §3.7: a track exactly on the ego's heading line, its dot product rounding one ulp
+    past 1 (nuPlan's unclipped arccos: NaN, neither ahead nor behind, so TTC ignores it). Clipped
+    to [−1, 1] it is 0°, ahead: the t = 0 box projected 0.9 s meets it, TTC 0 at t = 0, on the
+    reference path and on the fast path. The ego brakes, so its own box never touches it (NC 1)."""
+    from drift.scoring.fast import _relative_angles, score_batch
+    from drift.scoring.metric_cache import _observation_from_tracks
+    from drift.scoring.metrics import _relative_angle
+    from tests.test_scoring_properties import transform_cache
+
+    d, centroid = _on_line_track()
+    pose = np.array([*ON_LINE_ORIGIN, ON_LINE_THETA])
+    heading = np.array([np.cos(ON_LINE_THETA), np.sin(ON_LINE_THETA)])
+    with np.errstate(invalid="ignore"):
+        v = centroid - ON_LINE_ORIGIN
+        assert np.isnan(np.arccos(heading @ (v / np.linalg.norm(v))))  # nuPlan's answer: NaN
+    assert _relative_angle(pose, centroid) == 0.0
+    assert _relative_angles(pose[None], centroid[None])[0] == 0.0
+
+    cache = transform_cache(build_cache(10.0, version=version), ON_LINE_THETA, ON_LINE_ORIGIN)
+    centre = ON_LINE_ORIGIN + d * heading
+    step = {"token": "on_line", "type": "vehicle", "is_agent": True, "x": centre[0],
+            "y": centre[1], "heading": ON_LINE_THETA, "length": 4.8, "width": 2.0,
+            "vx": 0.0, "vy": 0.0}  # fmt: skip
+    steps = len(cache.observation.steps)
+    per_step = [[dict(step)] if k == 9 else [] for k in range(steps)]  # seen at 0.9 s only
+    red = [([], []) for _ in range(steps)] if version == "v2" else None
+    cache.observation = _observation_from_tracks(per_step, red)
+    np.testing.assert_allclose(cache.ego_state[:3], pose, atol=1e-9)
+    poses = braking_trajectory(10.0, 6.0)
+    reference = score_v1(cache, poses) if version == "v1" else score_v2(cache, poses)
+    (fast,) = score_batch([cache], poses[None], version)
+    for result in (reference, fast):
+        assert result.metrics[NC] == 1.0
+        assert result.metrics[TTC] == 0.0 and result.ttc_time_idx == 0

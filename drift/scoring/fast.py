@@ -28,7 +28,7 @@ and every metric is equal; ``solver="solve"`` (batched LU instead of 40×40 SVDs
 leaves the states within ~1e-12 of the reference (no metric changed in the tests). The 0 / 0.5 /
 1 metrics are equal, EP and the scores equal to the last bit in every test; the design only
 relies on that for comfort and the nuPlan relative angle, where values within 1e-9 of a bound are
-recomputed the reference's way.
+recomputed the reference's way (both clip its dot product to [−1, 1], navsim.md §3.7).
 """
 
 from __future__ import annotations
@@ -96,10 +96,6 @@ from drift.scoring.simulation import reference_proposal_states
 
 REF, AGENT, HUMAN = 0, 1, 2  # proposal roles
 ANGLE_MARGIN = 1e-9  # rad: closer to 30° / 150° than this, the exact nuPlan angle is recomputed
-# |cos| closer to 1 than this (angle within ~1.4e-6 rad of 0 or π): the reference's dot product
-# may round past ±1, where nuPlan's arccos gives NaN (neither ahead nor behind), so it is
-# recomputed too; clipping alone turned such a NaN into 0° ("ahead": a TTC violation)
-COS_MARGIN = 1e-12
 _DRIVABLE = (ROADBLOCK, INTERSECTION, CARPARK_AREA)
 _LANE_LIKE = (LANE, LANE_CONNECTOR)
 DEFAULT_CHUNK = 256  # requests per internal batch (bounds memory; larger gains little)
@@ -477,9 +473,11 @@ def _contained(
 
 # ---- nuPlan relative angle ----------------------------------------------------------------------
 def _relative_angles(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``metrics._relative_angle`` for (n, 3) poses and (n, 2) points; values within
-    ANGLE_MARGIN of 30° / 150°, or with |cos| within COS_MARGIN of 1, are recomputed with the
-    reference function (whose BLAS dot products may round differently)."""
+    """``metrics._relative_angle`` for (n, 3) poses and (n, 2) points, the dot product clipped to
+    [−1, 1] as there (navsim.md §3.7: a point on the heading line is 0° / 180°, not nuPlan's NaN
+    when rounding pushes the dot product past ±1); values within ANGLE_MARGIN of 30° / 150°, and
+    points on the rear axle (NaN), are recomputed with the reference function (whose BLAS dot
+    products may round differently)."""
     if len(poses) == 0:
         return np.zeros(0)
     hx, hy = np.cos(poses[:, 2]), np.sin(poses[:, 2])
@@ -493,7 +491,6 @@ def _relative_angles(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
         | (np.abs(angle - M.BEHIND_ANGLE) <= ANGLE_MARGIN)
         | (norm < 1e-100)
         | ~np.isfinite(angle)
-        | (np.abs(cos) >= 1.0 - COS_MARGIN)
     )
     for i in np.flatnonzero(near):
         angle[i] = M._relative_angle(poses[i], points[i])

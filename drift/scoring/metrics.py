@@ -82,13 +82,18 @@ def ego_areas(smap: ScoringMap, states: np.ndarray) -> np.ndarray:
 
 
 def _relative_angle(ego_pose: np.ndarray, point: np.ndarray) -> float:
-    """arccos of the ego heading vector · the unit vector to the point (nuPlan idm utils), with
-    nuPlan's edge cases: a point on the rear axle, or a dot product rounding past ±1, gives NaN,
-    which is neither ahead (< 30°) nor behind (> 150°)."""
+    """arccos of the ego heading vector · the unit vector to the point (nuPlan idm utils).
+
+    The dot product is clipped to [−1, 1] (navsim.md §3.7, a deliberate deviation): nuPlan does
+    not clip, so a point exactly on the ego's heading line, whose dot product rounds one ulp past
+    ±1 on some CPUs and not on others, gets NaN there (neither ahead (< 30°) nor behind (> 150°):
+    onto TTC's ignore list); clipped, it is 0° / 180° whatever the CPU's rounding, as the geometry
+    says. A point on the rear axle (0 / 0) stays NaN, as in nuPlan."""
     heading = np.array([np.cos(ego_pose[2]), np.sin(ego_pose[2])])
     vector = np.asarray(point, dtype=float) - ego_pose[:2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return float(np.arccos(heading @ (vector / np.linalg.norm(vector))))
+        cos = heading @ (vector / np.linalg.norm(vector))
+        return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def _step_trees(observation: Observation) -> list[tuple[STRtree | None, np.ndarray, list[Polygon]]]:
