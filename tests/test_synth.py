@@ -180,6 +180,18 @@ def test_every_network_has_its_share_of_road_in_every_split(name: str) -> None:
     np.testing.assert_allclose(km / km.sum(), shares, atol=0.03)
 
 
+def test_traffic_lights_are_dealt_with_the_road() -> None:
+    # DRT's 14 lights (5 in one cell): a deal by road km alone left its test split without any
+    synth = tiny_synth_config(networks=["DRT"])
+    regions = network_regions("DRT", synth["region_cell_m"], tuple(synth["split_fractions"]))
+    lights = np.zeros(len(SPLITS))
+    for links in network_index("DRT").tl_links.values():
+        for split in {regions.lanes[c] for link in links for c in link if c in regions.lanes}:
+            lights[SPLITS.index(split)] += 1
+    assert np.all(lights > 0), lights
+    np.testing.assert_allclose(lights / lights.sum(), [0.7, 0.1, 0.2], atol=0.05)
+
+
 def test_cell_deal_gives_every_split_road_when_three_cells_allow() -> None:
     # fkk_in's shape at 400 m: one cell with 71 % of the road, three small ones (m)
     km = {(0, 0): 1050.0, (0, 1): 210.0, (1, 0): 140.0, (1, 1): 70.0, (2, 2): 0.0}

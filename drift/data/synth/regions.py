@@ -4,8 +4,8 @@ Each network is cut into square cells, and the cells are dealt out to the splits
 road length so that each split gets its share (``fractions``) of that network's road km. A deal
 goes through the cells in a hashed order of (network, cell) and gives each cell to the split
 furthest below its share of the km dealt so far (largest deficit). Of ``ORDERS`` such hashed
-orders the one whose deal is closest to the shares is kept, one that leaves no split without road
-first: so every network with at least three road cells has road in all three splits, even a small
+orders the one whose deal is closest to the shares, of road km and of traffic lights, is kept, one
+that leaves no split without road first: so every network with at least three road cells has road in all three splits, even a small
 one (fkk_in: four cells at 400 m, one of them 71 % of its 1.5 km; its val cell, 0.14 km of short
 streets, yields no scenes, so val shards planned on it fill up from the other networks), and the
 assignment never depends on the build seed. A roadblock belongs to the cell of its first lane's midpoint, a junction's
@@ -61,7 +61,9 @@ def build_regions(
     junction_xy: dict[str, tuple[float, float]],
     cell_size: float,
     fractions: tuple[float, float, float],
+    signals: dict[str, list[list[str]]] | None = None,
 ) -> Regions:
+    """``signals``: traffic light → its links' connector ids (NetworkIndex.tl_links)."""
     regions = Regions(cell_size, {}, {})
     anchor_cell: dict[str, tuple[int, int]] = {}
     # road length per cell: a street counts once, whatever its lanes (the km a shard's network
@@ -79,7 +81,11 @@ def build_regions(
             km.setdefault(cell, 0.0)
         for lane_id in roadblock.lane_ids:  # a street is not split lengthwise
             anchor_cell[lane_id] = cell
-    regions.cells = deal_cells(layers.name, km, fractions)
+    lights: dict[tuple[int, int], int] = {}  # traffic lights per cell (at their junction's cell)
+    for links in (signals or {}).values():
+        for cell in {anchor_cell[c] for link in links for c in link if c in anchor_cell}:
+            lights[cell] = lights.get(cell, 0) + 1
+    regions.cells = deal_cells(layers.name, km, fractions, lights)
     regions.lanes = {lane_id: regions.cells[cell] for lane_id, cell in anchor_cell.items()}
     return regions
 
@@ -95,27 +101,35 @@ def _deal(order: list[tuple[int, int]], km: dict, shares: np.ndarray) -> dict[tu
     return split_of
 
 
-def _deal_error(split_of: dict, km: dict, shares: np.ndarray) -> tuple[int, float]:
-    """(splits without road, largest relative error of a split's km share): lower is better."""
-    held = np.zeros(len(shares))
+def _deal_error(split_of: dict, km: dict, lights: dict, shares: np.ndarray) -> tuple[int, float]:
+    """(splits without road, largest relative error of a split's km share + largest error of a
+    split's share of the traffic lights): lower is better. The lights' error is absolute, not
+    relative: a network with one or two lights cannot give every split its share of them."""
+    road, signals = np.zeros(len(shares)), np.zeros(len(shares))
     for cell, split in split_of.items():
-        held[split] += km[cell]
-    empty = int(np.sum(held <= 0))
-    return empty, float(np.max(np.abs(held / max(held.sum(), 1e-12) - shares) / shares))
+        road[split] += km[cell]
+        signals[split] += lights.get(cell, 0)
+    road_error = np.max(np.abs(road / max(road.sum(), 1e-12) - shares) / shares)
+    light_error = np.max(np.abs(signals / signals.sum() - shares)) if signals.sum() else 0.0
+    return int(np.sum(road <= 0)), float(road_error + light_error)
 
 
 def deal_cells(
-    network: str, km: dict[tuple[int, int], float], fractions: tuple[float, float, float]
+    network: str,
+    km: dict[tuple[int, int], float],
+    fractions: tuple[float, float, float],
+    lights: dict[tuple[int, int], int] | None = None,
 ) -> dict[tuple[int, int], str]:
-    """The split of every cell (``km``: road length per cell, 0 for a cell with connectors only):
-    the largest-deficit deal of the first of ``ORDERS`` hashed cell orders that leaves the fewest
-    splits without road and is then closest to ``fractions`` of the network's road km."""
+    """The split of every cell (``km``: road length per cell, 0 for a cell with connectors only;
+    ``lights``: traffic lights per cell): the largest-deficit deal of the first of ``ORDERS``
+    hashed cell orders that leaves the fewest splits without road and is then closest to
+    ``fractions`` of the network's road km and traffic lights (DRT: 14 lights, 5 in one cell)."""
     shares = np.asarray(fractions, dtype=float) / np.sum(fractions)
     best, best_error = {}, (len(SPLITS) + 1, np.inf)
     for attempt in range(ORDERS):
         order = sorted(km, key=lambda cell: _cell_order(network, attempt, cell))
         split_of = _deal(order, km, shares)
-        error = _deal_error(split_of, km, shares)
+        error = _deal_error(split_of, km, lights or {}, shares)
         if error < best_error:  # strict: the first order wins a tie, so the deal is fixed
             best, best_error = split_of, error
     return {cell: SPLITS[split] for cell, split in best.items()}

@@ -53,7 +53,7 @@ def network_index(name: str) -> NetworkIndex:
 @lru_cache(maxsize=32)
 def network_regions(name: str, cell: float, fractions: tuple[float, float, float]) -> Regions:
     ix = network_index(name)
-    return build_regions(ix.layers, ix.junction_xy, cell, fractions)
+    return build_regions(ix.layers, ix.junction_xy, cell, fractions, ix.tl_links)
 
 
 def region_edges(name: str, split: str, synth: dict) -> list[str]:
