@@ -186,6 +186,40 @@ def test_allow_missing_scores_them_invalid_zero(scored_cache: Path, tmp_path: Pa
     assert rows["average"][2] == "False"
 
 
+@pytest.mark.parametrize("path", ["fast", "reference"])
+def test_epdms_csv_score_is_the_filtered_final_not_pdm_score(
+    scored_cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, path: str
+) -> None:
+    """navsim.md §4.1 / §4.2: the CSV's score is compute_final_scores' EPDMS of the filtered
+    sub-scores, not the scorer's pdm_score (which keeps its value from before the filter). The
+    scene's metric cache is swapped for a hand-built one where the logged human hits the parked
+    car the agent hits too: the filter sets NC and TTC to 1, so the score is 1 (pdm_score 0)."""
+    import drift.scoring.metric_cache as metric_cache
+    from drift.scoring.evaluate import evaluate, write_scores
+    from tests.scoring_scenes import build_cache, straight_trajectory, track
+
+    def hand_built(scene, layers, version="v1"):  # noqa: ANN001, ANN202
+        return build_cache(
+            version=version,
+            agents=[track("parked", 25.0, 0.0)],
+            human_trajectory=straight_trajectory(10.0),
+            token=scene.token,
+        )
+
+    monkeypatch.setattr(metric_cache, "from_scene", hand_built)
+    token = SceneCache(scored_cache).tokens[0]
+    predictions = {"tokens": np.array([token]), "poses": straight_trajectory(10.0)[None]}
+    results = evaluate(
+        scored_cache, predictions, ("epdms",), allow_missing=True, progress=False, path=path
+    )
+    write_scores(tmp_path, results, {})
+    with open(tmp_path / "scores_epdms.csv") as handle:
+        row = next(r for r in csv.DictReader(handle) if r["token"] == token)
+    assert float(row["no_at_fault_collisions"]) == 1.0  # filtered (the agent's own NC is 0)
+    assert float(row["time_to_collision_within_bound"]) == 1.0
+    assert float(row["score"]) == pytest.approx(1.0, abs=1e-9)
+
+
 def test_bootstrap_interval_is_seeded_and_covers_the_mean() -> None:
     values = np.random.default_rng(1).random(200)
     low, high = bootstrap_ci(values)

@@ -538,7 +538,9 @@ def test_ec_without_a_predecessor_drops_from_the_denominator() -> None:
 # =============================================================================================
 def test_human_filter_replaces_a_human_zero() -> None:
     """The logged human drives into the same stopped car (NC 0, TTC 0): the agent's NC 0 and
-    TTC 0 become 1, and the score is recomputed from the filtered values (fix 359c7f7)."""
+    TTC 0 become 1, multiplicative_metrics_prod and the final EPDMS are recomputed from the
+    filtered values (fix 359c7f7); the scorer's pdm_score keeps its value from before the filter
+    (navsim.md §4.1 / §4.2: the filter skips it)."""
     kwargs = {
         "agents": [track("parked", 25.0, 0.0)],
         "human_trajectory": straight_trajectory(10.0),
@@ -548,8 +550,29 @@ def test_human_filter_replaces_a_human_zero() -> None:
     assert plain.metrics[NC] == 0.0 and plain.metrics[TTC] == 0.0 and plain.score == 0.0
     assert filtered.metrics[NC] == 1.0 and filtered.metrics[TTC] == 1.0
     assert filtered.metrics["multiplicative_metrics_prod"] == 1.0
-    assert filtered.score == pytest.approx(v2_formula(filtered.metrics), abs=1e-9)
-    assert filtered.score == pytest.approx(1.0, abs=1e-9)
+    assert filtered.score == plain.score == 0.0  # pdm_score: from before the filter
+    _, final = epdms(filtered, None)
+    assert final == pytest.approx(v2_formula(filtered.metrics), abs=1e-9)
+    assert final == pytest.approx(1.0, abs=1e-9)
+
+
+def test_pdm_score_is_from_before_the_human_filter_on_both_paths() -> None:
+    """The filtered case above on the fast path too: the same filtered sub-scores, pdm_score 0
+    (unfiltered), final EPDMS 1 (filtered) from epdms and epdms_batch."""
+    from drift.scoring.fast import epdms_batch, score_batch
+
+    cache = build_cache(
+        version="v2",
+        agents=[track("parked", 25.0, 0.0)],
+        human_trajectory=straight_trajectory(10.0),
+    )
+    poses = straight_trajectory(10.0)
+    reference = score_v2(cache, poses)
+    (fast,) = score_batch([cache], poses[None], "v2")
+    assert fast.metrics == reference.metrics and reference.metrics[NC] == 1.0
+    assert fast.score == reference.score == 0.0
+    finals = (epdms(reference, None)[1], epdms_batch([fast], [None])[0][1])
+    assert finals == pytest.approx((1.0, 1.0), abs=1e-9)
 
 
 def test_human_filter_keeps_a_human_half() -> None:
@@ -562,7 +585,8 @@ def test_human_filter_keeps_a_human_half() -> None:
     filtered = score("v2", kwargs, straight_trajectory(10.0))
     assert plain.metrics[NC] == 0.5 and plain.metrics[TTC] == 0.0
     assert filtered.metrics[NC] == 0.5 and filtered.metrics[TTC] == 1.0
-    assert filtered.score == pytest.approx(0.5, abs=1e-9)
+    assert filtered.score == plain.score  # pdm_score: from before the filter
+    assert epdms(filtered, None)[1] == pytest.approx(0.5, abs=1e-9)
 
 
 # =============================================================================================

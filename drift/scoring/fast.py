@@ -1024,13 +1024,14 @@ def _aggregate_v2(
     results = []
     for r, p in enumerate(a):
         metrics = {k: float(columns[k][r]) for k in V2_FILTERED}
+        pdm_score = _v2_score(metrics, math.nan)  # before the human filter (navsim.md §4.1)
         if has_human[r]:
             for key in V2_FILTERED:
                 if human_columns[key][r] == 0:
                     metrics[key] = 1.0
         result = Result(
             metrics,
-            _v2_score(metrics, math.nan),
+            pdm_score,
             states[p].copy(),
             float(raw[p]),
             int(collision_idx[p]),

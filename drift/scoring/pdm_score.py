@@ -61,6 +61,8 @@ class Result:
     """One scored trajectory: NAVSIM's columns, plus what figures and EC need."""
 
     metrics: dict[str, float]
+    # v1: PDMS; v2: the scorer's pdm_score (EC excluded, from before the human filter: not the
+    # final EPDMS, which epdms() computes from the filtered metrics, navsim.md §4.1)
     score: float
     simulated: np.ndarray  # (41, 11) the agent's simulated states (EC input)
     raw_progress_m: float = math.nan
@@ -281,12 +283,18 @@ def _v2_score(metrics: dict[str, float], ec: float) -> float:
 
 
 def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = True) -> Result:
-    """v2 sub-metrics and the scorer's own pdm_score (EC excluded; see :func:`epdms`)."""
+    """v2 sub-metrics (after the human filter) and, as ``score``, the scorer's own pdm_score (EC
+    excluded; the final EPDMS is :func:`epdms`).
+
+    pdm_score keeps its value from before the human penalty filter (navsim.md §4.1 / §4.2): the
+    filter rewrites the sub-scores, ``multiplicative_metrics_prod`` and ``weighted_metrics`` (so
+    the final score) and skips ``pdm_score`` (``skip_columns``), which nothing recomputes."""
     check_poses([cache.token], np.asarray(poses_local)[None])
     states = _simulate(cache, poses_local)
     observation = log_replay(cache.observation, cache.ego_state)
     values = _v2_metrics(cache, states, observation, with_history=True)
     metrics = {k: float(values[k][1]) for k in V2_FILTERED}
+    pdm_score = _v2_score(metrics, math.nan)  # before the filter
     if human_filter and cache.human_trajectory is not None:
         # navsim.md §4.2 (post-fix 359c7f7): the human alone, no history; a human 0 sets the agent's 1
         human_states = _simulate(cache, cache.human_trajectory, with_reference=False)
@@ -296,7 +304,7 @@ def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = T
                 metrics[key] = 1.0
     result = Result(
         metrics,
-        _v2_score(metrics, math.nan),
+        pdm_score,
         states[1],
         float(values["_raw"][1]),
         int(values["_collision_idx"][1]),
