@@ -220,6 +220,42 @@ def test_epdms_csv_score_is_the_filtered_final_not_pdm_score(
     assert float(row["score"]) == pytest.approx(1.0, abs=1e-9)
 
 
+def test_reference_with_workers_scores_on_the_reference_path(
+    scored_cache: Path, tmp_path: Path
+) -> None:
+    """drift-eval --reference --workers 2 on 3 scenes (2 jobs in 2 spawned workers): every scene
+    is scored on the reference path (each worker records the path it ran, summary.json lists
+    them; the pool was once handed no path and scored on the fast path), with the same rows as
+    the reference path in this process."""
+    from drift.scoring.evaluate import evaluate
+
+    cache = SceneCache(scored_cache)
+    tokens = cache.tokens[:3]
+    poses = np.stack([cache.scene(t).human_trajectory() for t in tokens]).astype(np.float32)
+    preds = _write(tmp_path / "three.npz", tokens=np.array(tokens), poses=poses)
+    out = tmp_path / "scores"
+    result = cli(
+        "drift.cli.eval", "--scenes", str(scored_cache), "--predictions", str(preds),
+        "--out", str(out), "--workers", "2", "--reference", "--allow-missing", "--no-progress",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["pdms"]["scored_by"] == summary["epdms"]["scored_by"] == ["reference"]
+    expected = evaluate(
+        scored_cache, load_predictions(preds), allow_missing=True, progress=False, path="reference"
+    )
+    for metric, columns in (("pdms", PDMS_COLUMNS), ("epdms", EPDMS_COLUMNS)):
+        with open(out / f"scores_{metric}.csv") as handle:
+            written = {r["token"]: r for r in csv.DictReader(handle)}
+        for row in expected[metric]:
+            if row["token"] in tokens:
+                assert row["scored_by"] == "reference"
+                for key in (*columns, "score"):
+                    assert float(written[row["token"]][key]) == pytest.approx(
+                        row[key], abs=1e-12, nan_ok=True
+                    ), (metric, row["token"], key)
+
+
 def test_bootstrap_interval_is_seeded_and_covers_the_mean() -> None:
     values = np.random.default_rng(1).random(200)
     low, high = bootstrap_ci(values)
@@ -284,7 +320,10 @@ def test_fast_and_reference_paths_agree_on_embedded_scenes(scored_cache: Path) -
         reference = evaluate(scored_cache, predictions, progress=False, path="reference")
         for metric in ("pdms", "epdms"):
             for a, b in zip(fast[metric], reference[metric], strict=True):
+                assert (a["scored_by"], b["scored_by"]) == ("fast", "reference")
                 for key, value in b.items():
+                    if key == "scored_by":
+                        continue
                     if isinstance(value, float) and not np.isnan(value):
                         assert abs(a[key] - value) <= 1e-9, (metric, a["token"], key)
                     else:

@@ -44,6 +44,8 @@ EPDMS_COLUMNS = (
 )
 BOOTSTRAP_SAMPLES = 10_000
 BOOTSTRAP_SEED = 0
+PATHS = ("fast", "reference")  # drift/scoring/fast.py batched, pdm_score.py one scene at a time
+JOB_SCENES = 100  # at most this many scenes per job (one from_scene + score call per job)
 
 
 def _score_tokens(
@@ -79,7 +81,11 @@ def _score_tokens(
         }
     out = []
     for i, scene in enumerate(scenes):
-        row: dict[str, Any] = {"token": scene.token, "predecessor": scene.predecessor_token}
+        row: dict[str, Any] = {
+            "token": scene.token,
+            "predecessor": scene.predecessor_token,
+            "scored_by": path,  # recorded where it ran: summary.json says which path scored
+        }
         if "v1" in results:
             r = results["v1"][i]
             row["pdms"] = dict(r.metrics, score=r.score)
@@ -100,10 +106,14 @@ def evaluate(
     progress: bool = True,
     path: str = "fast",
 ) -> dict[str, list[dict]]:
-    """Per-scene results {"pdms": rows, "epdms": rows}, rows in cache order."""
+    """Per-scene results {"pdms": rows, "epdms": rows}, rows in cache order; ``path`` (PATHS)
+    scores in this process and in every worker (``workers`` > 1: the scenes split into at least
+    ``workers`` jobs of at most JOB_SCENES); each valid row records it as ``scored_by``."""
     from drift.scoring.comfort import extended_comfort
     from drift.scoring.pdm_score import EC_WEIGHT, V2_MULTIPLIERS, V2_WEIGHTS
 
+    if path not in PATHS:
+        raise ValueError(f"unknown scorer path {path!r} (expected one of {', '.join(PATHS)})")
     cache = SceneCache(scenes_dir)
     tokens = [str(t) for t in predictions["tokens"]]
     unknown = [t for t in tokens if t not in cache]
@@ -118,7 +128,8 @@ def evaluate(
         )
     poses = dict(zip(tokens, predictions["poses"].astype(np.float64), strict=True))
     order = [t for t in cache.tokens if t in poses]
-    chunks = [order[i : i + 100] for i in range(0, len(order), 100)]
+    size = min(JOB_SCENES, max(1, math.ceil(len(order) / max(1, workers))))  # every worker busy
+    chunks = [order[i : i + size] for i in range(0, len(order), size)]
     rows: list[dict] = []
     bar = tqdm(total=len(order), desc="score", unit="scene", disable=not progress)
     jobs = [[(t, poses[t]) for t in chunk] for chunk in chunks]
@@ -126,7 +137,11 @@ def evaluate(
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             for part in pool.map(
-                _score_tokens, [str(scenes_dir)] * len(jobs), jobs, [metrics] * len(jobs)
+                _score_tokens,
+                [str(scenes_dir)] * len(jobs),
+                jobs,
+                [metrics] * len(jobs),
+                [path] * len(jobs),
             ):
                 rows.extend(part)
                 bar.update(len(part))
@@ -142,7 +157,10 @@ def evaluate(
         out["pdms"] = []
         for token in cache.tokens:
             if token in by_token:
-                out["pdms"].append({"token": token, "valid": True, **by_token[token]["pdms"]})
+                row = by_token[token]
+                out["pdms"].append(
+                    {"token": token, "valid": True, "scored_by": row["scored_by"], **row["pdms"]}
+                )
             else:
                 out["pdms"].append(
                     {"token": token, "valid": False, **{k: 0.0 for k in PDMS_COLUMNS}, "score": 0.0}
@@ -179,6 +197,7 @@ def evaluate(
                 {
                     "token": token,
                     "valid": True,
+                    "scored_by": row["scored_by"],
                     **{k: values[k] for k in EPDMS_COLUMNS},
                     "score": multiplier * weighted / total,
                 }
@@ -253,6 +272,7 @@ def _summary(rows: list[dict], columns: tuple[str, ...], version: str) -> dict[s
     low, high = bootstrap_ci(scores)
     return {
         "metric_version": version,
+        "scored_by": sorted({r["scored_by"] for r in rows if "scored_by" in r}),  # PATHS used
         "scenes": len(rows),
         "valid": int(sum(r["valid"] for r in rows)),
         "score": float(scores.mean()) if len(scores) else math.nan,
