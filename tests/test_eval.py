@@ -346,3 +346,26 @@ def test_curated_build_is_deterministic_across_worker_counts(tmp_path: Path) -> 
         )  # fmt: skip
         hashes.append(manifest["content_hash"])
     assert hashes[0] == hashes[1]
+
+
+def test_bench_scenes_need_both_pdm_closed_references(
+    scored_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A cache from before the v2-ranked reference: refused in one line, or completed with
+    --add-pdm-closed (both rankings), never scored against the v1 reference for EPDMS."""
+    from drift.cli import bench
+    from drift.data.cache import SceneCache
+    from drift.errors import DriftError
+
+    original = SceneCache.scene
+
+    def without_v2(self: SceneCache, token: str):  # noqa: ANN202
+        scene = original(self, token)
+        scene.extras.pop("pdm_states_v2", None)
+        return scene
+
+    monkeypatch.setattr(SceneCache, "scene", without_v2)
+    with pytest.raises(DriftError, match="no \\(or no v2-ranked\\) PDM-Closed fields"):
+        bench._from_scenes(str(scored_cache), 1, "human", ("v1", "v2"), False)
+    caches, poses = bench._from_scenes(str(scored_cache), 1, "human", ("v1", "v2"), True)
+    assert len(caches["v2"]) == 1 and poses.shape == (1, 8, 3)

@@ -32,7 +32,12 @@ class ConstantVelocityAgent:
 
 @AGENTS.register("pdm_closed")
 class PDMClosedAgent:
-    """The cached PDM-Closed trajectory sampled at 0.5 s (privileged: it reads the map and agents)."""
+    """The cached PDM-Closed trajectory sampled at 0.5 s (privileged: it reads the map and agents).
+
+    The v1-ranked one (``pdm_states``): a predictions file holds one plan per scene, so its
+    EPDMS row scores the v1-ranked plan too, while the EP *reference* of EPDMS is the v2-ranked
+    PDM-Closed (``pdm_states_v2``, navsim.md §4.1). On scenes where the rankings differ its EP
+    in v2 is below 1; a v2 PDM-Closed row would need a second predictions file."""
 
     privileged = True
 

@@ -205,11 +205,13 @@ def _from_scenes(
     for token in tokens:
         scene = cache.scene(token)
         layers = cache.map(scene.map_name)
-        if "pdm_states" not in scene.extras:
+        # both references: v1-ranked for PDMS, v2-ranked for EPDMS (a cache from before the
+        # v2 reference has only the first)
+        if "pdm_states" not in scene.extras or "pdm_states_v2" not in scene.extras:
             if not add_pdm:
                 raise DriftError(
-                    f"{path}: scene {token} has no PDM-Closed fields; rebuild the cache with this "
-                    "version or pass --add-pdm-closed"
+                    f"{path}: scene {token} has no (or no v2-ranked) PDM-Closed fields; rebuild "
+                    "the cache with this version or pass --add-pdm-closed"
                 )
             from drift.scoring.curation import add_pdm_closed
 
