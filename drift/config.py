@@ -32,8 +32,9 @@ class SynthConfig:
 
     networks: list[str] = field(default_factory=lambda: ["DRT", "A10KW", "bs3d", "fkk_in"])
     region_cell_m: float = 400.0  # side of the square cells assigned to train / val / test
-    split_fractions: list[float] = field(default_factory=lambda: [0.7, 0.1, 0.2])  # of cells
-    shard_size: int = 100  # scenes per shard = per SUMO simulation
+    # of each network's street km (and, as near as its cells allow, of its traffic lights)
+    split_fractions: list[float] = field(default_factory=lambda: [0.7, 0.1, 0.2])
+    shard_size: int = 100  # at most this many scenes per shard = per SUMO simulation
     warmup_s: float = 60.0  # traffic builds up before scenes are taken
     sim_duration_s: float = 360.0  # simulated seconds per shard after warm-up
     trips_per_km_hour: float = 400.0  # departures per km of in-region road per hour
@@ -303,8 +304,9 @@ def cpu() -> Config:
 
     Expected on a 2-core CPU (measured with `drift-data build`, see README): the 3k curated
     val / test scenes about 10 minutes per 1,000 with 2 workers (PDM-Closed and curation at build
-    time), the uncurated train split about 15 minutes for 10k (no metric cache), so about 45
-    minutes in all; about 2.5 GB on disk. Training (drift-train): see README "Measured".
+    time); the uncurated train split (no metric cache) about 70 minutes for 10k (409 s per 1,000
+    on a quiet 2-core AMD EPYC, issue 15; 80 % of it in SUMO's simulationStep), so about 1.5
+    hours in all; about 2.5 GB on disk. Training (drift-train): see README "Measured".
     """
     return Config(profile="cpu")
 
