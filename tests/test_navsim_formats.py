@@ -28,15 +28,40 @@ def test_yaw_matches_pyquaternion() -> None:
             assert yaw_of_quaternion(v) == pyquaternion.Quaternion(*v).yaw_pitch_roll[0]
 
 
+def test_yaw_normalises_as_pyquaternion_near_its_tolerance() -> None:
+    """pyquaternion normalises when |1 - sum of squares| >= 1e-14 (Quaternion.is_unit), i.e. a
+    norm off by about 5e-15 already: quaternions scaled to just inside and outside decode alike."""
+    pyquaternion = pytest.importorskip("pyquaternion")
+    rng = np.random.default_rng(3)
+    for q in rng.normal(size=(300, 4)):
+        for excess in (0.6e-14, 0.9e-14, 1.2e-14, 1.6e-14, -1.2e-14):
+            v = q / np.linalg.norm(q) * np.sqrt(1 + excess)
+            assert yaw_of_quaternion(v) == pyquaternion.Quaternion(*v).yaw_pitch_roll[0]
+
+
 def test_quaternion_of_yaw_decodes_exactly_almost_always() -> None:
+    pyquaternion = pytest.importorskip("pyquaternion")
     headings = np.random.default_rng(1).uniform(-np.pi, np.pi, 2000)
-    exact = 0
-    for h in headings:
-        q, ok = quaternion_of_yaw(float(h))
-        assert abs(np.linalg.norm(q) - 1) < 1e-15
-        assert abs(yaw_of_quaternion(q) - h) <= 4.5e-16
-        exact += ok and yaw_of_quaternion(q) == h
-    assert exact / len(headings) > 0.99  # the rest sit near ±π/2 (module docstring)
+    near = np.pi / 2 * np.sign(headings[:500]) + np.random.default_rng(4).normal(0, 0.05, 500)
+    exact = {"uniform": 0, "near ±π/2": 0}
+    for name, values in (("uniform", headings), ("near ±π/2", near)):
+        for h in values:
+            q, ok = quaternion_of_yaw(float(h))
+            # within pyquaternion's unit tolerance, with margin: NAVSIM decodes it unnormalised
+            assert abs(1 - float(q @ q)) < 8e-15 and pyquaternion.Quaternion(*q).is_unit()
+            assert abs(yaw_of_quaternion(q) - h) <= 4.5e-16
+            exact[name] += ok and yaw_of_quaternion(q) == h
+    assert exact["uniform"] / len(headings) > 0.998  # measured 20k: 21 missed (121 at 8 ulps)
+    assert exact["near ±π/2"] / len(near) > 0.95  # measured 10k within 0.05 rad: 269 (1324)
+
+
+def test_headings_the_drt_test_scenes_need_decode_exactly() -> None:
+    # ego headings near -π/2 and π/2 of the round trip's DRT test scenes that came back 1 ulp
+    # off (the search over w and z around (cos h/2, sin h/2) misses them: the decoded yaw
+    # hardly depends on w there); solving for w finds exact quaternions
+    for h in (-1.5847154574951643, -1.6233809833073003, 1.5909538718038319):
+        q, ok = quaternion_of_yaw(h)
+        assert ok and yaw_of_quaternion(q) == h
 
 
 def test_box_transform_inverts() -> None:

@@ -101,23 +101,36 @@ DATA_SPLITS = {"navtrain": "trainval", "navtest": "test", "navmini": "mini"}
 DATA_SPLITS |= {s: s for s in ("trainval", "test", "mini")}  # all_scenes splits (§1.7)
 
 
+# pyquaternion Quaternion.is_unit: no normalisation while |1 - sum of squares| < 1e-14
+UNIT_TOLERANCE = 1e-14
+# what quaternion_of_yaw may write: far enough inside that tolerance that no summation order
+# (pyquaternion sums with np.dot) takes it past, so NAVSIM decodes the raw formula too
+WRITE_TOLERANCE = 8e-15
+
+
 def yaw_of_quaternion(q: np.ndarray | list[float]) -> float:
     """Yaw of a (w, x, y, z) quaternion as NAVSIM takes it: the first element of pyquaternion's
     ``yaw_pitch_roll`` (navsim.md §1.2), computed here with the same formula and operation order
-    (pyquaternion normalises only non-unit quaternions, tolerance 1e-14)."""
+    (pyquaternion normalises only non-unit quaternions: ``is_unit``, |1 - sum of squares| <
+    1e-14)."""
     w, x, y, z = (float(v) for v in q)
-    norm = math.sqrt(w * w + x * x + y * y + z * z)
-    if abs(norm - 1.0) > 1e-14 and norm > 0:  # pyquaternion Quaternion._normalise / is_unit
+    squares = w * w + x * x + y * y + z * z
+    if not abs(1.0 - squares) < UNIT_TOLERANCE and squares > 0:  # Quaternion._normalise
+        norm = math.sqrt(squares)
         w, x, y, z = w / norm, x / norm, y / norm, z / norm
     return math.atan2(2 * (w * z - x * y), 1 - 2 * (y * y + z * z))
 
 
 def quaternion_of_yaw(heading: float, search_ulps: int = 8) -> tuple[np.ndarray, bool]:
     """(w, 0, 0, z) quaternion of a heading and whether :func:`yaw_of_quaternion` returns the
-    heading bit-exactly. Among the float64 quaternions within ``search_ulps`` of
-    (cos h/2, sin h/2) the first that decodes exactly is taken: the export → read round trip
-    then keeps every pose bit-identical. A few headings near ±π/2 have no such neighbour (the
-    decoded yaw's float grid is coarser there); they keep the rounded one, off by ≤ 1 ulp."""
+    heading bit-exactly: the export → read round trip then keeps the pose bit-identical.
+
+    First the float64 quaternions within ``search_ulps`` of (cos h/2, sin h/2), nearest first.
+    Near ±π/2 the decoded yaw hardly depends on w, so none of them may hit; then for each z
+    within ``search_ulps`` ulps the w that atan2 maps to the heading is solved for, and of the
+    w that decode exactly the one nearest unit norm is taken, if within :data:`WRITE_TOLERANCE`.
+    A few headings have no such quaternion; they keep the rounded one, off by ≤ 1 ulp (the
+    export's summary counts them)."""
     w0, z0 = math.cos(heading / 2), math.sin(heading / 2)
     sw, sz = float(np.spacing(w0)), float(np.spacing(z0))
     for radius in range(search_ulps + 1):
@@ -127,7 +140,46 @@ def quaternion_of_yaw(heading: float, search_ulps: int = 8) -> tuple[np.ndarray,
                 q = np.array([w0 + dw * sw, 0.0, 0.0, z0 + dz * sz])
                 if yaw_of_quaternion(q) == heading:
                     return q, True
+    for dz in sorted(range(-search_ulps, search_ulps + 1), key=abs):
+        q = _solve_w(heading, z0 + dz * sz)
+        if q is not None:
+            return q, True
     return np.array([w0, 0.0, 0.0, z0]), False
+
+
+def _solve_w(heading: float, z: float) -> np.ndarray | None:
+    """(w, 0, 0, z) that decodes to ``heading`` with w nearest unit norm, or None."""
+    c = math.cos(heading)
+    if z == 0 or c == 0 or z * z >= 1:
+        return None
+    d = 1 - 2 * (z * z)  # the atan2 denominator, as yaw_of_quaternion computes it
+    solved = d * (math.sin(heading) / c) / (2 * z)  # atan2(2 w z, d) = heading
+    if not math.isfinite(solved) or solved <= 0:
+        return None
+
+    def hits(w: float) -> bool:  # yaw_of_quaternion's formula, before any normalisation
+        return math.atan2(2 * (w * z - 0.0 * 0.0), 1 - 2 * (0.0 * 0.0 + z * z)) == heading
+
+    step = float(np.spacing(solved))
+    hit = next((w for k in (0, -1, 1, -2, 2, -3, 3) if hits(w := solved + k * step)), None)
+    if hit is None:
+        return None
+    # w of unit norm; the w that decode exactly form an interval (yaw is monotone in w): bisect
+    # from the hit towards unit norm for its nearest end, in ulps (positive floats order as ints)
+    unit = math.sqrt(1 - z * z)
+    near, far = np.float64(unit).view(np.int64), np.float64(hit).view(np.int64)
+    if hits(unit):
+        far = near
+    while abs(int(far) - int(near)) > 1:
+        mid = (int(far) + int(near)) // 2
+        if hits(float(np.int64(mid).view(np.float64))):
+            far = np.int64(mid)
+        else:
+            near = np.int64(mid)
+    q = np.array([float(np.int64(far).view(np.float64)), 0.0, 0.0, z])
+    if abs(1.0 - float(q @ q)) >= WRITE_TOLERANCE or yaw_of_quaternion(q) != heading:
+        return None
+    return q
 
 
 def local_to_global_boxes(local: np.ndarray, ego_pose: np.ndarray) -> np.ndarray:
