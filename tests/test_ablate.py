@@ -91,14 +91,17 @@ def test_component_table_end_to_end(
     result = ablate(tmp_path, drt_cache.root, scored_cache, "--jobs", "2")
     assert result.returncode == 0, result.stderr[-3000:]
     report = (tmp_path / "reports" / "component_table-smoke.md").read_text()
-    header = "| Variant | NC | DAC | EP | TTC | Comf. | PDMS | 95% CI | Δ PDMS [95% CI] |"
+    header = ("| Variant | Epochs (s1 + s2) | Encoder epochs | NC | DAC | EP | TTC | Comf. | PDMS "
+              "| 95% CI | Δ PDMS [95% CI] |")  # fmt: skip
     assert header in report
+    # each row's budget: the encoder trains for the stage-2 epochs in every row (issue 12 F)
+    assert "| Full DRIFT | 1 + 2 | 2 |" in report and "| w/o Decoder | 0 + 2 | 2 |" in report
     for label in ("Full DRIFT", "Mean of 48 proposals", "w/o Road", "w/o Decoder |",
                   "w/o Decoder and Road"):  # fmt: skip
         assert f"| {label}" in report
     assert "| Full DRIFT |" in report and "reference" in report
     for key in ("profile: smoke", "split: test", "scenes: 12", "seeds: 0", "git SHA:",
-                "hardware:", "epochs (stage 1 + stage 2): 1+2"):  # fmt: skip
+                "hardware:", "epochs (stage 1 + stage 2): 0+2, 1+2"):  # fmt: skip
         assert key in report
     tex = (tmp_path / "reports" / "component_table-smoke.tex").read_text()
     assert "\\toprule" in tex and "\\bottomrule" in tex and "Full DRIFT" in tex
