@@ -410,6 +410,11 @@ def apply_overrides(cfg: DictConfig, overrides: list[str] | None) -> DictConfig:
             cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist([item]))
         except OmegaConfBaseException as exc:
             raise ConfigError(f"bad override {item!r} for key {key!r}: {_one_line(exc)}") from None
+        except TypeError as exc:  # OmegaConf's own merge of a list item into a list node
+            raise ConfigError(
+                f"bad override {item!r} for key {key!r}: {exc}; set the whole list, e.g. "
+                "data.splits='[{split: train, scenes: 2000, seed: 0}, ...]'"
+            ) from None
     return cfg
 
 

@@ -49,6 +49,7 @@ def test_override_is_typed_and_applied() -> None:
         ),
         ("data.image_width", "not of the form key=value"),
         ("data.image_width=100", "multiple of 16"),
+        ("data.splits.0.scenes=2000", "Cannot merge incompatible container types; set the whole"),
     ],
 )
 def test_bad_config_fails_with_one_line(override: str, message: str) -> None:
