@@ -304,9 +304,9 @@ def cpu() -> Config:
 
     Expected on a 2-core CPU (measured with `drift-data build`, see README): the 3k curated
     val / test scenes about 10 minutes per 1,000 with 2 workers (PDM-Closed and curation at build
-    time); the uncurated train split (no metric cache) about 70 minutes for 10k (409 s per 1,000
-    on a quiet 2-core AMD EPYC, issue 15; 80 % of it in SUMO's simulationStep), so about 1.5
-    hours in all; about 2.5 GB on disk. Training (drift-train): see README "Measured".
+    time); the uncurated train split (no metric cache) 50–70 minutes for 10k (2,000 in 10 min
+    18 s on a quiet 2-core AMD EPYC; issue 15 measured 409 s per 1,000; 80 % of it in SUMO's
+    simulationStep), so about 1.5 hours in all; about 2.5 GB on disk. Training (drift-train): see README "Measured".
     """
     return Config(profile="cpu")
 
