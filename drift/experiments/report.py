@@ -106,11 +106,6 @@ class CellRuns:
         values = [np.nanmean([r[column] for r in runs[s].values()]) for s in sorted(runs)]
         return float(np.mean(values)) if values else math.nan
 
-    def seed_spread(self, metric: str) -> float:
-        runs = self.scores.get(metric, {})
-        values = [np.mean([r["score"] for r in runs[s].values()]) for s in sorted(runs)]
-        return float(np.std(values, ddof=1)) if len(values) > 1 else math.nan
-
 
 @dataclass
 class Experiment:

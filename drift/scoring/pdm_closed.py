@@ -773,7 +773,7 @@ def pdm_closed(
     raw_v2 = raw if chosen_v2 == chosen else _extended(generator, chosen_v2)
     # the stored InterpolatedTrajectory sampled at its own 0.1 s time points
     states = interpolate_states(times_us, raw, times_us)
-    states_v2 = interpolate_states(times_us, raw_v2, times_us)
+    states_v2 = states if chosen_v2 == chosen else interpolate_states(times_us, raw_v2, times_us)
     return PDMClosedResult(
         times_us=times_us,
         states=states,
