@@ -33,7 +33,7 @@ from drift.data.scene import (  # noqa: E402
     TL_RED,
     TL_YELLOW,
 )
-from drift.errors import CacheError  # noqa: E402
+from drift.errors import CacheError, DriftError  # noqa: E402
 
 VIEW_M = (-30.0, 70.0, -40.0, 40.0)  # x back, x ahead, y right, y left of the BEV window
 COLORS = {
@@ -198,7 +198,26 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
     ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
 
 
+# the figure formats ``drift-data show --out`` writes, by file extension (matplotlib's writers;
+# JPEG goes through Pillow, a matplotlib dependency)
+FIGURE_FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg", ".pdf": "pdf", ".svg": "svg"}
+
+
+def figure_format(out: str | Path) -> str:
+    """matplotlib's format name for ``out``'s extension; a one-line error for any other."""
+    suffix = Path(out).suffix.lower()
+    if suffix not in FIGURE_FORMATS:
+        raise DriftError(
+            f"--out {out}: unknown figure extension {suffix or '(none)'!r}; "
+            f"use one of {', '.join(FIGURE_FORMATS)}"
+        )
+    return FIGURE_FORMATS[suffix]
+
+
 def show_scene(path: str | Path, token: str | None, out: str | Path) -> str:
+    """Write the BEV map beside the 4 camera frames of one scene to ``out`` (PNG, JPEG, PDF or
+    SVG by its extension); returns the path written."""
+    fmt = figure_format(out)  # before any work: a wrong extension is refused, nothing written
     cache = SceneCache(path)
     if not len(cache):
         raise CacheError(f"{path}: empty cache")
@@ -223,6 +242,6 @@ def show_scene(path: str | Path, token: str | None, out: str | Path) -> str:
         fontsize=11,
     )
     out = Path(out)
-    atomic_write_with(out, lambda handle: fig.savefig(handle, format="png", bbox_inches="tight"))
+    atomic_write_with(out, lambda handle: fig.savefig(handle, format=fmt, bbox_inches="tight"))
     plt.close(fig)
     return str(out)
