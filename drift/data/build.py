@@ -11,6 +11,7 @@ import json
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -243,6 +244,27 @@ def data_root(cli_value: str | None, config_value: str) -> Path:
     return Path(cli_value or os.environ.get("DRIFT_DATA") or config_value)
 
 
+# Build time per scene of the embedded benchmark with 2 workers on the 2-vCPU AMD EPYC project
+# machine (README "Splits": 2,000 uncurated train scenes in 10 min 18 s; curated val / test about
+# 10 min per 1,000 kept scenes, PDM-Closed and curation at build time). Only for the estimate a
+# first build announces; remeasure when the build gets faster (issue 15).
+SECONDS_PER_SCENE_2_WORKERS = {"plain": 0.31, "curated": 0.6}
+
+
+def announce_build(spec: Any, path: Path, curated: bool, workers: int, source: str) -> str:
+    """The line a command prints before it builds a missing split: what, where, about how long."""
+    per_scene = SECONDS_PER_SCENE_2_WORKERS["curated" if curated else "plain"]
+    minutes = spec.scenes * per_scene * 2 / max(1, min(workers, os.cpu_count() or 1)) / 60
+    resume = " (resuming an interrupted build)" if (path / "build.json").exists() else ""
+    kind = "curated " if curated else ""
+    estimate = f"about {minutes:.0f} min" if minutes >= 1 else "under a minute"
+    return (
+        f"building the {spec.split} split{resume}: {spec.scenes:,} {kind}{source} scenes "
+        f"(seed {spec.seed}) into {path}, {estimate} with {workers} worker(s) (measured on 2 cores); "
+        "an interrupted build resumes when the command is rerun"
+    )
+
+
 def ensure_splits(
     cfg: Any,
     root: Path,
@@ -260,6 +282,9 @@ def ensure_splits(
             continue
         annotate, annotate_config = annotation_hook(cfg, spec.split)
         path = split_dir(root, cfg.data.source, spec.split, cfg.profile)
+        if not (path / "manifest.json").exists():
+            curated = annotate is not None and bool(annotate_config.get("enabled", False))
+            print(announce_build(spec, path, curated, workers, cfg.data.source), file=sys.stderr)
         build_cache(
             cfg.data.source, spec.split, spec.scenes, spec.seed, path, cfg.data.image_width,
             source_config, workers, progress, annotate, annotate_config,
