@@ -14,6 +14,7 @@ Covered elsewhere, not repeated here:
   tests/test_ablate.py::test_killed_grid_resumes_to_the_same_results; one drift-ablate with two
   worker processes trains no model twice: ::test_component_table_end_to_end.
 - a sweep worker killed mid-trial: tests/test_sweep.py::test_killed_trial_fails_and_is_retried.
+- SIGTERM / Ctrl-C to every command with worker processes: tests/test_signals.py.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -107,74 +107,6 @@ def test_disk_full_during_a_shard_write(tmp_path: Path, tiny_cache: SceneCache) 
     rerun = cli("drift.cli.data", *BUILD, "--out", str(out))
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert_same_cache(out, tiny_cache, rerun.stdout)
-
-
-def _children(pid: int) -> list[int]:
-    """Live child processes of ``pid`` (from /proc: psutil is not a dependency)."""
-    kids = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == pid and fields[0] != "Z":
-            kids.append(int(entry))
-    return kids
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"  # a zombie has exited
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
-def test_sigterm_stops_the_workers_of_a_pool_build(tmp_path: Path) -> None:
-    """SIGTERM to `drift-data build --workers 2` while both workers simulate: the build stops
-    with its one 'interrupted' line, no worker outlives it (they used to run on as orphans and
-    keep writing shards after it had exited)."""
-    out = tmp_path / "cache"
-    command = [sys.executable, "-m", "drift.cli.data", *BUILD, "--out", str(out), "--workers", "2"]
-    log = tmp_path / "stderr.txt"  # a file, not a pipe: an orphan holding a pipe would hang us
-    with open(log, "wb") as handle:
-        process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=handle)
-    workers: list[int] = []
-    try:
-        deadline = time.time() + 120
-        while len(workers) < 2 and process.poll() is None and time.time() < deadline:
-            workers = [k for k in _children(process.pid) if "spawn_main" in _cmdline(k)]
-            time.sleep(0.1)
-        assert len(workers) == 2, "the pool's two workers never started"
-        time.sleep(1.0)  # both are inside their SUMO simulation now
-        process.send_signal(signal.SIGTERM)
-        process.wait(timeout=60)
-        deadline = time.time() + 10
-        while any(_alive(w) for w in workers) and time.time() < deadline:
-            time.sleep(0.1)
-        assert not [w for w in workers if _alive(w)], "workers outlived the terminated build"
-        stderr = log.read_text()
-        assert process.returncode == 130, stderr[-2000:]
-        assert "interrupted" in stderr and "Traceback" not in stderr
-        assert not (out / "manifest.json").exists()
-    finally:
-        for pid in workers:  # never leave an orphan behind, even when the test fails
-            if _alive(pid) and "spawn_main" in _cmdline(pid):
-                os.kill(pid, signal.SIGKILL)
-        if process.poll() is None:
-            process.kill()
-    # resuming what a stop leaves behind (finished shards, temp files): the kill tests above
 
 
 # ---- scoring -----------------------------------------------------------------------------------

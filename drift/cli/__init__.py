@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Callable
 
@@ -15,10 +16,11 @@ def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None =
     except DriftError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM raised as one (drift/data/workers.py)
         print(
             "interrupted: finished work (shards, epochs, cells) is kept; rerun the same "
             "command to resume",
             file=sys.stderr,
         )
-        return 130
+        # 128 + signal number, as a shell reports a process killed by it: 130 Ctrl-C, 143 SIGTERM
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))

@@ -8,13 +8,10 @@ from __future__ import annotations
 
 import importlib
 import json
-import multiprocessing
 import os
-import signal
 import sys
-import threading
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +19,7 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_json, remove_stale_temps
 from drift.data.cache import CacheWriter, SceneCache
+from drift.data.workers import worker_pool
 from drift.errors import DriftError
 from drift.registry import SOURCES
 
@@ -164,14 +162,11 @@ def _run_pool(
     annotate: str | None,
     annotate_config: dict | None,
 ) -> None:
-    # spawn: libsumo runs one simulation per process and must not inherit a forked one
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context)
-    # SIGTERM (a scheduler's stop, `kill`) would end this process at once and leave the workers
-    # running as orphans; raised as KeyboardInterrupt it stops them below (finished shards kept)
-    on_main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _interrupt) if on_main else None
-    try:
+    """The pending shards in a spawn pool (libsumo runs one simulation per process and must not
+    inherit a forked one) that stops on Ctrl-C and SIGTERM (drift/data/workers.py): finished
+    shards are kept, a shard in progress is lost, never half-written (its files are atomic and
+    the next run removes its temp files)."""
+    with worker_pool(min(workers, len(jobs))) as pool:
         futures = {
             pool.submit(_run_job, source_name, job, out, annotate, annotate_config) for job in jobs
         }
@@ -179,33 +174,6 @@ def _run_pool(
             finished, futures = wait(futures, return_when=FIRST_COMPLETED)
             for future in finished:
                 bar.update(future.result())
-    except BaseException:
-        _stop_pool(pool)
-        raise
-    else:
-        pool.shutdown(wait=True)
-    finally:
-        if on_main:  # None: a handler not installed from Python; fall back to the default
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
-
-
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 10.0) -> None:
-    """Cancel what has not started and end the workers now (a shard in progress is lost, not
-    half-written: its files are atomic and the next run removes its temp files)."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    for process in processes:
-        if process.is_alive():
-            process.terminate()
-    for process in processes:
-        process.join(grace_s)
-        if process.is_alive():
-            process.kill()
-            process.join()
-    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _diff(previous: dict | None, request: dict) -> str:

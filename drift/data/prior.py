@@ -36,9 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +49,7 @@ from drift.data.atomic import atomic_write_with
 from drift.data.cache import SceneCache
 from drift.data.geometry import local_to_global
 from drift.data.scene import NUM_TRAJECTORY_POSES, Scene
+from drift.data.workers import worker_pool
 from drift.errors import CacheError, DriftError
 
 NUM_PRIOR_TRAJECTORIES = 32  # paper §IV-A: "32 diverse trajectories are selected" per scene
@@ -388,17 +387,12 @@ def _select_all(
             finally:
                 _POOL.clear()
             return out
-        # spawn: the trainer calls this with torch loaded, and forking its threads can hang
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(tasks)), context, _init_worker, (pool_xy,)) as ex:
+        # spawn (the trainer calls this with torch loaded, and forking its threads can hang),
+        # stopped with this process on Ctrl-C / SIGTERM: drift/data/workers.py
+        with worker_pool(min(workers, len(tasks)), _init_worker, (pool_xy,)) as ex:
             futures = [ex.submit(_select_chunk, *args) for _, args in tasks]
-            try:
-                for (chunk, _), future in zip(tasks, futures, strict=True):
-                    collect(chunk, future.result())
-            except BaseException:
-                for future in futures:
-                    future.cancel()
-                raise
+            for (chunk, _), future in zip(tasks, futures, strict=True):
+                collect(chunk, future.result())
     return out
 
 

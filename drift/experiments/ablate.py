@@ -16,7 +16,6 @@ training run another worker holds waits for it (drift/experiments/runs.py).
 from __future__ import annotations
 
 import json
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -330,10 +329,6 @@ def default_jobs() -> int:
     return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def run_grid_jobs(
     grid: Grid,
     profile: str,
@@ -349,6 +344,8 @@ def run_grid_jobs(
     import multiprocessing
     import os
 
+    from drift.data.workers import sigterm_as_interrupt, stop_processes, worker_process
+
     overrides = list(overrides or [])
     if jobs <= 1:
         return run_grid(grid, profile, seeds, runs, splits, overrides, progress)
@@ -357,28 +354,26 @@ def run_grid_jobs(
     threads = max(1, (os.cpu_count() or 1) // jobs)
     context = multiprocessing.get_context("spawn")
     args = (str(grid.path), profile, seeds, str(runs), splits, overrides, threads)
-    workers = [context.Process(target=_worker, args=(args,)) for _ in range(jobs)]
-    for worker in workers:
-        worker.start()
+    workers = [context.Process(target=worker_process, args=(_worker, args)) for _ in range(jobs)]
     bar = tqdm(total=len(tasks), desc=f"grid {grid.name} ({jobs} workers)", unit="cell",
                disable=not progress)  # fmt: skip
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # a terminated run stops its workers
-    try:
-        while any(w.is_alive() for w in workers):
-            done = sum(t.done for t in tasks)
-            if done != bar.n:
-                bar.update(done - bar.n)
-            time.sleep(2.0)
-    except KeyboardInterrupt:
-        for worker in workers:
-            worker.terminate()
-        raise
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        for worker in workers:
-            worker.join()
-        bar.update(sum(t.done for t in tasks) - bar.n)
-        bar.close()
+    # Ctrl-C and SIGTERM stop the workers (drift/data/workers.py): a killed cell holds no lock
+    # and is redone by the next run; finished cells are kept
+    with sigterm_as_interrupt():
+        try:
+            for worker in workers:
+                worker.start()
+            while any(w.is_alive() for w in workers):
+                done = sum(t.done for t in tasks)
+                if done != bar.n:
+                    bar.update(done - bar.n)
+                time.sleep(2.0)
+        except BaseException:
+            stop_processes(workers)
+            raise
+        finally:
+            bar.update(sum(t.done for t in tasks) - bar.n)
+            bar.close()
     failed = [w.exitcode for w in workers if w.exitcode != 0]
     if failed:
         raise DriftError(

@@ -12,16 +12,15 @@ scoring throughput (what a cache-reading evaluation pays on top is not counted o
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import platform
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
+from drift.data.workers import worker_pool
 from drift.scoring.metric_cache import MetricCache
 from drift.scoring.pdm_score import Result
 
@@ -223,14 +222,10 @@ def _pool_seconds(
     parts = math.ceil(max(1, math.ceil(n / chunk)) / count) * count
     edges = np.linspace(0, n, parts + 1).round().astype(int)
     bounds = [(int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:], strict=True) if hi > lo]
-    context = multiprocessing.get_context("spawn")
     best = (math.inf, math.inf)
-    with ProcessPoolExecutor(
-        max_workers=count,
-        mp_context=context,
-        initializer=_worker_init,
-        initargs=(caches, poses, chunk, solver),
-    ) as pool:
+    # stops on Ctrl-C / SIGTERM (drift/data/workers.py); spawn: the timing starts from clean
+    # interpreters
+    with worker_pool(count, _worker_init, (caches, poses, chunk, solver)) as pool:
         list(pool.map(_worker_run, [(0, min(n, 1))] * count))  # every worker started and warm
         for _ in range(max(1, repeats)):
             started = time.perf_counter()

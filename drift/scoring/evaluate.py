@@ -9,8 +9,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +17,7 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_bytes, atomic_write_json, remove_stale_temps
 from drift.data.cache import SceneCache
+from drift.data.workers import check_workers, worker_pool
 from drift.errors import DriftError
 
 # navsim.md §5.3 [v1] column order, after the unnamed index column
@@ -114,6 +113,7 @@ def evaluate(
 
     if path not in PATHS:
         raise ValueError(f"unknown scorer path {path!r} (expected one of {', '.join(PATHS)})")
+    check_workers(workers)
     cache = SceneCache(scenes_dir)
     tokens = [str(t) for t in predictions["tokens"]]
     unknown = [t for t in tokens if t not in cache]
@@ -134,8 +134,7 @@ def evaluate(
     bar = tqdm(total=len(order), desc="score", unit="scene", disable=not progress)
     jobs = [[(t, poses[t]) for t in chunk] for chunk in chunks]
     if workers > 1 and len(jobs) > 1:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        with worker_pool(min(workers, len(jobs))) as pool:  # stops on Ctrl-C / SIGTERM
             for part in pool.map(
                 _score_tokens,
                 [str(scenes_dir)] * len(jobs),
