@@ -2,7 +2,8 @@
 
 A profile is a function returning a :class:`Config` (big_vision style); its docstring states
 the expected runtime and result on named hardware. ``--set a.b=c`` overrides are merged on top;
-unknown keys, wrong types and unknown registry names fail at parse time with one line.
+unknown keys, wrong types, unknown registry names and values outside a field's declared range
+(``ranged(default, interval)``, drift/ranges.py) fail at parse time with one line.
 """
 
 from __future__ import annotations
@@ -15,6 +16,17 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from drift.errors import ConfigError
+from drift.ranges import (
+    COUNT,
+    EPOCHS,
+    FRACTION,
+    INT32_MAX,
+    NONNEG,
+    NONNEG_COUNT,
+    POSITIVE,
+    SEED,
+    ranged,
+)
 
 
 @dataclass
@@ -22,8 +34,8 @@ class SplitSpec:
     """One split a profile needs: built on demand when missing from the data directory."""
 
     split: str = "train"
-    scenes: int = 100
-    seed: int = 0
+    scenes: int = ranged(100, COUNT)
+    seed: int = ranged(0, SEED)
 
 
 @dataclass
@@ -31,31 +43,38 @@ class SynthConfig:
     """The embedded SUMO benchmark (sumo.md). Defaults are the `cpu` profile's."""
 
     networks: list[str] = field(default_factory=lambda: ["DRT", "A10KW", "bs3d", "fkk_in"])
-    region_cell_m: float = 400.0  # side of the square cells assigned to train / val / test
+    # side of the square cells assigned to train / val / test
+    region_cell_m: float = ranged(400.0, POSITIVE)
     # of each network's street km (and, as near as its cells allow, of its traffic lights)
-    split_fractions: list[float] = field(default_factory=lambda: [0.7, 0.1, 0.2])
-    shard_size: int = 100  # at most this many scenes per shard = per SUMO simulation
-    warmup_s: float = 60.0  # traffic builds up before scenes are taken
-    sim_duration_s: float = 360.0  # simulated seconds per shard after warm-up
-    trips_per_km_hour: float = 400.0  # departures per km of in-region road per hour
-    through_fraction: float = (
-        0.25  # trips entering / leaving the region: crossing, oncoming traffic
-    )
-    stop_probability: float = 0.05  # vehicles that stop on the lane 20–90 s (stopped ahead)
-    pedestrians_per_km_hour: float = 150.0  # walkers on sidewalks where the network has them
-    scenes_per_run: int = (
-        2  # consecutive scenes 0.5 s apart per ego: predecessor for 2-frame comfort
-    )
-    max_runs_per_vehicle: int = 2  # diversity: at most this many runs per simulated ego
-    min_run_gap_s: float = 8.0  # two runs of one ego are at least this far apart
-    straight_max_fraction: float = 0.5  # command balance: at most this share of straight scenes
-    stationary_max_fraction: float = 0.15  # at most this share of scenes with the ego standing
+    split_fractions: list[float] = ranged(lambda: [0.7, 0.1, 0.2], POSITIVE)
+    shard_size: int = ranged(100, COUNT)  # at most this many scenes per shard = per SUMO simulation
+    warmup_s: float = ranged(60.0, NONNEG)  # traffic builds up before scenes are taken
+    sim_duration_s: float = ranged(360.0, POSITIVE)  # simulated seconds per shard after warm-up
+    # departures per km of in-region road per hour
+    trips_per_km_hour: float = ranged(400.0, POSITIVE)
+    # trips entering / leaving the region: crossing, oncoming traffic
+    through_fraction: float = ranged(0.25, FRACTION)
+    # vehicles that stop on the lane 20–90 s (stopped ahead)
+    stop_probability: float = ranged(0.05, FRACTION)
+    # walkers on sidewalks where the network has them
+    pedestrians_per_km_hour: float = ranged(150.0, NONNEG)
+    # consecutive scenes 0.5 s apart per ego: predecessor for 2-frame comfort
+    scenes_per_run: int = ranged(2, COUNT)
+    # diversity: at most this many runs per simulated ego
+    max_runs_per_vehicle: int = ranged(2, COUNT)
+    min_run_gap_s: float = ranged(8.0, NONNEG)  # two runs of one ego are at least this far apart
+    # command balance: at most this share of straight scenes
+    straight_max_fraction: float = ranged(0.5, FRACTION)
+    # at most this share of scenes with the ego standing
+    stationary_max_fraction: float = ranged(0.15, FRACTION)
     allow_turnarounds: bool = False  # keep windows in which the ego makes a U-turn (> 150°)
     # near-trivial prefilter: the human within this of constant velocity over 4 s is skipped
     # (on val: 67 % of windows, 90 % of them with CV PDMS ≥ 0.8; 0 keeps them)
-    trivial_deviation_m: float = 1.0
-    max_lateral_accel: float = 4.0  # m/s²: windows above it are SUMO artifacts (comfort bound 4.89)
-    agent_radius_m: float = 80.0  # annotated agents within this radius of the ego, per frame
+    trivial_deviation_m: float = ranged(1.0, NONNEG)
+    # m/s²: windows above it are SUMO artifacts (comfort bound 4.89)
+    max_lateral_accel: float = ranged(4.0, POSITIVE)
+    # annotated agents within this radius of the ego, per frame
+    agent_radius_m: float = ranged(80.0, POSITIVE)
 
 
 @dataclass
@@ -68,7 +87,7 @@ class CurationConfig:
     # near-trivial: constant velocity already scores this. Chosen on val (`drift-data
     # curation-stats`, 400 uncurated val scenes): 0.8 keeps 21 % with CV PDMS 0.21 and human
     # 0.91 on the kept, near navtest's CV 20.6 and human 94.8 (NAVSIM paper, Table 1)
-    cv_max_pdms: float = 0.8
+    cv_max_pdms: float = ranged(0.8, FRACTION)
     # the splits the metric cache and curation apply to: evaluation splits, like navtest. A
     # training split only needs the expert, the map and the images (NAVSIM trains on navtrain
     # without PDM-Closed), and skipping them makes the cpu train build ~15× faster
@@ -94,15 +113,18 @@ class NavsimConfig:
         }
     )
     data_splits: dict[str, str] = field(default_factory=dict)  # extra split → trainval|test|mini
-    crop_rows: int = 0  # rows cut at top and bottom of the 1920×1080 frame before resizing
-    image_height: int = 0  # 0: nuPlan's aspect after the crop (16:9 without one)
+    # rows cut at top and bottom of the 1920×1080 frame before resizing (at most 539: 2 rows left)
+    crop_rows: int = ranged(0, "[0, 539]")
+    # 0: nuPlan's aspect after the crop (16:9 without one)
+    image_height: int = ranged(0, NONNEG_COUNT)
 
 
 @dataclass
 class DataConfig:
     source: str = "synth"  # registry SOURCES
     root: str = "data"  # data directory; `--data-dir` or DRIFT_DATA change it
-    image_width: int = 160  # camera frames: CAM_F0 intrinsics scaled to this width (16:9)
+    # camera frames: CAM_F0 intrinsics scaled to this width (16:9)
+    image_width: int = ranged(160, f"[16, {INT32_MAX}]")
     splits: list[SplitSpec] = field(
         default_factory=lambda: [
             SplitSpec("train", 10000, 0),
@@ -128,8 +150,8 @@ class ComponentConfig:
 class InferenceConfig:
     """The fixed proposal set at inference (paper §III-D, §IV-B): 32 at α = 0.5, 16 at α = 0.9."""
 
-    alphas: list[float] = field(default_factory=lambda: [0.5, 0.9])
-    counts: list[int] = field(default_factory=lambda: [32, 16])
+    alphas: list[float] = ranged(lambda: [0.5, 0.9], FRACTION)
+    counts: list[int] = ranged(lambda: [32, 16], COUNT)
 
 
 @dataclass
@@ -137,8 +159,9 @@ class ModelConfig:
     # "drift": encoder + generator + aggregator (paper §III); "ego_mlp": NAVSIM's EgoStatusMLP
     # baseline (navsim.md §5.1), trained by the same pipeline (one stage, trajectory loss)
     planner: str = "drift"
-    dim: int = 128  # planner width D of every token (scene tokens are projected to it)
-    latent_dim: int = 8  # paper §IV-A: PCA 16 → 8
+    # planner width D of every token (scene tokens are projected to it)
+    dim: int = ranged(128, COUNT)
+    latent_dim: int = ranged(8, "[1, 16]")  # paper §IV-A: PCA 16 → 8 (8 waypoints × 2 = 16)
     encoder: ComponentConfig = field(
         default_factory=lambda: ComponentConfig(
             "cnn", {"cnn": {"dim": 128, "channels": [16, 32, 64, 128], "frames": 2}}
@@ -150,7 +173,7 @@ class ModelConfig:
     aggregator: ComponentConfig = field(
         default_factory=lambda: ComponentConfig("learned", {"learned": {"blocks": 2, "heads": 4}})
     )
-    train_proposals: int = 32  # paper §IV-B: 32 proposals per scene in both stages
+    train_proposals: int = ranged(32, COUNT)  # paper §IV-B: 32 proposals per scene in both stages
     # paper §IV-B: α ~ U[0, 1] per proposal in training; "inference_mix" trains on the inference set
     train_alpha: str = "uniform"
     inference: InferenceConfig = field(default_factory=InferenceConfig)
@@ -167,10 +190,11 @@ class DriftLossConfig:
     # paper §III-C: "Sinkhorn symmetrization"; "geometric" is the one-step geometric mean of the
     # original Drifting code (methods.md §1.3)
     normalization: str = "sinkhorn"
-    sinkhorn_iters: int = 20  # methods.md §1.8: 20 in the Sinkhorn-Drifting reference code
+    # methods.md §1.8: 20 in the Sinkhorn-Drifting reference code
+    sinkhorn_iters: int = ranged(20, COUNT)
     # Drifting Models' temperatures on mean-1 distances (methods.md §1.3); the paper sums over
     # "multiple temperatures" without naming them
-    temperatures: list[float] = field(default_factory=lambda: [0.02, 0.05, 0.2])
+    temperatures: list[float] = ranged(lambda: [0.02, 0.05, 0.2], POSITIVE)
     # paper §III-C formula: row-normalized positive / negative centroids; "official" is the
     # cross-weighted Algorithm 2 of Drifting Models (methods.md §1.2)
     weighting: str = "paper"
@@ -180,7 +204,8 @@ class DriftLossConfig:
 @dataclass
 class TrajectoryLossConfig:
     enabled: bool = True
-    gamma: float = 5.0  # methods.md §4: Drive-JEPA calls its arc-length L1 with 5.0
+    # methods.md §4: Drive-JEPA calls its arc-length L1 with 5.0
+    gamma: float = ranged(5.0, POSITIVE)
     wrap_heading: bool = False  # plain θ difference as Drive-JEPA (components/losses/trajectory.py)
     # paper Eq. traj_loss: per pose the L1 norm |Δx| + |Δy| + |Δθ|; "drive_jepa" is Drive-JEPA's
     # mean over the three channels (methods.md §4), a third of the paper's scale
@@ -191,10 +216,11 @@ class TrajectoryLossConfig:
 class RoadLossConfig:
     enabled: bool = True  # the `losses.road.enabled=off` ablation (paper Table IV)
     # paper Eq. road_loss leaves the values open; defended in components/losses/road.py
-    m_safe: float = 0.5
-    m_soft: float = 1.0
-    epsilon: float = 0.1
-    c_out: float | None = None  # None: r(0) + q(0), the largest inside value (monotone)
+    m_safe: float = ranged(0.5, NONNEG)
+    m_soft: float = ranged(1.0, POSITIVE)
+    epsilon: float = ranged(0.1, POSITIVE)
+    # None: r(0) + q(0), the largest inside value (monotone)
+    c_out: float | None = ranged(None, NONNEG)
 
 
 @dataclass
@@ -203,10 +229,12 @@ class DiffusionLossConfig:
     takes the drift loss's place and weights in the stages (drift/train/module.py)."""
 
     enabled: bool = True
-    cls_weight: float = 10.0  # methods.md §2.4: focal loss on the nearest anchor, weight 10
-    reg_weight: float = 8.0  # methods.md §2.4: L1 on that mode's regression, weight 8
-    focal_gamma: float = 2.0  # methods.md §2.4: sigmoid focal loss γ = 2
-    focal_alpha: float = 0.25  # methods.md §2.4: sigmoid focal loss α = 0.25
+    # methods.md §2.4: focal loss on the nearest anchor, weight 10
+    cls_weight: float = ranged(10.0, NONNEG)
+    # methods.md §2.4: L1 on that mode's regression, weight 8
+    reg_weight: float = ranged(8.0, NONNEG)
+    focal_gamma: float = ranged(2.0, NONNEG)  # methods.md §2.4: sigmoid focal loss γ = 2
+    focal_alpha: float = ranged(0.25, FRACTION)  # methods.md §2.4: sigmoid focal loss α = 0.25
 
 
 @dataclass
@@ -216,9 +244,9 @@ class LossesConfig:
     road: RoadLossConfig = field(default_factory=RoadLossConfig)
     diffusion: DiffusionLossConfig = field(default_factory=DiffusionLossConfig)
     # paper §IV-B: stage 1 drift only (weight 1); stage 2 1·traj + 0.1·drift + 0.2·road
-    stage1_weights: dict[str, float] = field(default_factory=lambda: {"drift": 1.0})
-    stage2_weights: dict[str, float] = field(
-        default_factory=lambda: {"trajectory": 1.0, "drift": 0.1, "road": 0.2}
+    stage1_weights: dict[str, float] = ranged(lambda: {"drift": 1.0}, NONNEG)
+    stage2_weights: dict[str, float] = ranged(
+        lambda: {"trajectory": 1.0, "drift": 0.1, "road": 0.2}, NONNEG
     )
 
 
@@ -228,13 +256,17 @@ class TrainConfig:
     # (two at a time, 1 thread each) in the 45-minute budget on 2 cores: ~0.7 s per stage-1 step
     # and ~0.8 s per stage-2 step of 10k/32 = 312 steps per epoch (README "Measured" also has
     # earlier 3 + 8 runs)
-    stage1_epochs: int = 2
-    stage2_epochs: int = 4
-    batch_size: int = 32
-    lr: float = 3e-4
-    weight_decay: float = 0.01  # methods.md §1.7: Drifting Models' AdamW weight decay
-    warmup_fraction: float = 0.02  # of each stage's steps, linear warm-up before the cosine
-    grad_clip: float = 2.0  # methods.md §1.3: the official Drifting training step clips at 2.0
+    stage1_epochs: int = ranged(2, EPOCHS)
+    stage2_epochs: int = ranged(4, EPOCHS)
+    batch_size: int = ranged(32, COUNT)
+    # 0 trains nothing: the untrained control (tests/test_train.py)
+    lr: float = ranged(3e-4, NONNEG)
+    # methods.md §1.7: Drifting Models' AdamW weight decay
+    weight_decay: float = ranged(0.01, NONNEG)
+    # of each stage's steps, linear warm-up before the cosine
+    warmup_fraction: float = ranged(0.02, FRACTION)
+    # methods.md §1.3: the official Drifting training step clips at 2.0 (0: Lightning clips not)
+    grad_clip: float = ranged(2.0, NONNEG)
     # the encoder backbone in stage 1. paper §IV-B: the pretrained ViT is frozen in stage 1, so
     # every row of Table IV trains its encoder for the stage-2 epochs only (w/o Decoder has no
     # stage 1). "frozen" keeps that equal budget for a from-scratch encoder too (its projection
@@ -243,19 +275,21 @@ class TrainConfig:
     # epochs and w/o Decoder's stage2 only: unequal rows); "trainable" never freezes it
     stage1_encoder: str = "frozen"
     shuffle: bool = True  # the train loader's order (off: the DDP-equivalence test)
-    num_workers: int = 0  # DataLoader workers (0: in the main process; deterministic, low memory)
+    # DataLoader workers (0: in the main process; deterministic, low memory)
+    num_workers: int = ranged(0, NONNEG_COUNT)
     accelerator: str = "auto"
-    devices: int = 1
-    num_nodes: int = 1
+    devices: int = ranged(1, COUNT)
+    num_nodes: int = ranged(1, COUNT)
     strategy: str = "auto"  # "ddp" for multi-GPU / multi-node (Lightning), "ddp_spawn" on CPU
     precision: str = "32-true"
     deterministic: bool = True  # the same seed gives the same scores
     wandb: bool = False  # CSVLogger always; wandb optional (needs the `wandb` extra)
     wandb_mode: str = "offline"  # no network by default (ecosystem.md)
     wandb_project: str = "drift"
-    log_every_n_steps: int = 10
-    limit_train_batches: float = 1.0  # a fraction or count of batches per epoch (debugging)
-    predict_batch_size: int = 64
+    log_every_n_steps: int = ranged(10, COUNT)
+    # a fraction (≤ 1) or a count (> 1) of batches per epoch (debugging)
+    limit_train_batches: float = ranged(1.0, POSITIVE)
+    predict_batch_size: int = ranged(64, COUNT)
 
 
 STAGE1_ENCODER = ("frozen", "frozen_if_pretrained", "trainable")  # TrainConfig.stage1_encoder
@@ -264,7 +298,7 @@ STAGE1_ENCODER = ("frozen", "frozen_if_pretrained", "trainable")  # TrainConfig.
 @dataclass
 class Config:
     profile: str = "cpu"
-    seed: int = 0
+    seed: int = ranged(0, SEED)
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     losses: LossesConfig = field(default_factory=LossesConfig)
@@ -419,8 +453,16 @@ def apply_overrides(cfg: DictConfig, overrides: list[str] | None) -> DictConfig:
 
 
 def validate(cfg: DictConfig) -> None:
-    """Checks that need more than types: registry names and value ranges."""
+    """Checks that need more than types: declared value ranges (drift/ranges.py), registry
+    names, names that become paths. The one place every built config passes (load_config, and
+    every caller that applies overrides to a config), so no command runs on an unchecked one."""
+    from drift.names import path_name
+    from drift.ranges import check_ranges
     from drift.registry import SOURCES
+
+    check_ranges(cfg, Config)
+    for i, spec in enumerate(cfg.data.splits):  # data/<source>/<split>: a folder name
+        path_name(spec.split, f"data.splits[{i}].split")
 
     if cfg.data.source not in SOURCES:
         valid = ", ".join(SOURCES.names())
@@ -444,13 +486,15 @@ def validate(cfg: DictConfig) -> None:
                 f"valid names: {', '.join(registry.names())}"
             )
     from drift.model.planner import check_component_args
+    from drift.ranges import check_component_ranges
 
     for registry, part in (
         (ENCODERS, cfg.model.encoder),
         (GENERATORS, cfg.model.generator),
         (AGGREGATORS, cfg.model.aggregator),
     ):
-        check_component_args(registry, part)
+        args = check_component_args(registry, part)
+        check_component_ranges(registry.kind, registry.get(part.name), part.name, args)
     from components.losses.drift_field import KERNELS, NORMALIZATIONS, WEIGHTINGS
 
     drift_loss = cfg.losses.drift

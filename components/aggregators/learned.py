@@ -23,6 +23,7 @@ from torch import nn
 
 from drift.data.scene import NUM_TRAJECTORY_POSES
 from drift.model.blocks import CrossAttention, MixerBlock, mlp
+from drift.ranges import COUNT, NONNEG_COUNT, POSITIVE
 from drift.registry import AGGREGATORS
 
 
@@ -51,6 +52,14 @@ class AggBlock(nn.Module):
 @AGGREGATORS.register("learned")
 class LearnedAggregator(nn.Module):
     """(h (B, K, D), α (B, K), scene tokens (B, S, D), nav (B, D), ego (B, D)) → (B, 8, 3)."""
+
+    # checked when the config is built (drift/ranges.py)
+    ARG_RANGES = {
+        "blocks": NONNEG_COUNT,
+        "heads": COUNT,
+        "poses": COUNT,
+        "position_scale": POSITIVE,
+    }
 
     def __init__(
         self,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from drift.ranges import COUNT
 from drift.registry import ENCODERS
 
 NUM_FRAMES = 4  # navsim.md §1.3: 4 history frames
@@ -17,6 +18,9 @@ NUM_FRAMES = 4  # navsim.md §1.3: 4 history frames
 
 @ENCODERS.register("cnn")
 class CNNEncoder(nn.Module):
+    # checked when the config is built (drift/ranges.py); frames: of the 4 history frames
+    ARG_RANGES = {"dim": COUNT, "channels": COUNT, "max_cells": COUNT, "frames": "[1, 4]"}
+
     def __init__(
         self,
         dim: int = 128,

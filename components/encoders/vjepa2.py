@@ -41,6 +41,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from drift.errors import ConfigError, DriftError
+from drift.ranges import COUNT
 from drift.registry import ENCODERS
 
 NUM_HISTORY_FRAMES = 4  # navsim.md §1.3: 4 history frames, index 3 the current one
@@ -182,6 +183,8 @@ class VJEPA2Encoder(nn.Module):
             (crop_size, 2·crop_size), Drive-JEPA's 1:2 aspect (256 × 512 at crop 256, methods.md §4).
     """
 
+    # checked when the config is built (drift/ranges.py); frames: of the 4 history frames
+    ARG_RANGES = {"dim": COUNT, "pool": COUNT, "frames": "[1, 4]", "native_size": COUNT}
     requires = ("transformers",)  # optional dependency (extra "vjepa") a test can importorskip
 
     def __init__(

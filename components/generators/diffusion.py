@@ -69,6 +69,7 @@ import torch
 from torch import nn
 
 from drift.errors import ConfigError
+from drift.ranges import COUNT, FRACTION
 from drift.registry import GENERATORS
 
 NUM_POSES = 8  # methods.md §2.1: 4 s at 0.5 s
@@ -281,6 +282,8 @@ class DiffusionGenerator(nn.Module):
 
     proposal_loss = "diffusion"  # components/losses/diffusion.py trains it (drift/train/module.py)
     noise_dim = NUM_POSES * 2  # ε of one anchor, in the normalized box
+    # checked when the config is built (drift/ranges.py)
+    ARG_RANGES = {"anchors_count": COUNT, "layers": COUNT, "heads": COUNT, "dropout": FRACTION}
 
     def __init__(
         self,

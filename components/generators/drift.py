@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from drift.model.blocks import AlphaEmbedding, CrossAttention, MixerBlock, mlp
+from drift.ranges import COUNT, NONNEG_COUNT
 from drift.registry import GENERATORS
 
 DECODER_TOKENS = 3  # paper §III-B: trajectory, navigation command, ego state
@@ -42,6 +43,8 @@ class DriftGenerator(nn.Module):
     p (B, K, 8, 2). ``pca`` is the fixed decoder module (drift.model.pca.TrajectoryPCA)."""
 
     proposal_loss = "drift"  # the loss that trains the proposals (drift/train/module.py)
+    # checked when the config is built (drift/ranges.py)
+    ARG_RANGES = {"blocks": NONNEG_COUNT, "heads": COUNT, "noise_dim": COUNT}
 
     def __init__(
         self,
