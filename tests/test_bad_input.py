@@ -277,6 +277,23 @@ BAD_GRIDS = {
     "cells_mapping": ("name: x\ncells: {a: 1}\n", "non-empty list"),
     "unknown_split": ("name: x\nsplit: holdout\ncells:\n  - {name: a}\n", "split 'holdout'"),
     "not_utf8": (b"\xff\xfe\x00name: x", "cannot read the grid file"),
+    # issue 13: an agent has no model, so its inference overrides were never checked or used
+    "agent_inference": (
+        "name: x\ncells:\n  - {name: h, agent: human, inference: ['model.nope=1']}\n",
+        "an agent cell has no model",
+    ),
+    "agent_valid_inference": (
+        "name: x\ncells:\n  - {name: h, agent: human, inference: "
+        "['model.inference.counts=[48]']}\n",
+        "drop inference",
+    ),
+    "agent_latency": (
+        "name: x\ncells:\n  - {name: h, agent: human, latency: true}\n",
+        "drop inference/latency",
+    ),
+    "grid_name_dotdot": ("name: '..'\ncells:\n  - {name: a}\n", "grid name '..'"),
+    "cell_name_dotdot": ("name: x\ncells:\n  - {name: '..'}\n", "cell name '..'"),
+    "cell_name_newline": ('name: x\ncells:\n  - {name: "a\\n"}\n', "cell name 'a\\n'"),
 }
 
 
@@ -314,7 +331,7 @@ BAD_SPACES = {
     "empty_file": ("", "must be a YAML mapping"),
     "a_scalar": ("3\n", "must be a YAML mapping"),
     "unknown_top_key": (OK_SPACE + "extra: 1\n", "unknown key 'extra'"),
-    "name_not_text": (OK_SPACE.replace("name: x", "name: 3"), "'name' must be"),
+    "name_not_text": (OK_SPACE.replace("name: x", "name: 3"), "'name' 3"),
     "params_list": (
         "name: x\nkind: training\nparams: [a]\noverrides: ['train.lr=${a}']\n",
         "'params' must be",

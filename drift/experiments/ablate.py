@@ -35,8 +35,12 @@ WAIT_S = 5.0  # a worker whose remaining cells are all held by others polls this
 
 def experiment_name(grid: Grid, profile: str) -> str:
     """``component_table`` for the default profile, ``component_table-smoke`` for another
-    (as the data directory names ``data/synth/smoke-test``)."""
-    return grid.name if profile == "cpu" else f"{grid.name}-{profile}"
+    (as the data directory names ``data/synth/smoke-test``). Checked again here (drift/names.py):
+    a Grid built in code never went through load_grid's name check."""
+    from drift.names import path_name
+
+    return path_name(grid.name if profile == "cpu" else f"{grid.name}-{profile}",
+                     "experiment name")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -74,11 +78,18 @@ def plan_tasks(
     grid: Grid, profile: str, seeds: list[int], overrides: list[str], experiment_dir: Path
 ) -> list[Task]:
     """Every (cell, seed) of the grid, each config resolved and checked before anything runs."""
+    from drift.names import path_name
     from drift.registry import AGENTS
 
     tasks = []
     for cell in grid.cells:
+        path_name(cell.name, "cell name")  # <experiment>/<cell>/ (a Grid built in code too)
         if cell.agent is not None:
+            if cell.inference or cell.latency:  # as load_grid: an agent has no model to set
+                raise ConfigError(
+                    f"cell {cell.name!r}: an agent cell has no model to set at inference or "
+                    "time; drop inference/latency"
+                )
             if cell.agent not in AGENTS:
                 raise ConfigError(
                     f"cell {cell.name!r}: unknown agent {cell.agent!r}; valid agents: "

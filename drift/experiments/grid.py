@@ -24,7 +24,6 @@ Cells that resolve to the same training config share one training run (drift/exp
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from typing import Any
 import yaml
 
 from drift.errors import ConfigError
+from drift.names import path_name
 
 KINDS = ("ablation", "comparison", "robustness", "sweep", "latency")
 GRID_KEYS = {"name", "title", "kind", "reference", "split", "cells", "paper_table", "x_label"}
@@ -39,7 +39,6 @@ CELL_KEYS = {
     "name", "label", "train", "from", "inference", "predict_seed", "agent", "privileged",
     "latency", "x",
 }  # fmt: skip
-NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 ABLATIONS_DIR = "ablations"
 SPLITS = ("train", "val", "test")  # drift/experiments/runs.py Splits
 
@@ -155,9 +154,8 @@ def load_grid(name_or_path: str | Path) -> Grid:
             raise ConfigError(
                 f"{where} ({entry['name']}): unknown key(s) {', '.join(bad)}; valid: {', '.join(sorted(CELL_KEYS))}"
             )
-        name = _text(entry["name"], f"{where}.name")
-        if not NAME.match(name):
-            raise ConfigError(f"{where}: cell name {name!r} may use letters, digits, _ . - only")
+        # <experiment>/<cell>/: a folder name, never . or .. (drift/names.py)
+        name = path_name(_text(entry["name"], f"{where}.name"), f"{where}: cell name")
         for key, kind in (("predict_seed", int), ("agent", str), ("from", str),
                           ("privileged", bool), ("latency", bool)):  # fmt: skip
             if key in entry:
@@ -170,6 +168,13 @@ def load_grid(name_or_path: str | Path) -> Grid:
             raise ConfigError(f"{where}: duplicate cell name {name!r}")
         if "agent" in entry and ("train" in entry or "from" in entry):
             raise ConfigError(f"{where} ({name}): an agent cell trains nothing; drop train/from")
+        if "agent" in entry and ("inference" in entry or entry.get("latency")):
+            # an agent has no model: an inference override would be ignored (never checked) and
+            # a latency cell times a trained model (drift/experiments/ablate.py run_task)
+            raise ConfigError(
+                f"{where} ({name}): an agent cell has no model to set at inference or time; "
+                "drop inference/latency"
+            )
         by_name[name] = entry
     cells = []
     for i, entry in enumerate(entries):
@@ -201,9 +206,8 @@ def load_grid(name_or_path: str | Path) -> Grid:
         reference = _text(reference, f"{path}: reference")
     if reference is not None and reference not in by_name:
         raise ConfigError(f"{path}: reference {reference!r} names no cell of this grid")
-    grid_name = _text(raw.get("name", path.stem), f"{path}: name")
-    if not NAME.match(grid_name):
-        raise ConfigError(f"{path}: grid name {grid_name!r} may use letters, digits, _ . - only")
+    # <runs>/<grid>/ and <reports>/<grid>.md: a folder and file name (drift/names.py)
+    grid_name = path_name(_text(raw.get("name", path.stem), f"{path}: name"), f"{path}: grid name")
     split = raw.get("split", "test")
     if split not in SPLITS:
         raise ConfigError(f"{path}: split {split!r}; valid: {', '.join(SPLITS)}")

@@ -76,7 +76,6 @@ PRUNING_DEFAULTS = {"p_threshold": 0.1, "n_startup_steps": 50, "chunk": 100}
 SAMPLER_DEFAULTS = {"n_startup_trials": 10}
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _PLACEHOLDER = re.compile(r"\$\{([^}]*)\}")
-_STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*(/[A-Za-z0-9][A-Za-z0-9_.\-]*)*\Z")
 _logger = optuna.logging.get_logger("optuna.drift.sweep")
 
 
@@ -324,9 +323,7 @@ def parse_space(data: Any, source: str = "space") -> Space:
         raise ConfigError(
             f"{source}: unknown key {extra[0]!r}; valid keys: {', '.join(SPACE_KEYS)}"
         )
-    name = data.get("name")
-    if not isinstance(name, str) or not _STUDY_NAME.match(name):
-        raise ConfigError(f"{source}: 'name' must be a simple name (letters, digits, _ . -)")
+    name = check_study_name(data.get("name"), f"{source}: 'name'")  # the default study name
     kind = data.get("kind")
     if kind not in KINDS:
         raise ConfigError(f"{source}: kind {kind!r}; valid kinds: {', '.join(KINDS)}")
@@ -664,10 +661,15 @@ def open_storage(storage: str, create: bool = True) -> optuna.storages.BaseStora
             raise DriftError(f"storage {storage!r}: cannot open ({line})") from None
 
 
-def check_study_name(name: str) -> str:
-    if not _STUDY_NAME.match(name) or ".." in name.split("/"):
-        raise DriftError(
-            f"study name {name!r}: use letters, digits, _ . - and / between parts (e.g. alpha_mix)"
+def check_study_name(name: object, what: str = "study name") -> str:
+    """A study name: parts joined by ``/``, each one path component by the shared check
+    (drift/names.py), since it names ``<runs>/sweeps/<study>/`` and its lock folder."""
+    from drift.names import is_path_name
+
+    if not isinstance(name, str) or not all(is_path_name(p) for p in name.split("/")):
+        raise ConfigError(
+            f"{what} {name!r}: use letters, digits, _ . - (not starting with . or -) and / "
+            "between parts (e.g. alpha_mix)"
         )
     return name
 
