@@ -254,6 +254,93 @@ def test_predictions_file_refuses_non_finite_poses(
     assert snapshot(out) == before
 
 
+def _bad_arrays(case: str, n: int) -> dict[str, np.ndarray]:
+    """A predictions file's arrays with one defect (issue 13 items 8 and 9)."""
+    tokens = np.array([f"{i:016x}" for i in range(n)])
+    poses = np.zeros((n, 8, 3), np.float32)
+    proposals = np.zeros((n, 4, 8, 2), np.float32)
+    alpha = np.full(4, 0.5, np.float32)
+    arrays = {"tokens": tokens, "poses": poses}
+    if case == "string_poses":  # a traceback (np.isfinite on str) before
+        arrays["poses"] = np.full((n, 8, 3), "1.0")
+    elif case == "complex_poses":  # scored as metres before
+        arrays["poses"] = poses.astype(np.complex64) + 1j
+    elif case == "bool_poses":  # scored as metres (0 / 1) before
+        arrays["poses"] = np.ones((n, 8, 3), bool)
+    elif case == "int_tokens":
+        arrays["tokens"] = np.arange(n)
+    elif case == "nan_proposals":  # accepted before
+        proposals[1, 2, 3, 0] = np.nan
+        arrays.update(proposals=proposals, proposal_alpha=alpha)
+    elif case == "string_proposals":
+        arrays.update(proposals=np.full((n, 4, 8, 2), "x"), proposal_alpha=alpha)
+    elif case == "alpha_shape":
+        arrays.update(proposals=proposals, proposal_alpha=np.full(3, 0.5, np.float32))
+    elif case == "alpha_outside":
+        arrays.update(proposals=proposals, proposal_alpha=np.full(4, 1.5, np.float32))
+    elif case == "alpha_nan":
+        arrays.update(proposals=proposals, proposal_alpha=np.full(4, np.nan, np.float32))
+    return arrays
+
+
+BAD_ARRAYS = {
+    "string_poses": "poses has dtype <U3",
+    "complex_poses": "poses has dtype complex64",
+    "bool_poses": "poses has dtype bool",
+    "int_tokens": "tokens has dtype int64",
+    "nan_proposals": "proposals hold NaN or inf",
+    "string_proposals": "proposals has dtype <U1",
+    "alpha_shape": "proposal_alpha has shape (3,)",
+    "alpha_outside": "proposal_alpha",
+    "alpha_nan": "proposal_alpha",
+}
+
+
+@pytest.mark.parametrize("case", BAD_ARRAYS)
+def test_predictions_file_refuses_wrong_dtypes_and_bad_proposals(case: str, tmp_path: Path) -> None:
+    """load_predictions refuses (one line naming the file and the array) what scored as metres
+    or crashed before; save_predictions writes nothing for the same arrays."""
+    arrays = _bad_arrays(case, 6)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(DriftError) as info:
+        load_predictions(path)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message and BAD_ARRAYS[case] in message, message
+    target = tmp_path / "written.npz"
+    extra = {k: v for k, v in arrays.items() if k not in ("tokens", "poses")}
+    if case not in ("string_poses", "complex_poses", "bool_poses", "int_tokens"):
+        with pytest.raises(DriftError):
+            save_predictions(target, list(arrays["tokens"]), arrays["poses"], **extra)
+        assert not target.exists()
+
+
+def test_drift_eval_refuses_string_poses_in_one_line(
+    scored_cache: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """drift-eval on string poses: exit 2, one line (a numpy TypeError traceback before)."""
+    from drift.cli.eval import main as eval_main
+
+    tokens = np.array(SceneCache(scored_cache).tokens)
+    bad = tmp_path / "strings.npz"
+    np.savez(bad, tokens=tokens, poses=np.full((len(tokens), 8, 3), "0.5"))
+    out = tmp_path / "scores"
+    argv = ["--scenes", str(scored_cache), "--predictions", str(bad), "--out", str(out),
+            "--no-progress"]  # fmt: skip
+    assert run(eval_main, argv) == 2
+    one_line(capsys, str(bad), "poses has dtype")
+    assert not out.exists()
+
+
+def test_predictions_accept_integer_and_float64_poses(tmp_path: Path) -> None:
+    """Real numbers of any width are metres: only non-real dtypes are refused."""
+    tokens = np.array(["a", "b"])
+    for dtype in (np.int32, np.float64, np.float16):
+        path = tmp_path / f"{np.dtype(dtype).name}.npz"
+        np.savez(path, tokens=tokens, poses=np.ones((2, 8, 3), dtype))
+        assert load_predictions(path)["poses"].dtype == dtype
+
+
 # ---- B2: malformed grids and sweep spaces -------------------------------------------------------
 BAD_GRIDS = {
     "empty_file": ("", "a grid is a mapping"),

@@ -56,19 +56,30 @@ def load_predictions(path: str | Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _real(path: Path, name: str, array: np.ndarray, need: str) -> None:
+    """Refuse an array that is not real numbers: strings crashed the NaN check, and complex or
+    bool poses were scored as metres (issue 13). Integers of any width and floats are metres."""
+    if array.dtype.kind not in "fiu":
+        raise DriftError(f"{path}: {name} has dtype {array.dtype}, need {need}")
+
+
 def validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """The contract of the file (module docstring), checked before any value is used."""
     for key in ("tokens", "poses"):
         if key not in arrays:
             raise DriftError(
                 f"{path}: missing array {key!r} (need tokens (N,) and poses (N, 8, 3))"
             )
     tokens, poses = arrays["tokens"], arrays["poses"]
+    if tokens.dtype.kind != "U":
+        raise DriftError(f"{path}: tokens has dtype {tokens.dtype}, need (N,) scene token strings")
     if tokens.ndim != 1:
         raise DriftError(f"{path}: tokens has shape {tokens.shape}, need (N,)")
     if poses.shape != (len(tokens), NUM_POSES, 3):
         raise DriftError(
             f"{path}: poses has shape {poses.shape}, need ({len(tokens)}, 8, 3) for {len(tokens)} tokens"
         )
+    _real(path, "poses", poses, "real numbers: float32 x, y (m), heading (rad)")
     bad = ~np.isfinite(poses).all(axis=(1, 2))
     if bad.any():
         raise DriftError(
@@ -79,8 +90,8 @@ def validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
         raise DriftError(
             f"{path}: duplicate token {unique[counts > 1][0]!s} ({int((counts > 1).sum())} duplicated)"
         )
-    if "proposals" in arrays:
-        proposals = arrays["proposals"]
+    proposals = arrays.get("proposals")
+    if proposals is not None:
         if (
             proposals.ndim != 4
             or proposals.shape[0] != len(tokens)
@@ -89,3 +100,22 @@ def validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
             raise DriftError(
                 f"{path}: proposals has shape {proposals.shape}, need ({len(tokens)}, K, 8, 2)"
             )
+        _real(path, "proposals", proposals, "real numbers: float32 x, y (m)")
+        bad = ~np.isfinite(proposals).all(axis=(1, 2, 3))
+        if bad.any():
+            raise DriftError(
+                f"{path}: proposals hold NaN or inf in {int(bad.sum())} scenes "
+                f"(first token {tokens[bad][0]!s})"
+            )
+    alpha = arrays.get("proposal_alpha")
+    if alpha is not None:
+        k = proposals.shape[1] if proposals is not None else None
+        shapes = [(k,), (len(tokens), k)] if k is not None else [alpha.shape]
+        if alpha.shape not in shapes or alpha.ndim not in (1, 2):
+            raise DriftError(
+                f"{path}: proposal_alpha has shape {alpha.shape}, need ({k},) or "
+                f"({len(tokens)}, {k}) for {k} proposals"
+            )
+        _real(path, "proposal_alpha", alpha, "real numbers: float32 α in [0, 1]")
+        if not (np.isfinite(alpha).all() and (alpha >= 0).all() and (alpha <= 1).all()):
+            raise DriftError(f"{path}: proposal_alpha holds values outside [0, 1] (or NaN)")
