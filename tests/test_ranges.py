@@ -10,8 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from omegaconf import DictConfig
 
-from drift.config import Config, load_config
+from drift.config import Config, apply_overrides, load_config, validate
 from drift.errors import ConfigError
 from drift.ranges import Interval, NumericField, numeric_fields
 
@@ -93,10 +94,22 @@ def _override(f: NumericField, value: object) -> str:
     return f"{f.key}={text}"
 
 
+@pytest.fixture(scope="module")
+def smoke_config() -> DictConfig:
+    return load_config("smoke")
+
+
 @pytest.mark.parametrize(("f", "value"), CASES)
-def test_every_field_refuses_values_outside_its_range(f: NumericField, value: object) -> None:
-    message = _one_line_error([_override(f, value)], f.key.split("[")[0], str(f.interval))
-    assert "range" in message
+def test_every_field_refuses_values_outside_its_range(
+    f: NumericField, value: object, smoke_config: DictConfig
+) -> None:
+    """The override path every command takes (apply_overrides, then validate) on one built
+    config: building it per case would cost ~0.1 s each."""
+    with pytest.raises(ConfigError) as info:
+        validate(apply_overrides(smoke_config, [_override(f, value)]))
+    message = str(info.value)
+    assert "\n" not in message and "range" in message, message
+    assert f.key.split("[")[0] in message and str(f.interval) in message, message
 
 
 def test_defaults_and_every_profile_are_inside_their_ranges() -> None:
