@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+import argparse
 import signal
 import sys
 from collections.abc import Callable
+
+INTERRUPTED = (
+    "interrupted: finished work (shards, epochs, cells) is kept; rerun the same command to resume"
+)
+WAIT_HELP = "if another run is writing the same output, wait for it instead of refusing"
+
+
+def add_wait(parser: argparse.ArgumentParser) -> None:
+    """``--wait``: queue behind the run that holds the output (drift/data/outdir.py)."""
+    parser.add_argument("--wait", action="store_true", help=WAIT_HELP)
 
 
 def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None = None) -> int:
@@ -17,10 +28,7 @@ def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None =
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM raised as one (drift/data/workers.py)
-        print(
-            "interrupted: finished work (shards, epochs, cells) is kept; rerun the same "
-            "command to resume",
-            file=sys.stderr,
-        )
+        # an interrupt that knows where it stopped says so (``message``, e.g. the trainer's)
+        print(getattr(exc, "message", None) or INTERRUPTED, file=sys.stderr)
         # 128 + signal number, as a shell reports a process killed by it: 130 Ctrl-C, 143 SIGTERM
         return 128 + int(getattr(exc, "signum", signal.SIGINT))

@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument(f"--{split}-scenes", default=None,
                             help=f"explicit {split} scene cache instead of the profile's")  # fmt: skip
     parser.add_argument(
-        "--workers", type=int, default=2, help="processes for a missing split build"
+        "--workers", type=int, default=2, help="processes for a missing split build (≥ 1)"
     )
     parser.add_argument("--jobs", type=int, default=None,
                         help="worker processes on this run directory (default: 2 on a CPU "
@@ -50,12 +50,20 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from drift.config import load_config
+    from drift.data.outdir import OutputLock, check_output
+    from drift.data.workers import check_workers
     from drift.errors import ConfigError
     from drift.experiments.ablate import default_jobs, run_grid_jobs
     from drift.experiments.grid import load_grid
     from drift.experiments.report import build_report
     from drift.experiments.runs import Splits, resolve_splits
 
+    check_workers(args.workers)
+    # --runs is shared on purpose (each cell has its own lock, drift/experiments/ablate.py):
+    # checked here, not locked; the report folder is locked only while the report is written
+    check_output(args.runs, "dir", "--runs")
+    if not args.no_report:
+        check_output(args.reports, "dir", "--reports")
     grid = load_grid(args.grid)
     seeds = parse_seeds(args.seeds)
     cfg = load_config(args.profile, args.overrides)
@@ -77,7 +85,11 @@ def main(argv: list[str] | None = None) -> int:
                                jobs, progress=not args.no_progress)  # fmt: skip
     print(f"{experiment}: every cell of grid {grid.name} done")
     if not args.no_report:
-        for path in build_report(experiment, args.reports):
+        # wait, not refuse: drift-ablate processes sharing a grid finish together and each
+        # writes the same report; one after the other (drift-report takes the same lock)
+        with OutputLock(args.reports, "drift-ablate", wait=True, flag="--reports"):
+            written = build_report(experiment, args.reports)
+        for path in written:
             print(f"wrote {path}")
     return 0
 

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from drift.cli import run
+from drift.data.outdir import check_output
+from drift.data.workers import check_workers
 from drift.errors import DriftError
 
 if TYPE_CHECKING:
@@ -229,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
 
         spec = latency_spec(args)
         if args.out:
+            check_output(args.out, "file")
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         report = run_latency(spec, args.out)
         print(format_latency(report))
@@ -242,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.profile not in PROFILES:
             raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
+        if args.out:
+            check_output(args.out, "file")
         steps, warmup = (2, 1) if args.quick else (args.steps, args.warmup)
         report = train_throughput(
             profile=args.profile, device=args.device, steps=steps, warmup=warmup,
@@ -261,13 +266,16 @@ def main(argv: list[str] | None = None) -> int:
         versions = _versions(args.versions)
         if args.limit is not None and args.limit < 1:
             raise DriftError("--limit must be at least 1")
+        check_workers(args.workers)
+        if args.json_out:
+            check_output(args.json_out, "file", "--json")
         if args.golden:
             caches, poses = _from_golden(args.golden, args.limit, versions)
         else:
             caches, poses = _from_scenes(
                 args.scenes, args.limit, args.agent, versions, args.add_pdm_closed
             )
-        workers = sorted({1, max(1, args.workers)})
+        workers = sorted({1, args.workers})
         report = bench_scorer(
             caches,
             poses,
@@ -279,7 +287,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(format_report(report))
         if args.json_out:
-            Path(args.json_out).write_text(json.dumps(report, indent=2, default=float))
+            from drift.data.atomic import atomic_write_bytes
+
+            atomic_write_bytes(args.json_out, json.dumps(report, indent=2, default=float).encode())
         return 1 if report["agreement"]["mismatches"] else 0
     return 0
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import run
+from drift.cli import add_wait, run
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -20,12 +20,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     build.add_argument("--seed", type=int, default=0, help="split seed: demand, sampling, tokens")
     build.add_argument("--out", required=True, help="cache directory (resumes if interrupted)")
-    build.add_argument("--workers", type=int, default=1, help="parallel shard builders (processes)")
+    build.add_argument("--workers", type=int, default=1, help="parallel shard builders (≥ 1)")
     build.add_argument(
         "--profile", default="cpu", help="profile giving image size and source config"
     )
     build.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     build.add_argument("--no-progress", action="store_true")
+    add_wait(build)
     navsim = build.add_argument_group("navsim source (README: Real NAVSIM data)")
     navsim.add_argument("--openscene-root", help="OPENSCENE_DATA_ROOT: navsim_logs/, sensor_blobs/")
     navsim.add_argument("--maps-root", help="NUPLAN_MAPS_ROOT: nuplan-maps-v1.0.json and the GPKGs")
@@ -51,6 +52,7 @@ def _parser() -> argparse.ArgumentParser:
         "fkk_in=us-pa-pittsburgh-hazelwood, A10KW=sg-one-north)",
     )
     export.add_argument("--no-progress", action="store_true")
+    add_wait(export)
 
     prepare = sub.add_parser(
         "prepare", help="build every split the profile needs into the data dir"
@@ -60,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE"
     )
     prepare.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
-    prepare.add_argument("--workers", type=int, default=2)
+    prepare.add_argument("--workers", type=int, default=2, help="parallel shard builders (≥ 1)")
     prepare.add_argument("--no-progress", action="store_true")
 
     info = sub.add_parser("info", help="counts, command distribution, speed histogram")
@@ -83,7 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     prior.add_argument(
         "--pool", default=None, help="cache of candidate experts (default: --scenes; use train)"
     )
-    prior.add_argument("--workers", type=int, default=1, help="processes (scenes split by map)")
+    prior.add_argument("--workers", type=int, default=1, help="processes, ≥ 1 (scenes by map)")
     prior.add_argument("--seed", type=int, default=0, help="candidate subsets and FPS starts")
     prior.add_argument("--png", default=None, help="also draw one scene's set over its BEV map")
     prior.add_argument("--token", default=None, help="scene of --png (default: the first)")
@@ -121,6 +123,11 @@ def _navsim_overrides(args: argparse.Namespace) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    from drift.data.outdir import check_output, output
+    from drift.data.workers import check_workers
+
+    if getattr(args, "workers", None) is not None:
+        check_workers(args.workers)
     if args.command == "build":
         from omegaconf import OmegaConf
 
@@ -139,11 +146,12 @@ def main(argv: list[str] | None = None) -> int:
             raise DriftError(f"--scenes is required for source {cfg.data.source}")
         source_config = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
         annotate, annotate_config = annotation_hook(cfg, args.split)
-        manifest = build_cache(
-            cfg.data.source, args.split, args.scenes or 0, args.seed, args.out,
-            cfg.data.image_width, source_config, args.workers, not args.no_progress, annotate,
-            annotate_config,
-        )  # fmt: skip
+        with output(args.out, "dir", "drift-data build", args.wait):
+            manifest = build_cache(
+                cfg.data.source, args.split, args.scenes or 0, args.seed, args.out,
+                cfg.data.image_width, source_config, args.workers, not args.no_progress,
+                annotate, annotate_config,
+            )  # fmt: skip
         print(f"{args.out}: {manifest['count']} scenes, content hash {manifest['content_hash']}")
         if manifest.get("problems"):
             kinds = ", ".join(f"{k} ({n})" for k, n in manifest["problems"].items())
@@ -152,9 +160,10 @@ def main(argv: list[str] | None = None) -> int:
         from drift.data.navsim.export import export_navsim
 
         aliases = dict(_pair(a, "--map-alias") for a in args.map_alias)
-        summary = export_navsim(
-            args.scenes, args.out, args.data_split, aliases, progress=not args.no_progress
-        )
+        with output(args.out, "dir", "drift-data export-navsim", args.wait):
+            summary = export_navsim(
+                args.scenes, args.out, args.data_split, aliases, progress=not args.no_progress
+            )
         print(summary)
     elif args.command == "prepare":
         from drift.config import load_config
@@ -162,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
 
         cfg = load_config(args.profile, args.overrides)
         root = data_root(args.data_dir, cfg.data.root)
+        check_output(root, "dir", "--data-dir")
         for split, path in ensure_splits(cfg, root, args.workers, not args.no_progress).items():
             print(f"{split}: {path}")
     elif args.command == "info":
@@ -171,10 +181,13 @@ def main(argv: list[str] | None = None) -> int:
     elif args.command == "show":
         from drift.data.show import show_scene
 
+        check_output(args.out, "file")
         print(show_scene(args.cache, args.token, args.out))
     elif args.command == "prior":
         from drift.data.prior import draw_prior, ensure_prior, load_prior
 
+        if args.png:
+            check_output(args.png, "file", "--png")
         ensure_prior(
             args.scenes, args.pool, seed=args.seed, workers=args.workers,
             progress=not args.no_progress,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import run
+from drift.cli import add_wait, run
 
 
 def _golden_parser() -> argparse.ArgumentParser:
@@ -51,7 +51,7 @@ def _eval_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--out", required=True, help="directory for scores_*.csv and summary.json")
     parser.add_argument("--metrics", default="pdms,epdms", help="comma list of pdms, epdms")
-    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=1, help="scoring processes (≥ 1)")
     parser.add_argument(
         "--allow-missing",
         action="store_true",
@@ -63,6 +63,7 @@ def _eval_parser() -> argparse.ArgumentParser:
         help="score one scene at a time on the reference path (slow; same answer)",
     )
     parser.add_argument("--no-progress", action="store_true")
+    add_wait(parser)
     return parser
 
 
@@ -72,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         return golden(argv[1:])
     from drift.data.cache import SceneCache
     from drift.data.navsim.submission import load_any_predictions
+    from drift.data.outdir import output
+    from drift.data.workers import check_workers
     from drift.errors import DriftError
     from drift.scoring.evaluate import evaluate, write_scores
 
@@ -79,26 +82,29 @@ def main(argv: list[str] | None = None) -> int:
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     if not metrics or set(metrics) - {"pdms", "epdms"}:
         raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")
-    cache = SceneCache(args.scenes)
-    predictions = load_any_predictions(args.predictions, args.submission_entry)
-    results = evaluate(
-        args.scenes,
-        predictions,
-        metrics,
-        args.workers,
-        args.allow_missing,
-        not args.no_progress,
-        "reference" if args.reference else "fast",
-    )
-    meta = {
-        "scenes_dir": str(args.scenes),
-        "split": cache.split,
-        "content_hash": cache.content_hash,
-        "predictions": str(args.predictions),
-    }
-    if args.submission_entry is not None:
-        meta["submission_entry"] = args.submission_entry
-    summary = write_scores(args.out, results, meta)
+    check_workers(args.workers)
+    # checked and locked before the scoring: one run per --out, never a failed write at the end
+    with output(args.out, "dir", "drift-eval", args.wait):
+        cache = SceneCache(args.scenes)
+        predictions = load_any_predictions(args.predictions, args.submission_entry)
+        results = evaluate(
+            args.scenes,
+            predictions,
+            metrics,
+            args.workers,
+            args.allow_missing,
+            not args.no_progress,
+            "reference" if args.reference else "fast",
+        )
+        meta = {
+            "scenes_dir": str(args.scenes),
+            "split": cache.split,
+            "content_hash": cache.content_hash,
+            "predictions": str(args.predictions),
+        }
+        if args.submission_entry is not None:
+            meta["submission_entry"] = args.submission_entry
+        summary = write_scores(args.out, results, meta)
     for name in metrics:
         s = summary[name]
         low, high = s["score_ci95"]

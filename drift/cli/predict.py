@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import run
+from drift.cli import add_wait, run
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,7 +36,26 @@ def main(argv: list[str] | None = None) -> int:
             f"--{flag}", default="", help="submission header (with --navsim-submission)"
         )
     parser.add_argument("--no-progress", action="store_true")
+    add_wait(parser)
     args = parser.parse_args(argv)
+
+    from contextlib import ExitStack
+
+    from drift.data.outdir import OutputLock, check_output
+
+    outputs = [("--out", args.out)]
+    if args.navsim_submission:
+        outputs.append(("--navsim-submission", args.navsim_submission))
+    for flag, path in outputs:  # every output checked before any is locked or any work
+        check_output(path, "file", flag)
+    with ExitStack() as held:
+        for flag, path in outputs:
+            held.enter_context(OutputLock(path, "drift-predict", args.wait, flag))
+        _predict(args)
+    return 0
+
+
+def _predict(args: argparse.Namespace) -> None:
     if args.checkpoint:
         from drift.experiments.predict import predict_checkpoint
 
@@ -62,7 +81,6 @@ def main(argv: list[str] | None = None) -> int:
         }
         n = submission_from_predictions(args.out, args.navsim_submission, **header)
         print(f"{args.navsim_submission}: NAVSIM v1 submission of {n} trajectories")
-    return 0
 
 
 def entry() -> None:

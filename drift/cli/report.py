@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import run
+from drift.cli import add_wait, run
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,7 +30,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--wandb", action="store_true", help="also log the tables to wandb")
     parser.add_argument("--wandb-mode", default="offline", help="offline (default) or online")
+    add_wait(parser)
     args = parser.parse_args(argv)
+
+    from drift.data.outdir import output
+
+    # checked and locked first: a read-only --out is one line, two reports never interleave
+    with output(args.out, "dir", "drift-report", args.wait):
+        return _report(args)
+
+
+def _report(args: argparse.Namespace) -> int:
 
     from pathlib import Path
 

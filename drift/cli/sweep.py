@@ -31,7 +31,7 @@ def _scenes(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", default="runs", help="runs directory (default: runs)")
     parser.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
     parser.add_argument(
-        "--workers", type=int, default=2, help="processes for a missing split build"
+        "--workers", type=int, default=2, help="processes for a missing split build (≥ 1)"
     )
     parser.add_argument(
         "--train-scenes", default=None, help="train scene cache (default: the profile's)"
@@ -104,10 +104,27 @@ def _print_best(summary: dict) -> None:
     print(f"params: {json.dumps(summary['params'], sort_keys=True)}")
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Before any work: the journal and --runs can be written (one line, exit 2, if not).
+    Neither is locked here: many workers share a study by design (per-trial locks and the
+    best/ lock, drift/experiments/sweep.py)."""
+    from drift.data.outdir import check_output
+    from drift.data.workers import check_workers
+    from drift.experiments.sweep import journal_path
+
+    journal = journal_path(args.storage)
+    if journal is not None:
+        check_output(journal, "file", "--storage")
+    if args.command != "create":
+        check_workers(args.workers)
+        check_output(args.runs, "dir", "--runs")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from drift.experiments import sweep
 
+    _check_outputs(args)
     if args.command == "create":
         study = sweep.create_study(
             args.space, args.storage, args.study, args.profile, args.seed, args.overrides

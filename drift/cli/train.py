@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
-from drift.cli import run
+from drift.cli import add_wait, run
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,11 +28,21 @@ def main(argv: list[str] | None = None) -> int:
         "--workers", type=int, default=2, help="processes for a missing split build"
     )
     parser.add_argument("--no-progress", action="store_true")
+    add_wait(parser)
     args = parser.parse_args(argv)
 
     from drift.config import load_config
+    from drift.data.outdir import output
+    from drift.data.workers import check_workers
 
+    check_workers(args.workers)
     cfg = load_config(args.profile, args.overrides)
+    # checked and locked before any data is built: one training per run directory
+    with output(args.out, "dir", "drift-train", args.wait):
+        return _train(args, cfg)
+
+
+def _train(args: argparse.Namespace, cfg: DictConfig) -> int:
     scenes, val = args.scenes, args.val_scenes
     if scenes is None:
         from drift.data.build import data_root, ensure_splits
@@ -38,9 +52,13 @@ def main(argv: list[str] | None = None) -> int:
         train_split = cfg.data.splits[0].split
         scenes = paths[train_split]
         val = val or paths.get("val")
-    from drift.train.run import train
+    from drift.train.run import TrainingInterrupted, train
 
-    model = train(cfg, args.out, scenes, val, progress=not args.no_progress)
+    try:
+        model = train(cfg, args.out, scenes, val, progress=not args.no_progress)
+    except TrainingInterrupted as exc:  # its own line (stage, epoch), exit 130 / 143
+        print(exc, file=sys.stderr)
+        return exc.exit_code
     print(f"{args.out}: trained, final weights {model}")
     return 0
 

@@ -45,6 +45,7 @@ BOOTSTRAP_SAMPLES = 10_000
 BOOTSTRAP_SEED = 0
 PATHS = ("fast", "reference")  # drift/scoring/fast.py batched, pdm_score.py one scene at a time
 JOB_SCENES = 100  # at most this many scenes per job (one from_scene + score call per job)
+SCORE_FILES = {"pdms": "scores_pdms.csv", "epdms": "scores_epdms.csv"}  # + summary.json
 
 
 def _score_tokens(
@@ -246,19 +247,25 @@ def write_scores(
     """Write the CSVs (navsim.md §5.3 columns and average rows) and summary.json, atomically.
 
     summary.json is written last and removed first: a run killed between the files never
-    leaves a summary beside CSVs it does not describe (an earlier run's summary included)."""
+    leaves a summary beside CSVs it does not describe (an earlier run's summary included). A
+    previous run's CSV that this one does not write (scores_epdms.csv, rescored with
+    ``--metrics pdms``) is removed too: the directory holds one run's files, never a mix."""
     out_dir = Path(out_dir)
     remove_stale_temps(out_dir)  # the temp files of a killed earlier run
     (out_dir / "summary.json").unlink(missing_ok=True)
+    for metric, name in SCORE_FILES.items():
+        if metric not in results:
+            (out_dir / name).unlink(missing_ok=True)
     summary: dict[str, Any] = dict(meta)
     if "pdms" in results:
         atomic_write_bytes(
-            out_dir / "scores_pdms.csv", _csv_bytes(results["pdms"], PDMS_COLUMNS, "average", True)
+            out_dir / SCORE_FILES["pdms"],
+            _csv_bytes(results["pdms"], PDMS_COLUMNS, "average", True),
         )
         summary["pdms"] = _summary(results["pdms"], PDMS_COLUMNS, "v1.1")
     if "epdms" in results:
         atomic_write_bytes(
-            out_dir / "scores_epdms.csv",
+            out_dir / SCORE_FILES["epdms"],
             _csv_bytes(results["epdms"], EPDMS_COLUMNS, "average_all_frames", False),
         )
         summary["epdms"] = _summary(results["epdms"], EPDMS_COLUMNS, "v2.2 one-stage")
