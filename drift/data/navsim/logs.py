@@ -9,6 +9,8 @@ windows whose current-frame token is listed are kept.
 
 from __future__ import annotations
 
+import importlib
+import io
 import pickle
 from dataclasses import dataclass
 from functools import lru_cache
@@ -18,6 +20,7 @@ from typing import Any
 import yaml
 
 from drift.data.navsim.formats import READ_KEYS
+from drift.data.navsim.pickles import NUMPY_1X_GLOBALS
 from drift.data.scene import CURRENT_FRAME, NUM_FUTURE_FRAMES, NUM_HISTORY_FRAMES
 from drift.errors import CacheError, DriftError
 
@@ -113,13 +116,60 @@ def write_filter(path: Path, tokens: list[str], log_names: list[str]) -> None:
     atomic_write_bytes(path, yaml.safe_dump(data, sort_keys=False).encode())
 
 
+# every global a log pickle may name (ARCHITECTURE.md "Trust boundaries": logs are data): the
+# NumPy 1.x paths NAVSIM's own logs and drift's exporter write (pickles.NUMPY_1X_GLOBALS), their
+# NumPy 2 twins, protocol 5's array rebuilder, and builtins that build containers or bytes
+_LOG_GLOBALS = frozenset(
+    {
+        *NUMPY_1X_GLOBALS,
+        *((m.replace("numpy.core", "numpy._core"), n) for m, n in NUMPY_1X_GLOBALS),
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy._core.numeric", "_frombuffer"),
+        ("_codecs", "encode"),  # bytes in protocols 0-2
+        ("builtins", "set"),
+        ("builtins", "frozenset"),
+        ("builtins", "bytearray"),
+        ("collections", "OrderedDict"),
+    }
+)
+
+
+class RefusedGlobal(pickle.UnpicklingError):
+    """A log pickle named a global outside the allow-list."""
+
+
+class _LogUnpickler(pickle.Unpickler):
+    """Resolves only :data:`_LOG_GLOBALS`; any other global (``os.system``, a class) is refused
+    before it is imported, so loading a log never runs code from it."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _LOG_GLOBALS:
+            raise RefusedGlobal(f"{module}.{name}")
+        if module.startswith("numpy.core") or module.startswith("numpy._core"):
+            # NumPy 2 has numpy._core; numpy.core is its deprecated alias (NumPy 1.x: the only)
+            tail = module.split(".", 2)[2]
+            for base in ("numpy._core", "numpy.core"):
+                try:
+                    return getattr(importlib.import_module(f"{base}.{tail}"), name)
+                except (ImportError, AttributeError):
+                    continue
+        return super().find_class(module, name)
+
+
 def load_log(path: Path) -> list[dict]:
-    """The frames of one log pickle, each checked for the keys NAVSIM reads (navsim.md §1.2)."""
+    """The frames of one log pickle, each checked for the keys NAVSIM reads (navsim.md §1.2).
+
+    The pickle goes through a restricted unpickler (NumPy arrays and plain containers only)."""
     try:
-        with open(path, "rb") as handle:
-            frames = pickle.load(handle)
+        data = Path(path).read_bytes()
+        frames = _LogUnpickler(io.BytesIO(data)).load()
     except FileNotFoundError:
         raise CacheError(f"{path}: log pickle missing") from None
+    except RefusedGlobal as exc:
+        raise CacheError(
+            f"{path}: refers to {exc}, which an OpenScene log never holds (numpy arrays and "
+            "plain data only), so it is refused unread; re-download the log"
+        ) from None
     except Exception as exc:  # truncated or not a pickle at all
         raise CacheError(
             f"{path}: unreadable log pickle ({type(exc).__name__}: {exc}); re-download it"
