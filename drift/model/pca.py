@@ -68,7 +68,7 @@ class TrajectoryPCA:
     @classmethod
     def load(cls, path: str | Path) -> TrajectoryPCA:
         try:
-            with np.load(path) as data:
+            with np.load(path, allow_pickle=False) as data:  # a run directory's file: data only
                 return cls(data["components"], data["mean"], data["explained_variance"])
         except (OSError, KeyError, ValueError) as exc:
             raise DriftError(f"{path}: not a PCA file ({type(exc).__name__}); refit it") from None
