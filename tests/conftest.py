@@ -11,6 +11,31 @@ from drift.config import load_config
 from drift.data.build import ANNOTATE_HOOK, build_cache
 from drift.data.cache import SceneCache
 
+DERIVED_ENV = "DRIFT_DERIVED_CACHE"  # drift/data/derived.py: where prior.npz / road.npz live
+
+
+@pytest.fixture(scope="session", autouse=True)
+def session_derived_cache(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    """Every test (and every CLI it starts: subprocesses inherit the environment) keeps derived
+    files (prior, road) in a temporary cache, never in ~/.cache of whoever runs the suite."""
+    import os
+
+    previous = os.environ.get(DERIVED_ENV)
+    os.environ[DERIVED_ENV] = str(tmp_path_factory.mktemp("derived"))
+    yield Path(os.environ[DERIVED_ENV])
+    if previous is None:
+        os.environ.pop(DERIVED_ENV, None)
+    else:
+        os.environ[DERIVED_ENV] = previous
+
+
+@pytest.fixture
+def derived_cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A derived-data cache of this test alone (for tests that count what is computed)."""
+    root = tmp_path / "derived"
+    monkeypatch.setenv(DERIVED_ENV, str(root))
+    return root
+
 
 def tiny_synth_config(**changes) -> dict:
     """The smoke profile's synth config on one small network, shortened for tests."""

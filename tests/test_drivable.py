@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from drift.data.drivable import (
     ensure_road_file,
     load_road_file,
     road_geometry,
+    road_path,
 )
 from drift.data.geometry import local_to_global
 from drift.data.map import ROADBLOCK, MapLayers, Roadblock
@@ -135,12 +135,13 @@ def test_collate_pads_with_kind_zero() -> None:
 
 
 def test_road_file_is_reused_then_recomputed_when_the_cache_changes(
-    tiny_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tiny_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, derived_cache: Path
 ) -> None:
     root = tmp_path / "cache"
     shutil.copytree(tiny_cache.root, root)
     path = ensure_road_file(root, progress=False)
-    assert path == root / ROAD_FILE
+    assert path == derived_cache / tiny_cache.content_hash / ROAD_FILE == road_path(root)
+    assert not (root / ROAD_FILE).exists()  # the scene cache is input: never written to
     road = load_road_file(root)
     assert len(road) == len(tiny_cache)
     scene = tiny_cache.scene(tiny_cache.tokens[3])
@@ -148,7 +149,7 @@ def test_road_file_is_reused_then_recomputed_when_the_cache_changes(
     for got, want in zip(road.get(scene.token), expected, strict=True):
         np.testing.assert_array_equal(got, want)
     assert road.simplify_tolerance(scene.token) == 0.0
-    assert SceneCache(root).verify() == []  # the extra file does not upset the cache
+    assert SceneCache(root).verify() == []
 
     calls = []
     original = drivable.road_geometry
@@ -159,9 +160,20 @@ def test_road_file_is_reused_then_recomputed_when_the_cache_changes(
     assert ensure_road_file(root, progress=False) == path
     assert calls == [] and path.stat().st_mtime_ns == stamp  # reused as it is
 
-    manifest = json.loads((root / "manifest.json").read_text())
-    manifest["content_hash"] = "0" * 64  # as if the cache had been rebuilt with other content
-    (root / "manifest.json").write_text(json.dumps(manifest))
+    # as a rebuild with other content would (the manifest's hash cannot be edited: it is
+    # checked against the files' hashes)
+    opened = SceneCache.__init__
+
+    def other_content(self: SceneCache, root: Path) -> None:
+        opened(self, root)
+        self.manifest = {**self.manifest, "content_hash": "0" * 64}
+
+    monkeypatch.setattr(SceneCache, "__init__", other_content)
+    with pytest.raises(CacheError, match="no road file"):  # other content, another file
+        load_road_file(root)
+    stale = road_path(root)
+    stale.parent.mkdir(parents=True)
+    shutil.copy(path, stale)  # a file of the old content where the new one belongs
     with pytest.raises(CacheError, match="another cache content"):
         load_road_file(root)
     ensure_road_file(root, progress=False)
@@ -174,7 +186,9 @@ def test_road_file_is_reused_then_recomputed_when_the_cache_changes(
         load_road_file(root).get("not-a-token")
 
 
-def test_missing_road_file_says_how_to_make_it(tiny_cache: SceneCache, tmp_path: Path) -> None:
+def test_missing_road_file_says_how_to_make_it(
+    tiny_cache: SceneCache, tmp_path: Path, derived_cache: Path
+) -> None:
     root = tmp_path / "cache"
     shutil.copytree(tiny_cache.root, root)
     with pytest.raises(CacheError, match="ensure_road_file"):

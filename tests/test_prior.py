@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -26,13 +25,14 @@ from drift.data.prior import (
     ensure_prior,
     farthest_point_sampling,
     load_prior,
+    prior_path,
     select_prior,
 )
 from drift.errors import CacheError
 
 
 def _copy(cache: SceneCache, dest: Path) -> Path:
-    """A private copy of a session cache, so writing prior.npz never touches the shared one."""
+    """A private copy of a session cache (a test that edits its manifest edits only its own)."""
     shutil.copytree(cache.root, dest)
     return dest
 
@@ -177,10 +177,12 @@ def test_ego_runs_follow_predecessor_chains() -> None:
 
 
 def test_reuse_then_recompute_after_hash_or_parameter_change(
-    tiny_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tiny_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, derived_cache: Path
 ) -> None:
     root = _copy(tiny_cache, tmp_path / "test")
     path = ensure_prior(root, progress=False)
+    assert path == derived_cache / tiny_cache.content_hash / "prior.npz" == prior_path(root)
+    assert not (root / "prior.npz").exists()  # the scene cache is input: never written to
     first = load_prior(root)
     assert first.meta["scenes_hash"] == tiny_cache.content_hash
     calls: list[tuple] = []
@@ -189,9 +191,19 @@ def test_reuse_then_recompute_after_hash_or_parameter_change(
     assert ensure_prior(root, progress=False) == path and not calls  # reused
     ensure_prior(root, seed=1, progress=False)  # other parameters
     assert len(calls) == 1 and load_prior(root).meta["params"]["seed"] == 1
-    manifest = json.loads((root / "manifest.json").read_text())
-    manifest["content_hash"] = "0" * 64  # as a rebuild with other content would
-    (root / "manifest.json").write_text(json.dumps(manifest))
+    # as a rebuild with other content would (the manifest's hash cannot be edited: it is
+    # checked against the files' hashes)
+    opened = SceneCache.__init__
+
+    def other_content(self: SceneCache, root: Path) -> None:
+        opened(self, root)
+        self.manifest = {**self.manifest, "content_hash": "0" * 64}
+
+    monkeypatch.setattr(SceneCache, "__init__", other_content)
+    with pytest.raises(CacheError, match="no prior"):  # other content: another file
+        load_prior(root)
+    prior_path(root).parent.mkdir(parents=True)
+    shutil.copy(path, prior_path(root))  # a prior of the old content where the new one belongs
     with pytest.raises(CacheError, match="another cache content"):
         load_prior(root)
     ensure_prior(root, seed=1, progress=False)

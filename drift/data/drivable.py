@@ -12,8 +12,9 @@ scene's ego is cut to a window of the local rear-axle frame and stored as straig
 Exterior rings and holes both contribute, so the even-odd crossing number over kinds 1 and 2
 is exactly the point-in-polygon test of the clipped area.
 
-:func:`ensure_road_file` computes the segments of every scene of a cache once and keeps them in
-``<cache>/road.npz``, keyed by the cache's content hash; :func:`load_road_file` reads them.
+:func:`ensure_road_file` computes the segments of every scene of a cache once and keeps them at
+:func:`road_path`, ``<derived cache>/<content hash>/road.npz`` (never in the scene cache, which
+may be read-only or shared: drift/data/derived.py); :func:`load_road_file` reads them.
 numpy + shapely only (no torch): the loss in ``components/losses/road.py`` does the tensor part.
 """
 
@@ -30,6 +31,7 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_bytes
 from drift.data.cache import SceneCache
+from drift.data.derived import derived_dir
 from drift.data.geometry import global_to_local
 from drift.data.map import MapLayers
 from drift.data.scene import Scene
@@ -177,6 +179,11 @@ def collate_segments(items: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.nda
 
 
 # ---- the per-cache file ------------------------------------------------------------------------
+def road_path(cache_dir: str | Path) -> Path:
+    """Where the road segments of a scene cache live: the one place writer and readers ask."""
+    return derived_dir(cache_dir) / ROAD_FILE
+
+
 def _read_header(path: Path) -> dict | None:
     try:
         with np.load(path, allow_pickle=False) as data:
@@ -196,7 +203,7 @@ def ensure_road_file(
     box: tuple[float, float, float, float] = DEFAULT_BOX,
     max_segments: int = DEFAULT_MAX_SEGMENTS,
 ) -> Path:
-    """``<cache>/road.npz`` with every scene's segments; computed once, reused while it matches.
+    """:func:`road_path` with every scene's segments; computed once, reused while it matches.
 
     The file is reused when its content hash, box, max_segments and format version all match the
     cache and the request; otherwise it is recomputed (written atomically). Arrays: ``tokens``
@@ -206,7 +213,7 @@ def ensure_road_file(
     """
     cache = SceneCache(cache_dir)
     box = _check_box(box)
-    path = cache.root / ROAD_FILE
+    path = road_path(cache_dir)
     wanted = {
         "version": ROAD_FILE_VERSION,
         "content_hash": cache.content_hash,
@@ -295,7 +302,7 @@ class RoadSegments:
 def load_road_file(cache_dir: str | Path) -> RoadSegments:
     """The road segments of a cache; raises when the file is missing or stale (other content)."""
     cache = SceneCache(cache_dir)
-    path = cache.root / ROAD_FILE
+    path = road_path(cache_dir)
     if not path.exists():
         raise CacheError(f"{path}: no road file; call ensure_road_file({str(cache.root)!r}) first")
     road = RoadSegments(path)

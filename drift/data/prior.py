@@ -2,7 +2,9 @@
 trajectories of *other* scenes that stay inside *this* scene's drivable area.
 
 The drift loss uses them as the positive set of the unconditional field V_unc (paper §III-C).
-Computed once per scene cache and stored beside it as ``<cache>/prior.npz``::
+Computed once per scene cache and stored in the derived-data cache (never in the scene cache,
+which may be read-only or shared: drift/data/derived.py) as :func:`prior_path`, that is
+``<derived cache>/<content hash>/prior.npz``::
 
     tokens         (N,) str          the scenes, in cache order
     trajectories   (N, 32, 8, 2)     float32 local (x, y) at 0.5 … 4.0 s, ego rear-axle frame
@@ -47,6 +49,7 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_with
 from drift.data.cache import SceneCache
+from drift.data.derived import derived_dir
 from drift.data.geometry import local_to_global
 from drift.data.scene import NUM_TRAJECTORY_POSES, Scene
 from drift.data.workers import worker_pool
@@ -403,7 +406,8 @@ def build_prior(
     workers: int = 1,
     progress: bool = True,
 ) -> Path:
-    """Compute ``<scenes_dir>/prior.npz`` (atomically) from the experts of ``pool_dir``.
+    """Compute the prior of ``scenes_dir`` (at :func:`prior_path`, atomically) from the experts
+    of ``pool_dir``.
 
     pool_dir: the cache whose experts are candidates; default ``scenes_dir`` itself (a train
     split). Val / test caches should pass the train cache. workers: processes; scenes are
@@ -468,9 +472,15 @@ def build_prior(
         "candidates": tested,
         "meta": np.asarray(json.dumps(meta, sort_keys=True)),
     }
-    path = Path(scenes_dir) / PRIOR_FILE
+    path = prior_path(scenes_dir)
     atomic_write_with(path, lambda handle: np.savez(handle, **arrays))
     return path
+
+
+def prior_path(scenes_dir: str | Path) -> Path:
+    """Where the prior of a scene cache lives: the one place every writer and reader asks
+    (``<derived cache>/<content hash>/prior.npz``, drift/data/derived.py)."""
+    return derived_dir(scenes_dir) / PRIOR_FILE
 
 
 def _stored_meta(path: Path) -> dict[str, Any] | None:
@@ -491,15 +501,16 @@ def ensure_prior(
     workers: int = 1,
     progress: bool = True,
 ) -> Path:
-    """``<scenes_dir>/prior.npz``, reused when both caches' content hashes and the parameters
-    match the stored ones, else (re)computed with :func:`build_prior`. The trainer calls this."""
+    """The prior of ``scenes_dir`` (:func:`prior_path`), reused when both caches' content
+    hashes and the parameters match the stored ones, else (re)computed with
+    :func:`build_prior`. The trainer and ``drift-data prior`` call this."""
     params = PriorParams(max_candidates=max_candidates, check_midpoints=check_midpoints, seed=seed)
     scenes_hash = SceneCache(scenes_dir).content_hash
     pool_dir = scenes_dir if pool_dir is None else pool_dir
     pool_hash = (
         scenes_hash if _same_dir(pool_dir, scenes_dir) else SceneCache(pool_dir).content_hash
     )
-    path = Path(scenes_dir) / PRIOR_FILE
+    path = prior_path(scenes_dir)
     meta = _stored_meta(path) if path.exists() else None
     if (
         meta is not None
@@ -562,8 +573,8 @@ class Prior:
 
 
 def load_prior(scenes_dir: str | Path) -> Prior:
-    """The prior stored beside a cache; raises when missing or computed for other content."""
-    path = Path(scenes_dir) / PRIOR_FILE
+    """The stored prior of a cache; raises when missing or computed for other content."""
+    path = prior_path(scenes_dir)
     if not path.exists():
         raise CacheError(f"{path}: no prior; run `drift-data prior --scenes {scenes_dir}`")
     prior = Prior(path)

@@ -525,7 +525,9 @@ def _figures(experiment: Experiment, out: Path) -> list[Path]:
                                      title=f"{reference.label}: proposals by α, plan, expert")  # fmt: skip
             made.append(path)
         train = record.get("scenes", {}).get("train")
-        if train and (Path(train) / "prior.npz").exists():
+        from drift.data.prior import prior_path  # the derived-data cache, not the train cache
+
+        if train and (Path(train) / "manifest.json").exists() and prior_path(train).exists():
             path = figure_dir / f"{experiment.name}_prior.png"
             made.append(Path(prior_figure(train, path)))
     if experiment.kind == "sweep":
