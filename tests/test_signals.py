@@ -150,17 +150,17 @@ def test_eval_workers_stop(
     no_temps(out)
 
 
-def test_prior_workers_stop(drt_cache: SceneCache, tmp_path: Path) -> None:
-    """drift-data prior --workers 2 (30 scenes in three chunks of 12): no prior.npz."""
-    import shutil
-
-    scenes = tmp_path / "train"
-    shutil.copytree(drt_cache.root, scenes)
-    args = ["prior", "--scenes", str(scenes), "--workers", "2", "--no-progress"]
+def test_prior_workers_stop(
+    drt_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """drift-data prior --workers 2 (30 scenes in three chunks of 12): no prior.npz, in the
+    derived-data cache or anywhere else."""
+    monkeypatch.setenv("DRIFT_DERIVED_CACHE", str(tmp_path / "derived"))
+    args = ["prior", "--scenes", str(drt_cache.root), "--workers", "2", "--no-progress"]
     interrupt(tmp_path, "drift.cli.data", args, "drift.data.prior:_select_chunk",
               sets={"drift.data.prior:CHUNK_SCENES": 12})  # fmt: skip
-    assert not (scenes / "prior.npz").exists()
-    no_temps(scenes)
+    assert not list(tmp_path.rglob("prior.npz"))
+    no_temps(tmp_path)
 
 
 def test_build_workers_stop(tmp_path: Path) -> None:
@@ -184,9 +184,9 @@ def test_bench_scorer_pool_stops(tmp_path: Path) -> None:
     assert not report.exists()
 
 
-@pytest.mark.slow  # two spawn workers that import torch: about 20 s on 2 cores
 def test_ablate_cell_processes_stop(scored_cache: Path, tmp_path: Path) -> None:
-    """drift-ablate --jobs 2 on two agent cells, both running: no cell summary, no report."""
+    """drift-ablate --jobs 2 on two agent cells, both running: no cell summary, no report
+    (6-11 s on 2 shared cores: both workers import torch)."""
     grid = tmp_path / "grid.yaml"
     grid.write_text(
         "name: pair\nkind: comparison\ncells:\n  - {name: cv, agent: constant_velocity}\n"
