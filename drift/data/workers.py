@@ -121,7 +121,11 @@ def worker_process(target: Callable[..., Any], *args: Any) -> Any:
     worker's make the resource tracker warn of leaks). ``target``: module-level (by name)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    return target(*args)
+    try:
+        return target(*args)
+    except KeyboardInterrupt as exc:  # code inside that raises SIGTERM as an interrupt (the
+        # trainer's, or a pool of this worker's own): the same quiet exit, no traceback
+        sys.exit(128 + int(getattr(exc, "signum", signal.SIGINT)))
 
 
 @contextlib.contextmanager
