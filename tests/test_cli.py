@@ -68,7 +68,7 @@ def test_verify_reports_a_damaged_shard(built: Path, tmp_path: Path) -> None:
 
     copy = tmp_path / "copy"
     shutil.copytree(built, copy)
-    shard = copy / "shards" / "shard_00001.pkl"
+    shard = copy / "shards" / "shard_00001.scenes.npz"
     shard.write_bytes(shard.read_bytes()[:-10] + b"0123456789")
     result = drift_data("verify", str(copy))
-    assert result.returncode == 2 and "shard_00001.pkl" in result.stderr
+    assert result.returncode == 2 and "shard_00001.scenes.npz" in result.stderr

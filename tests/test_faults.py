@@ -102,7 +102,7 @@ def test_disk_full_during_a_shard_write(tmp_path: Path, tiny_cache: SceneCache) 
     line = one_line_error(full.stderr)
     assert str(out / "shards" / "shard_00001.images.npy") in line and "disk full" in line
     names = sorted(p.name for p in (out / "shards").iterdir())
-    assert names == ["shard_00000.images.npy", "shard_00000.json", "shard_00000.pkl"]
+    assert names == ["shard_00000.images.npy", "shard_00000.json", "shard_00000.scenes.npz"]
     assert not temps(out) and not (out / "manifest.json").exists()
     rerun = cli("drift.cli.data", *BUILD, "--out", str(out))
     assert rerun.returncode == 0, rerun.stderr[-2000:]

@@ -80,12 +80,12 @@ def _damage(path: Path, mode: str) -> None:
 @pytest.mark.parametrize("mode", ["truncate", "garbage"])
 def test_corrupt_scene_shard_is_reported_by_file_name(tmp_path: Path, mode: str) -> None:
     build_tiny(tmp_path / "c", count=10)
-    shard = tmp_path / "c" / "shards" / "shard_00000.pkl"
+    shard = tmp_path / "c" / "shards" / "shard_00000.scenes.npz"
     _damage(shard, mode)
     cache = SceneCache(tmp_path / "c")
-    with pytest.raises(CacheError, match=r"shard_00000\.pkl.*(truncated|corrupt)"):
+    with pytest.raises(CacheError, match=r"shard_00000\.scenes\.npz.*(truncated|sha256)"):
         cache.scene(cache.tokens[0])
-    assert any("shard_00000.pkl" in p for p in cache.verify())
+    assert any("shard_00000.scenes.npz" in p for p in cache.verify())
 
 
 def test_corrupt_image_shard_is_reported_by_file_name(tmp_path: Path) -> None:

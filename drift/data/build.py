@@ -1,7 +1,7 @@
 """Build a scene cache from any registered source: planned shards, a process pool, resume.
 
 The same request always yields the same content hash, whatever the worker count: each shard
-is an independent, seeded job, written atomically, and skipped on rerun once its marker exists.
+is an independent, seeded job, written atomically, and skipped on rerun once it verifies.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def _run_job(
     scenes, images, stats = source.build_shard(job, keep)
     writer = CacheWriter(out)
     for name in sorted({s.map_name for s in scenes}):  # sources that find their maps per shard
-        if not (Path(out) / "maps" / f"{name}.pkl").exists():
+        if not writer.map_done(name):
             writer.write_map(source.map_layers(name))
     writer.write_shard(job.index, scenes, images, stats)
     return len(scenes)
@@ -102,7 +102,17 @@ def build_cache(
                 "use another --out or delete the directory"
             )
         if (out / "manifest.json").exists():
-            return SceneCache(out).manifest
+            # make's rule: a finished cache counts as done only while it verifies; a rerun
+            # rebuilds what fails (a shard or map missing, truncated, altered; a marker or the
+            # manifest that disagrees with the shards) and rewrites the manifest
+            problems = _finished_problems(out)
+            if not problems:
+                return SceneCache(out).manifest
+            print(
+                f"{out}: {len(problems)} problem(s) found, rebuilding what fails: {problems[0]}",
+                file=sys.stderr,
+            )
+            (out / "manifest.json").unlink()  # an interrupted repair reads as interrupted
     elif out.exists() and any(out.iterdir()):
         raise DriftError(f"{out}: exists and is not a scene cache build; choose an empty --out")
     jobs = source.plan(split, count, seed, image_width, source_config)
@@ -112,9 +122,16 @@ def build_cache(
         remove_stale_temps(folder)
     networks = {n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}
     for name in sorted(n for n in networks if n is not None):
-        if not (out / "maps" / f"{name}.pkl").exists():
+        if not writer.map_done(name):
             writer.write_map(source.map_layers(name))
-    pending = [job for job in jobs if not writer.shard_done(job.index)]
+    # a shard is redone when it fails verification, or when a map its scenes use does (sources
+    # that find their maps per shard rewrite them only from the shard)
+    pending = [
+        job
+        for job in jobs
+        if not writer.shard_done(job.index)
+        or not all(writer.map_done(name) for name in writer.shard_maps(job.index))
+    ]
     done_scenes = sum(writer.shard_count(job.index) for job in jobs if job not in pending)
     bar = tqdm(
         total=count or None,
@@ -151,6 +168,14 @@ def build_cache(
         if extra:
             manifest = writer.finalize(header, len(jobs), extra)
     return manifest
+
+
+def _finished_problems(out: Path) -> list[str]:
+    """What fails verification in the finished cache at ``out`` ([] when it verifies)."""
+    try:
+        return SceneCache(out).verify()
+    except DriftError as exc:  # the manifest or a marker does not even open
+        return [str(exc)]
 
 
 def _run_pool(

@@ -8,7 +8,8 @@ All coordinates are global metres (x east, y north), float64.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import shapely
@@ -129,3 +130,44 @@ class MapLayers:
 
     def lanes_of(self, layer: str) -> list[Lane]:
         return [lane for lane in self.lanes.values() if lane.layer == layer]
+
+    # ---- storage as plain data (drift.data.records: arrays + JSON, no pickle) ---------------
+    def to_plain(self) -> dict[str, Any]:
+        """The layers as dicts, lists, strings, numbers and arrays (no spatial index)."""
+
+        def rows(table: dict) -> list[dict[str, Any]]:
+            return [
+                {"key": key, **{f.name: getattr(obj, f.name) for f in fields(obj)}}
+                for key, obj in table.items()
+            ]
+
+        return {
+            "name": self.name,
+            "crs": self.crs,
+            "origin_offset": list(self.origin_offset),
+            "lanes": rows(self.lanes),
+            "roadblocks": rows(self.roadblocks),
+            "areas": rows(self.areas),
+        }
+
+    @classmethod
+    def from_plain(cls, plain: Any) -> MapLayers:
+        """Inverse of :meth:`to_plain`; ValueError (one line) for data of another shape."""
+        try:
+            tables = {}
+            for name, kind in (("lanes", Lane), ("roadblocks", Roadblock), ("areas", Area)):
+                names = [f.name for f in fields(kind)]
+                table = {}
+                for row in plain[name]:
+                    obj = kind(**{k: row[k] for k in names})
+                    if not isinstance(obj.polygon, np.ndarray) or not isinstance(row["key"], str):
+                        raise TypeError(f"{name} {row['key']!r}: polygon is not an array")
+                    table[row["key"]] = obj
+                tables[name] = table
+            x, y = (float(v) for v in plain["origin_offset"])
+            return cls(
+                str(plain["name"]), tables["lanes"], tables["roadblocks"], tables["areas"],
+                str(plain["crs"]), (x, y),
+            )  # fmt: skip
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not map layers ({type(exc).__name__}: {exc})") from None

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -93,7 +94,9 @@ class Scene:
     route_lane_ids: list[str]  # lanes and lane connectors of the route
     route_centerline: np.ndarray  # (P, 3) float64 global (x, y, heading), passes the ego
     # --- metric-cache fields added by later stages (PDM-Closed: the scorer issue) -------------
-    extras: dict[str, np.ndarray] = field(default_factory=dict)
+    # arrays keyed by name ("pdm_states_v2"), lists of ids and dicts of scores: plain data the
+    # cache stores without pickle (drift.data.records), tuples coming back as lists
+    extras: dict[str, Any] = field(default_factory=dict)
 
     # ---- derived views ---------------------------------------------------------------------
     @property
@@ -147,3 +150,26 @@ class Scene:
     def from_record(cls, record: dict) -> Scene:
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in record.items() if k in names})
+
+
+# the Python type of each record field, from its annotation: a reader of a file someone else
+# wrote checks a record against it (record_problem) before building a Scene of it
+_KINDS = {"np.ndarray": np.ndarray, "str": str, "int": int, "list[str]": list}
+_KINDS["dict[str, Any]"] = dict
+RECORD_TYPES: dict[str, type] = {f.name: _KINDS[f.type] for f in fields(Scene)}
+
+
+def record_problem(record: object) -> str | None:
+    """Why ``record`` is not a scene record (not a dict, a field missing or of another type);
+    None when it is one."""
+    if not isinstance(record, dict):
+        return f"a scene record is a dict, not a {type(record).__name__}"
+    for name, kind in RECORD_TYPES.items():
+        if name not in record:
+            return f"scene record without field {name}"
+        value = record[name]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            return f"scene field {name} is a {type(value).__name__}, not a {kind.__name__}"
+        if kind is list and not all(isinstance(v, str) for v in value):
+            return f"scene field {name} holds something other than strings"
+    return None
