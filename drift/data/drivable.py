@@ -223,13 +223,15 @@ def ensure_road_file(
     if path.exists() and _read_header(path) == wanted:
         return path
     tokens, offsets, segments, kinds, tolerances = [], [0], [], [], []
-    for scene in tqdm(cache, total=len(cache), desc="road segments", disable=not progress):
-        geometry = road_geometry(scene, cache.map(scene.map_name), box, max_segments)
-        tokens.append(scene.token)
-        segments.append(geometry.segments)
-        kinds.append(geometry.kind)
-        tolerances.append(geometry.tolerance)
-        offsets.append(offsets[-1] + len(geometry.kind))
+    # a with block: an interrupt closes the bar, so the line after it starts on its own line
+    with tqdm(cache, total=len(cache), desc="road segments", disable=not progress) as scenes:
+        for scene in scenes:
+            geometry = road_geometry(scene, cache.map(scene.map_name), box, max_segments)
+            tokens.append(scene.token)
+            segments.append(geometry.segments)
+            kinds.append(geometry.kind)
+            tolerances.append(geometry.tolerance)
+            offsets.append(offsets[-1] + len(geometry.kind))
     simplified = sum(t > 0 for t in tolerances)
     if simplified:
         log.info(

@@ -5,22 +5,30 @@ Layout written under the run directory (ARCHITECTURE.md):
   metrics.csv, train_time.json,
   checkpoints/stage{1,2}/last.ckpt (Lightning, resumable), checkpoints/stage{n}/done,
   checkpoints/model.pt (final weights: what drift-predict loads).
-A killed run rerun with the same command resumes from the last finished epoch of its stage.
+  data.json (the train and val caches: a resume on other data is refused, drift/train/rundir.py).
+A killed run rerun with the same command resumes from the last finished epoch of its stage; Ctrl-C
+or SIGTERM stops it at the next batch with one line (:class:`TrainingInterrupted`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import io
 import logging
+import signal
+import sys
+import threading
 import time
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+from lightning.pytorch.callbacks.progress.tqdm_progress import Tqdm, convert_inf
 from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader
@@ -29,8 +37,20 @@ from drift.data.atomic import atomic_open, atomic_write_bytes
 from drift.errors import DriftError
 from drift.model.pca import TrajectoryPCA
 from drift.train.data import SceneDataset, collate
-from drift.train.module import PlannerModule, stage_weights
-from drift.train.rundir import check_run_dir, merge_metrics, prepare_run_dir, write_stage_times
+from drift.train.module import (
+    PlannerModule,
+    encoder_frozen_in_stage1,
+    proposal_loss,
+    stage_weights,
+)
+from drift.train.rundir import (
+    check_run_dir,
+    cpu_model,
+    data_record,
+    merge_metrics,
+    prepare_run_dir,
+    write_stage_times,
+)
 
 MODEL_FILE = "checkpoints/model.pt"
 # Lightning notices that are expected here and would bury the progress bars of a grid: no val
@@ -62,8 +82,6 @@ def training_budget(cfg: DictConfig) -> dict[str, int]:
 
     The backbone trains in stage 2 and, unless ``train.stage1_encoder`` freezes it, in stage 1
     (drift/train/module.py). A pretrained encoder is one given local weights (``weights``)."""
-    from drift.train.module import encoder_frozen_in_stage1
-
     epochs = dict(stages(cfg))
     encoder = cfg.model.encoder
     pretrained = bool((encoder.args.get(encoder.name) or {}).get("weights"))
@@ -242,6 +260,148 @@ def _logger(cfg: DictConfig, root: Path, stage: int) -> list:
     return loggers
 
 
+# ---- interrupts --------------------------------------------------------------------------------
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped a training; ``str()`` is the one line to print.
+
+    A KeyboardInterrupt (what Ctrl-C raises), so what stops on Ctrl-C stops on this too;
+    ``exit_code`` is 128 + the signal number, as a shell reports a process killed by it (130
+    for Ctrl-C, 143 for SIGTERM). Without this, Lightning ends a SIGTERMed fit with a bare
+    ``SystemExit`` (exit 0, nothing printed, no model) and a Ctrl-C with ``sys.exit(1)``.
+    """
+
+    def __init__(self, signum: int, where: str) -> None:
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum
+        self.message = f"interrupted {where}; rerun the same command to resume"
+        super().__init__(self.message)
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class _Stop(BaseException):
+    """A stop signal inside :func:`train` (not a KeyboardInterrupt: Lightning would turn that
+    into ``sys.exit(1)``; any other exception it re-raises after its teardown)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _StopRequest:
+    """SIGINT / SIGTERM while :func:`train` runs. Outside a stage's fit they stop at once;
+    during it the first is noted and the stage stops at the next batch (:class:`_StopAtBatch`),
+    so a step or a checkpoint write is never cut in half; a second one stops at once."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.in_fit = False
+
+    def handler(self, signum: int, frame: object) -> None:
+        if self.in_fit and self.signum is None:
+            self.signum = signum
+            return
+        raise _Stop(signum)
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        """Python runs signal handlers in the main thread only: elsewhere nothing changes."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = {s: signal.signal(s, self.handler) for s in self.SIGNALS}
+        try:
+            yield
+        finally:  # None: a handler not installed from Python; the default then
+            for signum, handler in previous.items():
+                signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+
+
+class _StopAtBatch(L.Callback):
+    """Raise a noted stop request before the next training batch. (Lightning's own SIGTERM
+    handler, which calls ours too, stops at its next boundary: whichever comes first.)"""
+
+    def __init__(self, request: _StopRequest) -> None:
+        self.request = request
+
+    def on_train_batch_start(self, *args: object) -> None:
+        if self.request.signum is not None:
+            raise _Stop(self.request.signum)
+
+
+# ---- what a run prints -------------------------------------------------------------------------
+def stage_banner(
+    cfg: DictConfig, stage: int, position: int, count: int, epochs: int, frozen: bool
+) -> str:
+    """The line a stage starts with, from the real weights (a disabled loss is not named):
+    "stage 2/2: trajectory + 0.1 proposal + 0.2 road, 4 epochs". "proposal" is the generator's own loss (the drift loss for
+    `drift`, named when it is another)."""
+    own = proposal_loss(cfg)
+    terms = []
+    for name, weight in stage_weights(cfg, stage).items():
+        label = name
+        if name == own:
+            label = "proposal" if own == "drift" else f"proposal ({own})"
+        terms.append(label if weight == 1.0 else f"{weight:g} {label}")
+    text = f"stage {position}/{count}: {' + '.join(terms)}, {epochs} epoch{'s' * (epochs != 1)}"
+    return text + (" (encoder frozen)" if frozen else "")
+
+
+class StageProgressBar(TQDMProgressBar):
+    """Lightning's bar as "stage 1/2 epoch 3/8" (not "Epoch 2" with v_num=age1), on stderr
+    with the other bars: stdout holds the result line only."""
+
+    def __init__(self, label: str, epochs: int) -> None:
+        super().__init__(refresh_rate=10)
+        self.label, self.epochs = label, epochs
+
+    def _bar(self, desc: str, position: int, leave: bool) -> Tqdm:
+        return Tqdm(desc=desc, position=position, disable=self.is_disabled, leave=leave,
+                    dynamic_ncols=True, file=sys.stderr, smoothing=0,
+                    bar_format=self.BAR_FORMAT)  # fmt: skip
+
+    def init_train_tqdm(self) -> Tqdm:
+        return self._bar(self.label, 2 * self.process_position, True)
+
+    def init_validation_tqdm(self) -> Tqdm:
+        return self._bar(f"{self.label} validation", 2 * self.process_position + 1, False)
+
+    def on_train_epoch_start(self, trainer: L.Trainer, *args: object) -> None:
+        # Lightning's own names the bar "Epoch 0" and draws it before a subclass could rename it
+        bar = self.train_progress_bar
+        epoch = min(trainer.current_epoch + 1, self.epochs)
+        bar.set_description_str(f"{self.label} epoch {epoch}/{self.epochs}", refresh=False)
+        bar.reset(total=convert_inf(self.total_train_batches))
+        bar.initial = 0
+
+    def on_exception(self, *args: object) -> None:
+        """An interrupt closes the bars, so the line after them starts on its own line."""
+        for bar in (self._train_progress_bar, self._val_progress_bar):
+            if bar is not None:
+                bar.close()
+
+    def get_metrics(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict:
+        items = super().get_metrics(trainer, pl_module)
+        items.pop("v_num", None)  # the logger's version ("stage1" cut to "age1"): noise here
+        return items
+
+
+def _device(trainer: L.Trainer) -> str:
+    device = trainer.strategy.root_device
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_model()
+    world = trainer.world_size
+    return f"{device.type} ({name})" + (f" x {world} processes" if world > 1 else "")
+
+
+def _say(progress: bool, text: str) -> None:
+    if progress:
+        print(text, file=sys.stderr, flush=True)
+
+
+# ---- the run -----------------------------------------------------------------------------------
 def train(
     cfg: DictConfig,
     out: str | Path,
@@ -249,25 +409,59 @@ def train(
     val_dir: str | Path | None = None,
     progress: bool = True,
 ) -> Path:
-    """Train both stages into the run directory ``out``; returns the final weights' path."""
-    root = Path(out)
-    if not progress:  # quiet runs (grids, sweeps, tests): no per-stage banner lines either
-        logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
-    check_run_dir(root, cfg)  # a different config in this directory is refused, nothing written
-    scenes_dir = Path(scenes_dir)
+    """Train both stages into the run directory ``out``; returns the final weights' path.
+
+    Every check (config and data of an existing run, scenes against the batch size, the
+    components) comes before the first write; the scene caches are only read (their prior and
+    road files go to the derived-data cache, drift/data/derived.py). Ctrl-C or SIGTERM raises
+    :class:`TrainingInterrupted`; the same call then resumes from the last saved epoch.
+    """
+    request = _StopRequest()
+    state = {"where": f"before stage 1/{len(stages(cfg))} (preparing the data)"}
+    try:
+        with request.installed():
+            return _train(cfg, Path(out), Path(scenes_dir), val_dir, progress, request, state)
+    except _Stop as stop:
+        raise TrainingInterrupted(stop.signum, state["where"]) from None
+    except KeyboardInterrupt as exc:  # a Ctrl-C raised by a handler other than ours
+        if isinstance(exc, TrainingInterrupted):
+            raise
+        signum = int(getattr(exc, "signum", signal.SIGINT))
+        raise TrainingInterrupted(signum, state["where"]) from None
+
+
+def _train(
+    cfg: DictConfig,
+    root: Path,
+    scenes_dir: Path,
+    val_dir: str | Path | None,
+    progress: bool,
+    request: _StopRequest,
+    state: dict,
+) -> Path:
+    # Lightning's INFO lines ("GPU available: False, used: False", TPU, HPU, the litlogger
+    # tip, "`Trainer.fit` stopped") repeat for every stage; the banners below say what matters
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+    from drift.data.cache import SceneCache
+
+    data = data_record(scenes_dir, val_dir)
+    check_run_dir(root, cfg, data)  # another config or other data here: refused, nothing written
+    scenes = len(SceneCache(scenes_dir))
+    if scenes < int(cfg.train.batch_size):
+        raise DriftError(
+            f"{scenes_dir}: {scenes} scenes, fewer than train.batch_size="
+            f"{cfg.train.batch_size}; lower it or build more scenes"
+        )
     pca = load_or_fit_pca(root, scenes_dir)
     anchors = load_or_fit_anchors(root, scenes_dir, cfg)
     # build every part once before anything is written: a bad component argument or a missing
     # weights folder fails here with its one line and leaves no half-made run directory
-    PlannerModule(cfg, pca, stages(cfg)[0][0], anchors)
-    prepare_run_dir(root, cfg)
-    if not (root / "pca.npz").exists():
-        pca.save(root / "pca.npz")
-    if anchors is not None and not (root / ANCHORS_FILE).exists():
-        save_anchors(root / ANCHORS_FILE, anchors)
-    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
+    first = PlannerModule(cfg, pca, stages(cfg)[0][0], anchors)
+    frozen = first.is_drift and encoder_frozen_in_stage1(cfg, first.model.encoder_pretrained)
+    del first
     needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
     drift_planner = cfg.model.planner == "drift"
+    # the datasets write only to the derived-data cache (prior, road), never to the caches
     train_set = SceneDataset(
         scenes_dir, pca, with_prior="drift" in needs and drift_planner,
         with_road="road" in needs, progress=progress, with_frames=drift_planner,
@@ -279,17 +473,22 @@ def train(
             with_road="road" in needs, prior_pool=scenes_dir, progress=progress,
             with_frames=drift_planner,
         )  # fmt: skip
-    if len(train_set) < int(cfg.train.batch_size):
-        raise DriftError(
-            f"{scenes_dir}: {len(train_set)} scenes, fewer than train.batch_size="
-            f"{cfg.train.batch_size}; lower it or build more scenes"
-        )
+    prepare_run_dir(root, cfg, data)
+    if not (root / "pca.npz").exists():
+        pca.save(root / "pca.npz")
+    if anchors is not None and not (root / ANCHORS_FILE).exists():
+        save_anchors(root / ANCHORS_FILE, anchors)
+    L.seed_everything(int(cfg.seed), workers=True, verbose=False)
     model_path = root / MODEL_FILE
     previous_state = None
-    for stage, epochs in stages(cfg):
+    announced = False
+    plan = stages(cfg)
+    for position, (stage, epochs) in enumerate(plan, start=1):
+        label = f"stage {position}/{len(plan)}"
         stage_dir = root / "checkpoints" / f"stage{stage}"
         done = stage_dir / "done"
         if done.exists():
+            _say(progress, f"{label}: done ({done.relative_to(root)})")
             previous_state = torch.load(stage_dir / "weights.pt", weights_only=True)
             continue
         module = PlannerModule(cfg, pca, stage, anchors)
@@ -308,19 +507,44 @@ def train(
             num_nodes=int(cfg.train.num_nodes), strategy=cfg.train.strategy,
             precision=cfg.train.precision, deterministic=bool(cfg.train.deterministic),
             gradient_clip_val=float(cfg.train.grad_clip), logger=_logger(cfg, root, stage),
-            callbacks=[checkpoint, EpochSeed(int(cfg.seed), stage),
-                       *([TQDMProgressBar(refresh_rate=10)] if progress else [])],
+            callbacks=[checkpoint, EpochSeed(int(cfg.seed), stage), _StopAtBatch(request),
+                       *([StageProgressBar(label, epochs)] if progress else [])],
             enable_progress_bar=progress, log_every_n_steps=int(cfg.train.log_every_n_steps),
             limit_train_batches=cfg.train.limit_train_batches, enable_model_summary=False,
             num_sanity_val_steps=0,
         )  # fmt: skip
         last = stage_dir / "last.ckpt"
+        if not announced:  # once per run, before the first stage that trains
+            announced = True
+            val_text = f", {len(val_set)} val scenes" if val_set is not None else ""
+            _say(progress, f"training {root} on {_device(trainer)}: {len(train_set)} train "
+                           f"scenes ({scenes_dir}){val_text}")  # fmt: skip
+        resume = ", resuming from its last saved epoch" if last.exists() else ""
+        _say(progress, stage_banner(cfg, stage, position, len(plan), epochs,
+                                    frozen and stage == 1) + resume)  # fmt: skip
+        state["where"] = f"at stage {position}/{len(plan)} epoch 1/{epochs}"
         start = time.perf_counter()
-        trainer.fit(
-            module, _loader(train_set, cfg, True),
-            _loader(val_set, cfg, False) if val_set is not None else None,
-            ckpt_path=str(last) if last.exists() else None,
-        )  # fmt: skip
+        request.in_fit = True
+        try:
+            trainer.fit(
+                module, _loader(train_set, cfg, True),
+                _loader(val_set, cfg, False) if val_set is not None else None,
+                ckpt_path=str(last) if last.exists() else None,
+            )  # fmt: skip
+        except (SystemExit, _Stop) as exc:
+            # SIGTERMException (a SystemExit) after Lightning's own SIGTERM handler, its
+            # sys.exit(1) after a KeyboardInterrupt, or our stop at a batch: all interrupts
+            if isinstance(exc, SystemExit) and not trainer.interrupted:
+                raise
+            signum = getattr(exc, "signum", None) or request.signum
+            if signum is None:
+                signum = signal.SIGTERM if trainer.received_sigterm else signal.SIGINT
+            epoch = min(trainer.current_epoch + 1, epochs)
+            saved = "finished epochs are saved" if last.exists() else "no epoch had finished"
+            state["where"] = f"at stage {position}/{len(plan)} epoch {epoch}/{epochs} ({saved})"
+            raise _Stop(signum) from None
+        finally:
+            request.in_fit = False
         if trainer.global_rank != 0:
             continue
         write_stage_times(root, {f"stage{stage}_s": time.perf_counter() - start})
@@ -328,6 +552,9 @@ def train(
         with atomic_open(stage_dir / "weights.pt") as handle:
             torch.save(previous_state, handle)
         done.write_text("ok\n")
+        state["where"] = f"after stage {position}/{len(plan)} (it is saved)"
+        if request.signum is not None:  # came as the stage finished: stop before the next
+            raise _Stop(request.signum)
     if previous_state is not None:
         model_path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_open(model_path) as handle:

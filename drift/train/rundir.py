@@ -1,5 +1,10 @@
-"""The run directory (ARCHITECTURE.md contracts): config.yaml, env.json, pca.npz, checkpoints/,
-metrics.csv, predictions/, scores/, summary.json."""
+"""The run directory (ARCHITECTURE.md contracts): config.yaml, data.json, env.json, pca.npz,
+checkpoints/, metrics.csv, predictions/, scores/, summary.json.
+
+A rerun into an existing run directory resumes it, so what made the run is checked first and a
+mismatch is refused before anything is written: the resolved config (config.yaml) and the data
+(data.json: the train and val caches by path and content hash; stage 1 on one split and stage 2
+on another would be a model of neither)."""
 
 from __future__ import annotations
 
@@ -74,26 +79,82 @@ def environment() -> dict:
     }
 
 
-def check_run_dir(out: str | Path, cfg: DictConfig) -> None:
-    """Refuse a run directory made by a different config (no result is overwritten)."""
+DATA_FILE = "data.json"
+
+
+def cache_record(scenes_dir: str | Path | None) -> dict | None:
+    """What identifies a scene cache for a run: its content hash (the manifest's sha256 over
+    every shard and map); path, split and size say which one it was to a reader."""
+    if scenes_dir is None:
+        return None
+    from drift.data.cache import SceneCache
+
+    cache = SceneCache(scenes_dir)
+    return {
+        "path": str(Path(scenes_dir).resolve()),
+        "content_hash": cache.content_hash,
+        "split": cache.split,
+        "scenes": len(cache),
+    }
+
+
+def data_record(scenes_dir: str | Path, val_dir: str | Path | None = None) -> dict:
+    """data.json's content: the train and val caches of a run (val None when not given)."""
+    return {"train": cache_record(scenes_dir), "val": cache_record(val_dir)}
+
+
+def _describe(record: dict | None) -> str:
+    if record is None:
+        return "none"
+    return f"{record['path']} (content {str(record['content_hash'])[:12]})"
+
+
+def check_run_dir(out: str | Path, cfg: DictConfig, data: dict | None = None) -> None:
+    """Refuse a run directory made by a different config or on other data (``data``: a
+    :func:`data_record`); nothing is written, so no result is overwritten or mixed. The same
+    content at another path (a moved or copied cache) is the same data. A run directory from
+    before data.json was written has nothing to compare with and is accepted."""
     config_path = Path(out) / "config.yaml"
     if config_path.exists() and config_path.read_text() != OmegaConf.to_yaml(cfg, resolve=True):
         raise DriftError(
             f"{config_path}: the run directory holds a run with a different config; "
             "use a new --out or delete it"
         )
+    data_path = Path(out) / DATA_FILE
+    if data is None or not data_path.exists():
+        return
+    try:
+        stored = json.loads(data_path.read_text())
+        stored = {role: stored[role] for role in ("train", "val")}
+    except (OSError, ValueError, KeyError, TypeError):
+        raise DriftError(
+            f"{data_path}: unreadable record of the run's data; restore it or use a new --out"
+        ) from None
+    for role in ("train", "val"):
+        old, new = stored[role], data[role]
+        old_hash = old.get("content_hash") if isinstance(old, dict) else None
+        new_hash = new.get("content_hash") if new is not None else None
+        if old_hash != new_hash:
+            flag = "--scenes" if role == "train" else "--val-scenes"
+            raise DriftError(
+                f"{data_path}: this run was trained on other data: {role} cache "
+                f"{_describe(old if isinstance(old, dict) else None)}, now {_describe(new)}; "
+                f"rerun with the run's {flag} or use a new --out"
+            )
 
 
-def prepare_run_dir(out: str | Path, cfg: DictConfig) -> Path:
+def prepare_run_dir(out: str | Path, cfg: DictConfig, data: dict | None = None) -> Path:
     """Create the run directory, or check that an existing one was made by the same config
-    (then the run resumes); a different config is refused, so no result is overwritten."""
+    and data (then the run resumes); a mismatch is refused, so no result is overwritten."""
     root = Path(out)
     text = OmegaConf.to_yaml(cfg, resolve=True)
     config_path = root / "config.yaml"
-    check_run_dir(root, cfg)
+    check_run_dir(root, cfg, data)
     if not config_path.exists():
         root.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(config_path, text.encode())
+    if data is not None and not (root / DATA_FILE).exists():
+        atomic_write_json(root / DATA_FILE, data)
     atomic_write_json(root / "env.json", environment())
     return root
 
