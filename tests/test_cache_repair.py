@@ -20,15 +20,16 @@ import pytest
 from drift.data.cache import CacheWriter, SceneCache
 from drift.errors import CacheError
 from tests.conftest import build_tiny
+from tests.test_cache_safety import SMALL
+from tests.test_cache_safety import small as small_cache  # noqa: F401 (a session fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = {"count": 10, "shard_size": 5}  # two shards of five scenes
 
 
-@pytest.fixture(scope="module")
-def small(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
-    out = tmp_path_factory.mktemp("repair") / "test"
-    return out, build_tiny(out, **SMALL)
+@pytest.fixture
+def small(small_cache: Path) -> tuple[Path, dict]:  # noqa: F811
+    """The shared 10-scene cache and its manifest."""
+    return small_cache, json.loads((small_cache / "manifest.json").read_text())
 
 
 @pytest.fixture
@@ -83,8 +84,10 @@ def _damage(root: Path, damage: str) -> None:
         raise AssertionError(damage)
 
 
-DAMAGE = ["scenes missing", "scenes truncated", "scenes bit flip", "images bit flip"]
-DAMAGE += ["marker tokens cut", "map missing", "map bit flip", "manifest count"]
+# each shard case rebuilds shard 1 (about 2.5 s of SUMO); a bit flip of a scenes file is
+# test_shard_done_checks_the_sha256's case
+DAMAGE = ["scenes missing", "scenes truncated", "images bit flip", "marker tokens cut"]
+DAMAGE += ["map missing", "map bit flip", "manifest count"]
 
 
 @pytest.mark.parametrize("damage", DAMAGE)

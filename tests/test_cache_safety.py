@@ -98,11 +98,14 @@ def drift_data(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.fixture(scope="module")
+SMALL = {"count": 10, "shard_size": 5}  # two shards of five scenes
+
+
+@pytest.fixture(scope="session")
 def small(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """10 scenes of bs3d in two shards of 5."""
+    """10 scenes of bs3d in two shards of 5 (shared with tests/test_cache_repair.py)."""
     out = tmp_path_factory.mktemp("safety") / "test"
-    build_tiny(out, count=10, shard_size=5)
+    build_tiny(out, **SMALL)
     return out
 
 
