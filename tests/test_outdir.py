@@ -206,7 +206,20 @@ def test_eval_into_an_existing_read_only_directory(
     assert snapshot(out) == {"summary.json": b"{}"}
 
 
-LOCKED = ["eval", "predict", "train", "build", "export-navsim", "report"]
+def test_prior_into_a_read_only_derived_cache(
+    inputs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    """drift-data prior writes the derived-data cache (drift/data/derived.py): checked first."""
+    _no_work(monkeypatch, "drift.data.prior:ensure_prior")
+    derived = tmp_path / "derived"
+    monkeypatch.setenv("DRIFT_DERIVED_CACHE", str(derived))
+    with read_only(derived):
+        assert run(_main("data"), ["prior", "--scenes", str(inputs["scenes"])]) == 2
+        one_line(capsys, "derived-data cache ($DRIFT_DERIVED_CACHE)", "is not writable")
+        assert not list(derived.iterdir())
+
+
+LOCKED = ["eval", "predict", "train", "build", "export-navsim", "report", "prior-png"]
 
 
 @pytest.mark.parametrize("command", LOCKED)
@@ -220,8 +233,13 @@ def test_output_in_use_is_refused_naming_the_holder(
     """Another run holds the output (its lock, taken here): the command refuses at once."""
     cli, argv, kind, work = COMMANDS[command]
     _no_work(monkeypatch, work)
+    monkeypatch.setenv("DRIFT_DERIVED_CACHE", str(tmp_path / "derived"))
     out = tmp_path / ("out" if kind == "dir" else "out.png")
     held = out
+    if command == "prior-png":  # what drift-data prior writes: the prior, in the derived cache
+        from drift.data.prior import prior_path
+
+        held = prior_path(inputs["scenes"])
     with OutputLock(held, "drift-other"):
         assert run(_main(cli), argv.format(out=out, **inputs).split()) == 2
     one_line(capsys, str(held), "in use by drift-other (pid", "--wait")

@@ -90,6 +90,7 @@ def _parser() -> argparse.ArgumentParser:
     prior.add_argument("--png", default=None, help="also draw one scene's set over its BEV map")
     prior.add_argument("--token", default=None, help="scene of --png (default: the first)")
     prior.add_argument("--no-progress", action="store_true")
+    add_wait(prior)
 
     stats = sub.add_parser(
         "curation-stats",
@@ -121,9 +122,12 @@ def _navsim_overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
+DERIVED = "derived-data cache ($DRIFT_DERIVED_CACHE)"  # where the prior goes: drift/data/derived.py
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from drift.data.outdir import check_output, output
+    from drift.data.outdir import OutputLock, check_output, output
     from drift.data.workers import check_workers
 
     if getattr(args, "workers", None) is not None:
@@ -184,14 +188,17 @@ def main(argv: list[str] | None = None) -> int:
         check_output(args.out, "file")
         print(show_scene(args.cache, args.token, args.out))
     elif args.command == "prior":
-        from drift.data.prior import draw_prior, ensure_prior, load_prior
+        from drift.data.prior import draw_prior, ensure_prior, load_prior, prior_path
 
         if args.png:
             check_output(args.png, "file", "--png")
-        ensure_prior(
-            args.scenes, args.pool, seed=args.seed, workers=args.workers,
-            progress=not args.no_progress,
-        )  # fmt: skip
+        path = prior_path(args.scenes)
+        check_output(path, "file", DERIVED)
+        with OutputLock(path, "drift-data prior", args.wait, DERIVED):
+            ensure_prior(
+                args.scenes, args.pool, seed=args.seed, workers=args.workers,
+                progress=not args.no_progress,
+            )  # fmt: skip
         print(load_prior(args.scenes).summary())
         if args.png:
             print(draw_prior(args.scenes, args.token, args.png))
