@@ -49,13 +49,13 @@ def test_every_grid_resolves(name: str, tmp_path: Path) -> None:
     assert not any(tmp_path.iterdir())  # planning writes nothing
 
 
-def test_component_table_cells_share_training(tmp_path: Path) -> None:
+def test_component_table_cells_share_training(tmp_path: Path, drt_cache: SceneCache) -> None:
     """Table IV: five rows, four trainings (mean of 48 reuses the full model's checkpoint)."""
     from drift.experiments.ablate import plan_tasks
     from drift.experiments.runs import train_run_dir
 
     tasks = plan_tasks(load_grid("component_table"), "smoke", [0], [], tmp_path)
-    runs = {t.cell.name: train_run_dir(tmp_path, t.cfg) for t in tasks}
+    runs = {t.cell.name: train_run_dir(tmp_path, t.cfg, drt_cache.root) for t in tasks}
     assert runs["mean48"] == runs["full"]
     assert len(set(runs.values())) == 4
 
@@ -105,7 +105,8 @@ def test_component_table_end_to_end(
         assert key in report
     tex = (tmp_path / "reports" / "component_table-smoke.tex").read_text()
     assert "\\toprule" in tex and "\\bottomrule" in tex and "Full DRIFT" in tex
-    trained = list((tmp_path / "runs" / "_train" / "smoke").glob("*/seed_0/checkpoints/model.pt"))
+    shared = tmp_path / "runs" / "_train" / "smoke"  # <data key>/<config hash>/seed_0
+    trained = list(shared.glob("*/*/seed_0/checkpoints/model.pt"))
     assert len(trained) == 4  # no model trained twice, even with two workers
     for run in trained:  # each trained once: no resumed attempt in its logs
         assert not list(run.parents[1].glob("logs/*resume*"))
@@ -155,7 +156,8 @@ def test_killed_grid_resumes_to_the_same_results(
 
     killed = tmp_path / "killed"
     cfg = load_config("smoke", [*TINY, "train.stage2_epochs=4", "losses.road.enabled=false"])
-    second = train_run_dir(killed / "runs", cfg) / "checkpoints" / "stage2" / "last.ckpt"
+    run_dir = train_run_dir(killed / "runs", cfg, drt_cache.root)
+    second = run_dir / "checkpoints" / "stage2" / "last.ckpt"
     command = ablate_command(killed, drt_cache.root, scored_cache, *extra, grid=str(grid))
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300

@@ -89,7 +89,8 @@ def test_two_workers_finish_n_trials_between_them(env):
     assert finished[0].params == {"alpha_low": 0.5, "alpha_high": 0.9, "count_low": 32}  # enqueued
     assert len({t.user_attrs[sweep.WORKER_ATTR]["pid"] for t in finished}) == 2  # both worked
     # the base model was trained once, and every trial predicted with it
-    train_runs = [p for p in (env.runs / "_train" / "smoke").iterdir() if p.is_dir()]
+    shared = env.runs / "_train" / "smoke"  # <data key>/<config hash>/seed_0
+    train_runs = [p for p in shared.glob("*/*") if p.is_dir()]
     assert len(train_runs) == 1
     assert {t.user_attrs["train_run"] for t in finished} == {str(train_runs[0] / "seed_0")}
     for t in finished:

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,6 +25,7 @@ from drift.train.data import SceneDataset, collate
 from drift.train.module import NonFiniteLossError, PlannerModule
 
 TINY = ["train.batch_size=8", "train.log_every_n_steps=1"]
+MODEL = "checkpoints/model.pt"
 
 
 def cli(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -234,3 +237,127 @@ def test_generator_none_trains_stage2_only(drt_cache: SceneCache, tmp_path: Path
     train(cfg, tmp_path / "run", drt_cache.root, progress=False)
     assert (tmp_path / "run" / "checkpoints" / "model.pt").exists()
     assert not (tmp_path / "run" / "checkpoints" / "stage1").exists()
+
+
+def test_sigterm_exits_143_with_one_line_then_the_same_command_resumes(
+    drt_cache: SceneCache, tmp_path: Path
+) -> None:
+    """A real SIGTERM to drift-train in stage 1, once an epoch is saved: exit 143 (128 + 15),
+    one line naming stage and epoch, no final model; the same config then resumes to the end
+    (rerun in-process: the command's config, the subprocess start is the slow part)."""
+    from tests.conftest import TINY_TRAIN, train_command
+
+    out = tmp_path / "run"
+    extra = ["train.stage1_epochs=3", "train.stage2_epochs=1", "train.limit_train_batches=1"]
+    process = subprocess.Popen(
+        train_command(out, drt_cache.root, *extra),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    last = out / "checkpoints" / "stage1" / "last.ckpt"
+    deadline = time.time() + 300
+    while not last.exists() and time.time() < deadline and process.poll() is None:
+        time.sleep(0.02)
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 128 + signal.SIGTERM, (process.returncode, stderr[-2000:])
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr[-2000:]
+    assert re.fullmatch(
+        r"interrupted at stage 1/2 epoch [1-3]/3 \(finished epochs are saved\); "
+        r"rerun the same command to resume",
+        lines[0],
+    ), lines
+    assert not (out / "checkpoints" / "model.pt").exists() and "trained" not in stdout
+    from drift.train.run import train
+
+    train(load_config("smoke", [*TINY_TRAIN, *extra]), out, drt_cache.root, progress=False)
+    assert (out / "checkpoints" / "model.pt").exists()
+    assert (out / "logs" / "stage1-resume1" / "metrics.csv").exists()  # resumed, not restarted
+
+
+def test_interrupt_names_the_stage_and_the_signal(
+    drt_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ctrl-C inside Lightning's fit (Lightning turns it into sys.exit(1)) and before it (while
+    the datasets are made) both end as TrainingInterrupted: exit code 130, one line."""
+    import drift.train.run as run_module
+    from drift.train.run import TrainingInterrupted, train
+
+    cfg = load_config("smoke", [*TINY, "model.planner=ego_mlp", "train.limit_train_batches=1"])
+
+    def ctrl_c(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        raise KeyboardInterrupt
+
+    from drift.train.module import PlannerModule as Module
+
+    monkeypatch.setattr(Module, "training_step", ctrl_c)
+    with pytest.raises(TrainingInterrupted) as info:
+        train(cfg, tmp_path / "fit", drt_cache.root, progress=False)
+    assert info.value.exit_code == 130 and str(info.value).startswith(
+        "interrupted at stage 1/1 epoch 1/"
+    )
+    monkeypatch.setattr(run_module, "SceneDataset", ctrl_c)
+    with pytest.raises(TrainingInterrupted, match="before stage 1") as info:
+        train(cfg, tmp_path / "data", drt_cache.root, progress=False)
+    assert info.value.exit_code == 130 and "\n" not in str(info.value)
+
+
+def test_resume_on_other_data_is_refused(
+    drt_cache: SceneCache, tiny_cache: SceneCache, tmp_path: Path
+) -> None:
+    """data.json records the train and val caches (path, content hash); a rerun in the same
+    run directory on other train or val data is refused in one line and changes nothing. The
+    same content at another path (a moved or copied cache) resumes."""
+    from drift.errors import DriftError
+    from drift.train.run import train
+
+    cfg = load_config("smoke", [*TINY, "model.planner=ego_mlp", "train.limit_train_batches=1"])
+    out = tmp_path / "run"
+    train(cfg, out, drt_cache.root, progress=False)
+    data = json.loads((out / "data.json").read_text())
+    assert data["train"] == {
+        "path": str(drt_cache.root.resolve()), "content_hash": drt_cache.content_hash,
+        "split": drt_cache.split, "scenes": len(drt_cache),
+    }  # fmt: skip
+    assert data["val"] is None
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for scenes, val in ((tiny_cache.root, None), (drt_cache.root, tiny_cache.root)):
+        with pytest.raises(DriftError, match="other data") as info:
+            train(cfg, out, scenes, val, progress=False)
+        assert "\n" not in str(info.value) and tiny_cache.content_hash[:12] in str(info.value)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    moved = tmp_path / "moved"
+    shutil.copytree(drt_cache.root, moved)
+    train(cfg, out, moved, progress=False)
+    assert (out / "checkpoints" / "model.pt").read_bytes() == before[out / MODEL]
+
+
+def test_grid_never_reuses_a_model_trained_on_other_data(
+    drt_cache: SceneCache, tiny_cache: SceneCache, tmp_path: Path
+) -> None:
+    """The grid's shared training runs are keyed by the train cache's content hash too: the
+    same config on other data trains its own run and never adopts a stage 1 from other data."""
+    from drift.experiments.runs import (
+        Splits,
+        ensure_trained,
+        stage1_key,
+        stage1_siblings,
+        train_run_dir,
+    )
+
+    cfg = load_config("smoke", [*TINY, "model.planner=ego_mlp", "train.limit_train_batches=1"])
+    other = load_config(
+        "smoke", [*TINY, "model.planner=ego_mlp", "train.limit_train_batches=1",
+                  "losses.road.enabled=false"],
+    )  # fmt: skip
+    a = ensure_trained(cfg, tmp_path, Splits(drt_cache.root, None, None), progress=False)
+    b = ensure_trained(cfg, tmp_path, Splits(tiny_cache.root, None, None), progress=False)
+    assert a != b and a == train_run_dir(tmp_path, cfg, drt_cache.root)
+    for run, cache in ((a, drt_cache), (b, tiny_cache)):
+        assert json.loads((run / "data.json").read_text())["train"]["content_hash"] == (
+            cache.content_hash
+        )
+    assert stage1_key(cfg, drt_cache.root) != stage1_key(cfg, tiny_cache.root)
+    assert stage1_key(other, drt_cache.root) == stage1_key(cfg, drt_cache.root)
+    assert stage1_siblings(tmp_path, other, drt_cache.root) == [a]
+    assert stage1_siblings(tmp_path, other, tiny_cache.root) == [b]

@@ -221,7 +221,7 @@ def prepare_experiment(
     return experiment_dir, tasks
 
 
-def training_elsewhere(task: Task, tasks: list[Task], runs: Path) -> bool:
+def training_elsewhere(task: Task, tasks: list[Task], runs: Path, train: Path) -> bool:
     """True when the cell should wait: its training run is locked (another worker trains it), or
     it would adopt a stage 1 that an earlier cell of the grid (or another locked run) has not
     finished yet: Full DRIFT leads, w/o Road adopts its stage 1 once done."""
@@ -235,24 +235,24 @@ def training_elsewhere(task: Task, tasks: list[Task], runs: Path) -> bool:
     from drift.train.run import stages
 
     cfg = task.cfg
-    run_dir = train_run_dir(runs, cfg)
+    run_dir = train_run_dir(runs, cfg, train)  # keyed by the train data too (runs.py)
     if is_trained(run_dir):
         return False
     if run_dir.parent.exists() and _locked(run_dir):
         return True
     if stage1_done(run_dir) or stages(cfg)[0][0] != 1:
         return False
-    key = stage1_key(cfg)
+    key = stage1_key(cfg, train)
     for other in tasks[: tasks.index(task)]:
         if other.cfg is None or other.seed != task.seed:  # stage 1 is shared per seed only
             continue
-        leader = train_run_dir(runs, other.cfg)
+        leader = train_run_dir(runs, other.cfg, train)
         if leader != run_dir and not stage1_done(leader) and not is_trained(leader):
-            if stage1_key(other.cfg) == key:
+            if stage1_key(other.cfg, train) == key:
                 return True
     if not run_dir.parent.exists():
         return False
-    return any(_locked(s) and not stage1_done(s) for s in stage1_siblings(runs, cfg))
+    return any(_locked(s) and not stage1_done(s) for s in stage1_siblings(runs, cfg, train))
 
 
 def _locked(run_dir: Path) -> bool:
@@ -288,7 +288,7 @@ def run_grid(
                 pending.remove(task)
                 bar.update(1)
                 continue
-            if task.cfg is not None and training_elsewhere(task, tasks, runs):
+            if task.cfg is not None and training_elsewhere(task, tasks, runs, splits.train):
                 continue  # its model is being trained by another worker: take another cell
             task.root.mkdir(parents=True, exist_ok=True)
             lock = FileLock(str(task.root / ".lock"), timeout=0)

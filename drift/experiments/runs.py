@@ -1,8 +1,10 @@
-"""Shared training runs, keyed by their resolved config, for grids and sweeps.
+"""Shared training runs, keyed by their train data and resolved config, for grids and sweeps.
 
-A training run lives at ``<runs>/_train/<profile>/<config hash>/seed_<s>/`` (a drift-train run
-directory): two grid cells or sweep trials that resolve to the same training config share it,
-so nothing trains twice. A run is claimed with a file lock (``filelock``; the OS drops it when
+A training run lives at ``<runs>/_train/<profile>/<data key>/<config hash>/seed_<s>/`` (a
+drift-train run directory; the data key is the train cache's content hash): two grid cells or
+sweep trials that resolve to the same training config on the same train scenes share it, so
+nothing trains twice, and a grid on other data never reuses a model (or a stage 1) trained on
+these (issue 13 item 5; drift-train itself refuses a resume on other data, data.json). A run is claimed with a file lock (``filelock``; the OS drops it when
 the holder dies), so two workers never train it at the same time; the second waits and reuses it.
 """
 
@@ -72,6 +74,14 @@ def config_hash(cfg: DictConfig) -> str:
     return _hash(data)
 
 
+def data_key(train: str | Path) -> str:
+    """The train cache's content hash, shortened as config hashes are: what a shared training
+    run was trained on (the path is not: a moved cache is the same data)."""
+    from drift.data.cache import SceneCache
+
+    return SceneCache(train).content_hash[:HASH_CHARS]
+
+
 def _hash(data: dict) -> str:
     text = OmegaConf.to_yaml(OmegaConf.create(data))
     return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
@@ -88,8 +98,9 @@ STAGE2_ONLY = (
 STAGE1_FILES = ("pca.npz", "anchors.npz", "checkpoints/stage1/weights.pt")
 
 
-def stage1_key(config: DictConfig | dict) -> str:
-    """Hash of what stage 1 depends on: the config without its seed and stage-2-only entries."""
+def stage1_key(config: DictConfig | dict, train: str | Path) -> str:
+    """Hash of what stage 1 depends on: the train data (:func:`data_key`) and the config
+    without its seed and stage-2-only entries."""
     data: Any = (
         OmegaConf.to_container(config, resolve=True)
         if isinstance(config, DictConfig)
@@ -98,21 +109,32 @@ def stage1_key(config: DictConfig | dict) -> str:
     data.pop("seed", None)
     for section, key in STAGE2_ONLY:
         data.get(section, {}).pop(key, None)
+    data["_train_data"] = data_key(train)
     return _hash(data)
 
 
-def stage1_siblings(runs: str | Path, cfg: DictConfig) -> list[Path]:
-    """Other training runs of the same profile and seed whose stage 1 is ``cfg``'s stage 1."""
-    own = train_run_dir(runs, cfg)
-    key = stage1_key(cfg)
+def stage1_siblings(runs: str | Path, cfg: DictConfig, train: str | Path) -> list[Path]:
+    """Other training runs of the same profile, seed and train data whose stage 1 is ``cfg``'s
+    stage 1 (runs on other data live under another data key; data.json is checked as well)."""
+    own = train_run_dir(runs, cfg, train)
+    key = stage1_key(cfg, train)
     found = []
     for config_path in sorted(own.parents[1].glob(f"*/seed_{int(cfg.seed)}/config.yaml")):
         run_dir = config_path.parent
-        if run_dir == own:
+        if run_dir == own or not _same_train_data(run_dir, train):
             continue
-        if stage1_key(OmegaConf.to_container(OmegaConf.load(config_path))) == key:
+        if stage1_key(OmegaConf.to_container(OmegaConf.load(config_path)), train) == key:
             found.append(run_dir)
     return found
+
+
+def _same_train_data(run_dir: Path, train: str | Path) -> bool:
+    """Whether the run's data.json names the train cache's content (False when unreadable)."""
+    try:
+        record = json.loads((run_dir / "data.json").read_text())
+        return record["train"]["content_hash"][:HASH_CHARS] == data_key(train)
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
 
 
 def stage1_done(run_dir: Path) -> bool:
@@ -136,8 +158,10 @@ def adopt_stage1(run_dir: Path, donor: Path) -> None:
     (run_dir / "checkpoints" / "stage1" / "done").write_text(f"copied from {donor}\n")
 
 
-def train_run_dir(runs: str | Path, cfg: DictConfig) -> Path:
-    return Path(runs) / TRAIN_DIR / str(cfg.profile) / config_hash(cfg) / f"seed_{int(cfg.seed)}"
+def train_run_dir(runs: str | Path, cfg: DictConfig, train: str | Path) -> Path:
+    """The shared training run of ``cfg`` on the train cache ``train``."""
+    profile = Path(runs) / TRAIN_DIR / str(cfg.profile)
+    return profile / data_key(train) / config_hash(cfg) / f"seed_{int(cfg.seed)}"
 
 
 def is_trained(run_dir: Path) -> bool:
@@ -155,14 +179,15 @@ def ensure_trained(
     """
     from drift.train.run import train
 
-    run_dir = train_run_dir(runs, cfg)
+    run_dir = train_run_dir(runs, cfg, splits.train)
     if is_trained(run_dir):
         return run_dir
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(run_dir) + ".lock"):
         if not is_trained(run_dir):
             if not stage1_done(run_dir) and not (run_dir / "config.yaml").exists():
-                donor = next((d for d in stage1_siblings(runs, cfg) if stage1_done(d)), None)
+                siblings = stage1_siblings(runs, cfg, splits.train)
+                donor = next((d for d in siblings if stage1_done(d)), None)
                 if donor is not None:
                     adopt_stage1(run_dir, donor)
             train(cfg, run_dir, splits.train, None, progress=progress)
