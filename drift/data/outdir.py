@@ -165,7 +165,8 @@ class OutputLock:
 
     def _current(self, fd: int) -> bool:
         try:
-            return os.fstat(fd).st_ino == os.stat(self.lock).st_ino
+            held, named = os.fstat(fd), os.stat(self.lock)
+            return (held.st_dev, held.st_ino) == (named.st_dev, named.st_ino)
         except FileNotFoundError:
             return False
 
