@@ -301,6 +301,21 @@ def test_interrupt_names_the_stage_and_the_signal(
         train(cfg, tmp_path / "data", drt_cache.root, progress=False)
     assert info.value.exit_code == 130 and "\n" not in str(info.value)
 
+    # an ignored Ctrl-C stays ignored (a grid worker's: its parent stops it), SIGTERM is ours
+    def check_handlers(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_module, "SceneDataset", check_handlers)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(TrainingInterrupted, match="before stage 1"):
+            train(cfg, tmp_path / "ignored", drt_cache.root, progress=False)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
 
 def test_resume_on_other_data_is_refused(
     drt_cache: SceneCache, tiny_cache: SceneCache, tmp_path: Path

@@ -308,11 +308,17 @@ class _StopRequest:
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[None]:
-        """Python runs signal handlers in the main thread only: elsewhere nothing changes."""
+        """Python runs signal handlers in the main thread only: elsewhere nothing changes. An
+        ignored signal stays ignored (a grid's worker ignores Ctrl-C: its parent stops it,
+        drift/data/workers.py; ``nohup`` ignores SIGHUP alike)."""
         if threading.current_thread() is not threading.main_thread():
             yield
             return
-        previous = {s: signal.signal(s, self.handler) for s in self.SIGNALS}
+        previous = {
+            s: signal.signal(s, self.handler)
+            for s in self.SIGNALS
+            if signal.getsignal(s) is not signal.SIG_IGN
+        }
         try:
             yield
         finally:  # None: a handler not installed from Python; the default then
