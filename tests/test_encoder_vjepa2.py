@@ -210,3 +210,35 @@ def test_frozen_backbone_trains_only_the_projection(saved: tuple[Path, VJEPA2Mod
     encoder(camera()).sum().backward()
     assert encoder.project.weight.grad is not None
     assert all(p.grad is None for p in encoder.backbone.parameters())
+
+
+class _RunsCode:
+    """Unpickling this calls os.system (what a tampered pytorch_model.bin could do)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):  # noqa: ANN204
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_pickled_weights_are_never_unpickled(
+    saved: tuple[Path, VJEPA2Model], tmp_path: Path
+) -> None:
+    """Only model.safetensors is read: a pickled pytorch_model.bin beside config.json (one that
+    would run code when loaded) is refused in one line and never opened (docs/security.md).
+    A regression guard: transformers' own ``torch.load(weights_only=True)`` also stops this
+    pickle today; ``use_safetensors=True`` keeps it from being parsed at all."""
+    import pickle
+
+    marker = tmp_path / "ran"
+    folder = tmp_path / "weights"
+    folder.mkdir()
+    (folder / "config.json").write_text((saved[0] / "config.json").read_text())
+    (folder / "pytorch_model.bin").write_bytes(pickle.dumps(_RunsCode(marker)))
+    with pytest.raises(DriftError) as error:
+        VJEPA2Encoder(weights=str(folder))
+    assert str(folder) in str(error.value) and "\n" not in str(error.value)
+    assert not marker.exists()

@@ -139,7 +139,12 @@ def _load_pretrained(model_class: type, weights: str) -> nn.Module:
         )
     try:
         model, info = model_class.from_pretrained(
-            str(folder), local_files_only=True, output_loading_info=True
+            # safetensors only: a pytorch_model.bin is a pickle, which could carry code
+            # (docs/security.md); save_pretrained writes safetensors by default
+            str(folder),
+            local_files_only=True,
+            output_loading_info=True,
+            use_safetensors=True,
         )
     except Exception as error:  # OSError, SafetensorError, ValueError: all mean an unusable folder
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
