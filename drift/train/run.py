@@ -280,6 +280,19 @@ class TrainingInterrupted(KeyboardInterrupt):
         return self.message
 
 
+def _check_resumable(last: Path, label: str) -> None:
+    """``last.ckpt`` must load as data (``weights_only``: tensors and plain types, no pickled
+    code, docs/security.md) before Lightning resumes from it; else one line naming the fix."""
+    try:
+        torch.load(last, weights_only=True, map_location="cpu")
+    except Exception as exc:  # UnpicklingError (code or unknown globals), a damaged zip, ...
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise DriftError(
+            f"{last}: not a loadable checkpoint ({type(exc).__name__}: {reason}); "
+            f"delete it to restart {label} from its first epoch"
+        ) from None
+
+
 class _Stop(BaseException):
     """A stop signal inside :func:`train` (not a KeyboardInterrupt: Lightning would turn that
     into ``sys.exit(1)``; any other exception it re-raises after its teardown)."""
@@ -525,6 +538,8 @@ def _train(
             val_text = f", {len(val_set)} val scenes" if val_set is not None else ""
             _say(progress, f"training {root} on {_device(trainer)}: {len(train_set)} train "
                            f"scenes ({scenes_dir}){val_text}")  # fmt: skip
+        if last.exists():
+            _check_resumable(last, label)
         resume = ", resuming from its last saved epoch" if last.exists() else ""
         _say(progress, stage_banner(cfg, stage, position, len(plan), epochs,
                                     frozen and stage == 1) + resume)  # fmt: skip
@@ -536,6 +551,7 @@ def _train(
                 module, _loader(train_set, cfg, True),
                 _loader(val_set, cfg, False) if val_set is not None else None,
                 ckpt_path=str(last) if last.exists() else None,
+                weights_only=True,  # a checkpoint is data: no pickled code (docs/security.md)
             )  # fmt: skip
         except (SystemExit, _Stop) as exc:
             # SIGTERMException (a SystemExit) after Lightning's own SIGTERM handler, its
