@@ -5,12 +5,145 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import textwrap
 from collections.abc import Callable
 
 INTERRUPTED = (
     "interrupted: finished work (shards, epochs, cells) is kept; rerun the same command to resume"
 )
 WAIT_HELP = "if another run is writing the same output, wait for it instead of refusing"
+# the texts every command shares, written once (issue 13 item 12)
+NO_PROGRESS_HELP = "no progress bars (for logs and CI); results and errors are printed as usual"
+SET_HELP = (
+    "override one config value of {what}; repeatable, e.g. --set {example}; the keys, their "
+    "defaults and their ranges are the dataclasses of drift/config.py"
+)
+PROFILE_HELP = (
+    "config profile: smoke (CI size, minutes), cpu (the embedded benchmark on CPU) or paper "
+    "(real NAVSIM data, GPU); drift/config.py"
+)
+DATA_DIR_HELP = "root of the profile's scene caches (default: $DRIFT_DATA, else data/)"
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Each option shows its default, except where the default says nothing (an unset optional
+    path, a flag, an empty list or string) or the help already states what it means.
+
+    Descriptions and epilogs: an indented line (an example command) is kept as written, so it
+    can be copied whole; the other lines are prose, wrapped to the terminal like option help.
+    """
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        lines: list[str] = []
+        prose: list[str] = []
+
+        def flush() -> None:
+            if prose:
+                # paths and flags are never split: no breaks inside words or at hyphens
+                lines.extend(textwrap.wrap(
+                    " ".join(prose), width, initial_indent=indent, subsequent_indent=indent,
+                    break_long_words=False, break_on_hyphens=False,
+                ))  # fmt: skip
+                prose.clear()
+
+        for line in text.strip("\n").splitlines():
+            if not line.strip():
+                flush()
+                lines.append("")
+            elif line[:1].isspace():
+                flush()
+                lines.append(indent + line)
+            else:
+                prose.append(line.strip())
+        flush()
+        return "\n".join(lines)
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (
+            action.default is None
+            or action.default is False
+            or action.default in ([], "")
+            or action.default == argparse.SUPPRESS
+            or "default" in text
+            or not action.option_strings
+        ):
+            return text
+        return text + " (default: %(default)s)"
+
+
+def _epilog(example: str | list[str], note: str | None) -> str:
+    lines = [example] if isinstance(example, str) else list(example)
+    head = "example:" if len(lines) == 1 else "examples:"
+    text = head + "\n" + "\n".join(f"  {line}" for line in lines)
+    return text + (f"\n\n{note}" if note else "")
+
+
+def make_parser(
+    prog: str, description: str, example: str | list[str], note: str | None = None
+) -> argparse.ArgumentParser:
+    """A console script's parser: its description, defaults shown, example(s) in the epilog."""
+    return argparse.ArgumentParser(
+        prog=prog,
+        description=description,
+        epilog=_epilog(example, note),
+        formatter_class=HelpFormatter,
+    )
+
+
+def add_command(
+    commands: argparse._SubParsersAction,
+    name: str,
+    summary: str,
+    example: str | list[str],
+    description: str | None = None,
+    note: str | None = None,
+) -> argparse.ArgumentParser:
+    """A subcommand: ``summary`` in the parent's list, ``description`` (default: the summary)
+    atop its own --help, example(s) in its epilog."""
+    return commands.add_parser(
+        name,
+        help=summary,
+        description=description or summary[0].upper() + summary[1:] + ".",
+        epilog=_epilog(example, note),
+        formatter_class=HelpFormatter,
+    )
+
+
+def add_commands(parser: argparse.ArgumentParser) -> argparse._SubParsersAction:
+    """The subcommand slot of a script with several commands (``PROG COMMAND --help``)."""
+    return parser.add_subparsers(
+        dest="command", required=True, metavar="COMMAND",
+        help=f"one of the commands below; {parser.prog} COMMAND --help for its options",
+    )  # fmt: skip
+
+
+def add_set(
+    parser: argparse.ArgumentParser,
+    what: str = "the profile",
+    example: str = "train.batch_size=32",
+    dest: str = "overrides",
+) -> None:
+    """``--set KEY=VALUE``: a repeatable config override (drift/config.py load_config)."""
+    parser.add_argument(
+        "--set", dest=dest, action="append", default=[], metavar="KEY=VALUE",
+        help=SET_HELP.format(what=what, example=example),
+    )  # fmt: skip
+
+
+def add_no_progress(parser: argparse.ArgumentParser) -> None:
+    """``--no-progress``: no tqdm bars (they fill log files and CI output)."""
+    parser.add_argument("--no-progress", action="store_true", help=NO_PROGRESS_HELP)
+
+
+def add_profile(parser: argparse.ArgumentParser, default: str = "cpu") -> None:
+    """``--profile``: smoke, cpu or paper (drift/config.py PROFILES)."""
+    parser.add_argument("--profile", default=default, help=PROFILE_HELP)
+
+
+def add_data_dir(parser: argparse.ArgumentParser) -> None:
+    """``--data-dir``: where the profile's splits are found or built (drift/data/build.py)."""
+    parser.add_argument("--data-dir", default=None, help=DATA_DIR_HELP)
 
 
 def add_wait(parser: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from drift.cli import run
+from drift.cli import add_data_dir, add_no_progress, add_profile, add_set, make_parser, run
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -25,29 +25,42 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="drift-ablate", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    """drift-ablate's arguments."""
+    parser = make_parser(
+        "drift-ablate",
+        __doc__,
+        [
+            "drift-ablate --grid component_table --profile smoke",
+            "drift-ablate --grid main_table --seeds 0,1,2 --runs runs --reports reports",
+        ],
+        note="The first is CI size (a few minutes; builds the smoke splits when missing); the "
+        "grids are the files of ablations/.",
+    )
     parser.add_argument("--grid", required=True, help="grid name (ablations/NAME.yaml) or path")
-    parser.add_argument("--profile", default="cpu", help="smoke, cpu or paper (default: cpu)")
-    parser.add_argument("--seeds", default="0", help="training seeds, comma list (default: 0)")
-    parser.add_argument("--runs", default="runs", help="run directory root (default: runs)")
-    parser.add_argument("--reports", default="reports", help="report folder (default: reports)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="config override for every cell")  # fmt: skip
-    parser.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
+    add_profile(parser)
+    parser.add_argument("--seeds", default="0", help="training seeds, comma list")
+    parser.add_argument("--runs", default="runs", help="run directory root")
+    parser.add_argument("--reports", default="reports", help="report folder")
+    add_set(parser, "every cell's config", "train.stage2_epochs=10")
+    add_data_dir(parser)
     for split in ("train", "val", "test"):
         parser.add_argument(f"--{split}-scenes", default=None,
                             help=f"explicit {split} scene cache instead of the profile's")  # fmt: skip
     parser.add_argument(
-        "--workers", type=int, default=2, help="processes for a missing split build (≥ 1)"
+        "--workers", type=int, default=2, help="processes for a missing split build, at least 1"
     )
     parser.add_argument("--jobs", type=int, default=None,
                         help="worker processes on this run directory (default: 2 on a CPU "
                         "machine with 2+ cores, 1 on a GPU); start more drift-ablate "
                         "processes on other hosts with the same --runs to share a grid")  # fmt: skip
     parser.add_argument("--no-report", action="store_true", help="run the cells only")
-    parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
+    add_no_progress(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
 
     from drift.config import load_config
     from drift.data.outdir import OutputLock, check_output

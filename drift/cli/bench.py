@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from drift.cli import run
+from drift.cli import add_command, add_commands, add_profile, add_set, make_parser, run
 from drift.data.outdir import check_output
 from drift.data.workers import check_workers
 from drift.errors import DriftError
@@ -35,25 +35,45 @@ if TYPE_CHECKING:
     from drift.experiments.latency_bench import LatencySpec
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="drift-bench", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    scorer = sub.add_parser("scorer", help="reference vs fast PDM scorer, scenes per second")
+GOLDEN = "tests/data/golden/golden_v1.json tests/data/golden/golden_v2.json"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """drift-bench and its subcommands."""
+    parser = make_parser(
+        "drift-bench",
+        __doc__,
+        "drift-bench latency --profile smoke --quick --out runs/bench/latency-smoke.json",
+    )
+    sub = add_commands(parser)
+    scorer = add_command(
+        sub, "scorer", "reference vs fast PDM scorer: scenes per second and agreement",
+        [
+            f"drift-bench scorer --golden {GOLDEN}",
+            "drift-bench scorer --scenes data/synth/smoke-test --limit 50 --workers 2",
+        ],
+        description="Score an agent's trajectories on a scene cache (or the cases of golden "
+        "files) with the reference PDM scorer and the fast one (v1 and v2); print scenes per "
+        "second of each at 1 and --workers processes, their ratio and the machine. Exit 1 when "
+        "the two disagree.",
+    )  # fmt: skip
     source = scorer.add_mutually_exclusive_group(required=True)
     source.add_argument("--scenes", help="scene cache directory (scenes need PDM-Closed fields)")
     source.add_argument(
         "--golden", nargs="+", metavar="FILE", help="golden file(s): v1 and / or v2, paired by case"
     )
     scorer.add_argument("--limit", type=int, default=None, help="at most this many scenes")
-    scorer.add_argument("--agent", default="constant_velocity", help="registered agent (--scenes)")
-    scorer.add_argument("--versions", default="v1,v2", help="v1, v2 or v1,v2 (default)")
+    scorer.add_argument(
+        "--agent", default="constant_velocity", help="registered agent (with --scenes)"
+    )
+    scorer.add_argument("--versions", default="v1,v2", help="v1, v2 or v1,v2")
     scorer.add_argument("--workers", type=int, default=2, help="processes for the fast path")
     scorer.add_argument("--repeats", type=int, default=3, help="fast timings: best of this many")
     scorer.add_argument(
         "--reference-limit",
         type=int,
         default=50,
-        help="time (and check) the slow reference path on this many scenes (default 50)",
+        help="time (and check) the slow reference path on this many scenes",
     )
     scorer.add_argument("--chunk", type=int, default=64, help="scenes per fast-path call")
     scorer.add_argument(
@@ -70,45 +90,63 @@ def _parser() -> argparse.ArgumentParser:
     scorer.add_argument("--json", dest="json_out", default=None, help="also write the report here")
 
     # no `choices=`: a bad value is a one-line DriftError (exit 2), checked by the library
-    latency = sub.add_parser("latency", help="planner latency at batch 1 (drift-latency-v2)")
-    latency.add_argument("--profile", default="cpu", help="smoke, cpu (default) or paper")
-    latency.add_argument("--device", default="cpu", help="cpu (default) or cuda")
-    latency.add_argument("--k", default="1,8,16,48,96", help="K sweep proposal counts")
+    latency = add_command(
+        sub, "latency", "planner latency at batch 1 (protocol drift-latency-v2)",
+        [
+            "drift-bench latency --profile smoke --quick --out runs/bench/latency-smoke.json",
+            "drift-bench latency --profile cpu --out runs/bench/latency-cpu.json",
+        ],
+        description="Time the planner at batch 1 under protocol drift-latency-v2 "
+        "(drift/experiments/latency_bench.py): the proposal module and the full model, "
+        "generators drift, diffusion and none, eager and torch.compile, fp32 and bf16, a K "
+        "sweep. The JSON is for drift-report --bench.",
+        note="--quick makes few calls (tests, CI): the JSON says so, and they are not protocol "
+        "numbers.",
+    )  # fmt: skip
+    add_profile(latency)
+    latency.add_argument("--device", default="cpu", help="cpu or cuda")
+    latency.add_argument("--k", default="1,8,16,48,96", help="K sweep: proposal counts")
     latency.add_argument("--run", action="append", default=[], metavar="RUN_DIR",
                          help="time trained runs (repeatable) instead of random-init models")  # fmt: skip
-    latency.add_argument("--threads", type=int, default=1, help="intra-op threads (default 1)")
+    latency.add_argument("--threads", type=int, default=1, help="intra-op threads")
     latency.add_argument("--out", default=None, help="write the JSON report here (atomically)")
     latency.add_argument("--quick", action="store_true",
                          help="few calls (tests, CI); the JSON says so; not protocol numbers")  # fmt: skip
     latency.add_argument("--compile", dest="compile_modes", default=None,
-                         help="eager,default[,reduce-overhead]; default: eager,default and on "
-                         "CUDA also reduce-overhead")  # fmt: skip
+                         help="eager,default[,reduce-overhead] (default: eager,default and on "
+                         "CUDA also reduce-overhead)")  # fmt: skip
     latency.add_argument("--precision", default="fp32,bf16", help="fp32,bf16[,fp16]")
     latency.add_argument("--generators", default="drift,diffusion,none",
-                         help="random-init generators to time (default drift,diffusion,none)")  # fmt: skip
-    latency.add_argument("--seed", type=int, default=0)
-    latency.add_argument("--set", dest="overrides", action="append", default=[],
-                         metavar="KEY=VALUE", help="config override (repeatable)")  # fmt: skip
+                         help="random-init generators to time")  # fmt: skip
+    latency.add_argument("--seed", type=int, default=0, help="model init and input seed")
+    add_set(latency, "the profile (the timed model)", "model.dim=256")
     latency.add_argument("--budget-s", type=float, default=None,
                          help="start no new measurement after this many seconds (skipped rows "
                          "are marked)")  # fmt: skip
 
-    throughput = sub.add_parser("train-throughput", help="training steps per second (stage 2)")
-    throughput.add_argument("--profile", default="cpu", help="smoke, cpu (default) or paper")
-    throughput.add_argument("--device", default="cpu", help="cpu (default) or cuda")
-    throughput.add_argument("--steps", type=int, default=30, help="timed steps (default 30)")
-    throughput.add_argument("--warmup", type=int, default=5, help="untimed steps first (5)")
+    throughput = add_command(
+        sub, "train-throughput", "training steps per second (stage 2, synthetic batches)",
+        "drift-bench train-throughput --profile smoke --quick",
+        description="Time optimizer steps of training stage 2 (or 1) on synthetic batches at "
+        "the profile's batch size: steps and scenes per second.",
+    )  # fmt: skip
+    add_profile(throughput)
+    throughput.add_argument("--device", default="cpu", help="cpu or cuda")
+    throughput.add_argument("--steps", type=int, default=30, help="timed steps")
+    throughput.add_argument("--warmup", type=int, default=5, help="untimed steps first")
     throughput.add_argument("--batch-size", type=int, default=None,
-                            help="default: the profile's train.batch_size")  # fmt: skip
-    throughput.add_argument("--stage", type=int, default=2, help="1 or 2 (default)")
-    throughput.add_argument("--precision", default="fp32", help="fp32 (default) or bf16 autocast")
-    throughput.add_argument("--threads", type=int, default=1, help="intra-op threads (default 1)")
-    throughput.add_argument("--seed", type=int, default=0)
-    throughput.add_argument("--set", dest="overrides", action="append", default=[],
-                            metavar="KEY=VALUE", help="config override (repeatable)")  # fmt: skip
+                            help="batch size (default: the profile's train.batch_size)")  # fmt: skip
+    throughput.add_argument("--stage", type=int, default=2, help="training stage: 1 or 2")
+    throughput.add_argument("--precision", default="fp32", help="fp32 or bf16 autocast")
+    throughput.add_argument("--threads", type=int, default=1, help="intra-op threads")
+    throughput.add_argument("--seed", type=int, default=0, help="model init and batch seed")
+    add_set(throughput, "the profile (the timed model)", "train.batch_size=32")
     throughput.add_argument("--quick", action="store_true", help="2 steps after 1 warm-up (tests)")
     throughput.add_argument("--out", default=None, help="write the JSON report here")
     return parser
+
+
+_parser = build_parser  # tests/test_bench_latency.py
 
 
 def latency_spec(args: argparse.Namespace) -> LatencySpec:
@@ -225,7 +263,7 @@ def _from_scenes(
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     if args.command == "latency":
         from drift.experiments.latency_bench import format_latency, run_latency
 

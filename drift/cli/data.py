@@ -1,42 +1,97 @@
-"""drift-data: build, inspect, draw and verify scene caches."""
+"""drift-data: build, inspect, draw and verify scene caches (its parser, then the commands)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from drift.cli import add_wait, run
+from drift.cli import (
+    add_command,
+    add_commands,
+    add_data_dir,
+    add_no_progress,
+    add_profile,
+    add_set,
+    add_wait,
+    make_parser,
+    run,
+)
+
+# the smoke profile's splits (drift/data/build.py split_dir): the examples build and read them
+# in a minute or two on 2 cores, and drift-ablate / drift-train --profile smoke reuse them
+SMOKE_TEST = "data/synth/smoke-test"
+SMOKE_TRAIN = "data/synth/smoke-train"
+UNCURATED_VAL = "data/synth/smoke-val-uncurated"
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="drift-data", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    build = sub.add_parser("build", help="build one split of a source into a scene cache")
-    build.add_argument("--source", default="synth", help="registered source (default: synth)")
-    build.add_argument("--split", required=True, help="train, val, test; navsim: navtest, …")
-    build.add_argument(
-        "--scenes", type=int, default=None, help="number of scenes (navsim: the filter decides)"
+def build_parser() -> argparse.ArgumentParser:
+    """drift-data and its subcommands (tests/test_cli_help.py walks them)."""
+    parser = make_parser(
+        "drift-data",
+        "Build, inspect, draw and verify scene caches: the folders of scenes (shards, maps, "
+        "manifest.json with every file's sha256) that every other command reads.",
+        f"drift-data build --profile smoke --split test --scenes 100 --seed 0 --out {SMOKE_TEST}",
     )
-    build.add_argument("--seed", type=int, default=0, help="split seed: demand, sampling, tokens")
+    sub = add_commands(parser)
+
+    build = add_command(
+        sub, "build", "build one split of a source into a scene cache",
+        f"drift-data build --source synth --profile smoke --split test --scenes 100 --seed 0 "
+        f"--out {SMOKE_TEST} --workers 2",
+        description="Build one split of a source into a scene cache. The synth source runs "
+        "SUMO on four real road networks; navsim converts the real NAVSIM logs. An interrupted "
+        "build resumes when the same command is rerun, and a rerun repairs any file that fails "
+        "verification.",
+        note="The example is the smoke profile's test split: drift-ablate --profile smoke finds "
+        "it there and does not build it again. drift-data prepare builds every split of a profile.",
+    )  # fmt: skip
+    build.add_argument("--source", default="synth", help="registered source: synth or navsim")
+    build.add_argument(
+        "--split", required=True,
+        help="split name: train, val or test (synth); navtrain, navtest, ... (navsim). The "
+        "splits of data.curation.splits (val, test, navtest) get the metric cache (PDM-Closed) "
+        "and, for synth, the curation",
+    )  # fmt: skip
+    build.add_argument(
+        "--scenes", type=int, default=None,
+        help="number of scenes, required for synth (navsim: the scene filter decides)",
+    )  # fmt: skip
+    build.add_argument(
+        "--seed", type=int, default=0, help="split seed: traffic demand, sampling, tokens"
+    )
     build.add_argument("--out", required=True, help="cache directory (resumes if interrupted)")
-    build.add_argument("--workers", type=int, default=1, help="parallel shard builders (≥ 1)")
-    build.add_argument(
-        "--profile", default="cpu", help="profile giving image size and source config"
-    )
-    build.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    build.add_argument("--no-progress", action="store_true")
+    build.add_argument("--workers", type=int, default=1, help="parallel shard builders, at least 1")
+    add_profile(build)
+    add_set(build, "the profile", "data.synth.shard_size=50")
+    add_no_progress(build)
     add_wait(build)
     navsim = build.add_argument_group("navsim source (README: Real NAVSIM data)")
-    navsim.add_argument("--openscene-root", help="OPENSCENE_DATA_ROOT: navsim_logs/, sensor_blobs/")
-    navsim.add_argument("--maps-root", help="NUPLAN_MAPS_ROOT: nuplan-maps-v1.0.json and the GPKGs")
-    navsim.add_argument("--sensor-root", help="default: OPENSCENE_ROOT/sensor_blobs")
-    navsim.add_argument("--filter", help="NAVSIM scene-filter YAML of the split (navtest.yaml)")
-
-    export = sub.add_parser(
-        "export-navsim",
-        help="write a scene cache in NAVSIM's formats: log pickles, GPKG maps, JPEGs, filter",
+    navsim.add_argument(
+        "--openscene-root",
+        help="OPENSCENE_DATA_ROOT: holds navsim_logs/ and sensor_blobs/ "
+        "(default: $OPENSCENE_DATA_ROOT)",
     )
+    navsim.add_argument(
+        "--maps-root",
+        help="NUPLAN_MAPS_ROOT: nuplan-maps-v1.0.json and the GPKGs (default: $NUPLAN_MAPS_ROOT)",
+    )
+    navsim.add_argument(
+        "--sensor-root", help="camera images (default: OPENSCENE_ROOT/sensor_blobs)"
+    )
+    navsim.add_argument(
+        "--filter",
+        help="NAVSIM scene-filter YAML of the split, e.g. navtest.yaml (default: the devkit's, "
+        "under $NAVSIM_DEVKIT_ROOT)",
+    )
+
+    export = add_command(
+        sub, "export-navsim",
+        "write a scene cache in NAVSIM's formats: log pickles, GPKG maps, JPEGs, filter",
+        f"drift-data export-navsim --scenes {SMOKE_TEST} --out data/navsim-export/smoke-test",
+        description="Write a scene cache as a folder in NAVSIM's formats (log pickles, nuPlan "
+        "GPKG maps, camera JPEGs, a scene filter) that NAVSIM's SceneLoader and nuPlan's map "
+        "factory open unmodified (README: Real NAVSIM data).",
+    )  # fmt: skip
     export.add_argument("--scenes", required=True, help="scene cache directory")
     export.add_argument("--out", required=True, help="directory (OPENSCENE_DATA_ROOT layout)")
     export.add_argument(
@@ -48,55 +103,97 @@ def _parser() -> argparse.ArgumentParser:
         default=[],
         metavar="NETWORK=LOCATION",
         help="write a network's map under another of the four nuPlan locations, the only maps "
-        "nuPlan and NAVSIM open (default: DRT=us-nv-las-vegas-strip, bs3d=us-ma-boston, "
-        "fkk_in=us-pa-pittsburgh-hazelwood, A10KW=sg-one-north)",
+        "nuPlan and NAVSIM open; repeatable (default: DRT=us-nv-las-vegas-strip, "
+        "bs3d=us-ma-boston, fkk_in=us-pa-pittsburgh-hazelwood, A10KW=sg-one-north)",
     )
-    export.add_argument("--no-progress", action="store_true")
+    add_no_progress(export)
     add_wait(export)
 
-    prepare = sub.add_parser(
-        "prepare", help="build every split the profile needs into the data dir"
-    )
-    prepare.add_argument("--profile", default="cpu")
+    prepare = add_command(
+        sub, "prepare", "build every split the profile needs into the data directory",
+        "drift-data prepare --profile smoke --workers 2",
+        description="Build every split the profile names (data.splits: train, val, test for "
+        "synth) that the data directory does not hold yet, at data/<source>/<split> (cpu) or "
+        "data/<source>/<profile>-<split>; each build says what it builds and about how long it "
+        "takes. drift-train and drift-ablate do the same for the splits they need.",
+    )  # fmt: skip
+    add_profile(prepare)
+    add_set(prepare, "the profile", "data.synth.shard_size=50")
+    add_data_dir(prepare)
     prepare.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE"
+        "--workers", type=int, default=2, help="parallel shard builders, at least 1"
     )
-    prepare.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
-    prepare.add_argument("--workers", type=int, default=2, help="parallel shard builders (≥ 1)")
-    prepare.add_argument("--no-progress", action="store_true")
+    add_no_progress(prepare)
 
-    info = sub.add_parser("info", help="counts, command distribution, speed histogram")
-    info.add_argument("cache")
+    info = add_command(
+        sub, "info", "counts, command distribution, speed histogram of a scene cache",
+        f"drift-data info {SMOKE_TEST}",
+    )  # fmt: skip
+    info.add_argument("cache", help="scene cache directory")
 
-    show = sub.add_parser("show", help="BEV map beside the 4 camera frames of one scene, as PNG")
-    show.add_argument("cache")
+    show = add_command(
+        sub, "show", "draw one scene: its BEV map beside the 4 camera frames",
+        f"drift-data show {SMOKE_TEST} --out scene.jpg",
+        description="Draw one scene: the BEV map (roads, agents, the expert trajectory) beside "
+        "the 4 camera frames. The format follows the extension of --out: .png, .jpg / .jpeg, "
+        ".pdf or .svg.",
+    )  # fmt: skip
+    show.add_argument("cache", help="scene cache directory")
     show.add_argument("--token", default=None, help="scene token (default: the first scene)")
-    show.add_argument("--out", required=True)
+    show.add_argument("--out", required=True, help="figure file: .png, .jpg, .jpeg, .pdf or .svg")
 
-    verify = sub.add_parser("verify", help="check every file of a cache against its sha256")
-    verify.add_argument("cache")
+    verify = add_command(
+        sub, "verify", "check a scene cache: every file's sha256, the manifest, the shard markers",
+        f"drift-data verify {SMOKE_TEST}",
+        description="Check a scene cache: every file against its sha256 in manifest.json, and "
+        "the manifest and shard markers against the shards (counts, tokens unique and "
+        "present). Exit 2 with the problems when any fails; rerunning the build repairs them.",
+    )  # fmt: skip
+    verify.add_argument("cache", help="scene cache directory")
 
-    prior = sub.add_parser(
-        "prior",
-        help="unconditional prior: per scene, 32 diverse experts of other scenes that stay "
-        "inside its drivable area (paper §IV-A), stored as DIR/prior.npz",
-    )
+    prior = add_command(
+        sub, "prior",
+        "unconditional prior: per scene, 32 diverse experts of other scenes (paper §IV-A)",
+        f"drift-data prior --scenes {SMOKE_TRAIN} --workers 2 --png prior.png",
+        description="Compute the unconditional prior of a scene cache: per scene, 32 diverse "
+        "expert trajectories of other scenes that stay inside its drivable area (paper §IV-A). "
+        "The scene cache is only read: the prior is stored in the derived-data cache, "
+        "$DRIFT_DERIVED_CACHE/<content hash>/prior.npz (else $XDG_CACHE_HOME/drift/derived/ or "
+        "~/.cache/drift/derived/; drift/data/derived.py), and recomputed only when the scenes or "
+        "parameters change. drift-train computes it on its own when missing.",
+    )  # fmt: skip
     prior.add_argument("--scenes", required=True, help="scene cache to compute the prior for")
     prior.add_argument(
-        "--pool", default=None, help="cache of candidate experts (default: --scenes; use train)"
+        "--pool", default=None,
+        help="scene cache of candidate experts (default: --scenes; for val / test, the train "
+        "cache)",
+    )  # fmt: skip
+    prior.add_argument(
+        "--workers", type=int, default=1, help="processes, at least 1 (scenes grouped by map)"
     )
-    prior.add_argument("--workers", type=int, default=1, help="processes, ≥ 1 (scenes by map)")
     prior.add_argument("--seed", type=int, default=0, help="candidate subsets and FPS starts")
     prior.add_argument("--png", default=None, help="also draw one scene's set over its BEV map")
     prior.add_argument("--token", default=None, help="scene of --png (default: the first)")
-    prior.add_argument("--no-progress", action="store_true")
+    add_no_progress(prior)
     add_wait(prior)
 
-    stats = sub.add_parser(
-        "curation-stats",
-        help="human failures and CV PDMS of an uncurated cache (choose thresholds on val)",
-    )
-    stats.add_argument("cache")
+    stats = add_command(
+        sub, "curation-stats",
+        "human failures and CV PDMS of an uncurated cache (choose thresholds on val)",
+        [
+            f"drift-data build --profile smoke --split val --scenes 50 --out {UNCURATED_VAL} "
+            "--set data.curation.enabled=false",
+            f"drift-data curation-stats {UNCURATED_VAL}",
+        ],
+        description="Print the human's failures and the constant-velocity agent's PDMS on an "
+        "uncurated cache, and what each data.curation.cv_max_pdms threshold would keep: the "
+        "table the curation thresholds are chosen from (on val, never on test). Build the cache "
+        "uncurated first, as the first example does.",
+    )  # fmt: skip
+    stats.add_argument(
+        "cache", help="uncurated scene cache with the metric cache (built with "
+        "--set data.curation.enabled=false)",
+    )  # fmt: skip
     return parser
 
 
@@ -126,7 +223,7 @@ DERIVED = "derived-data cache ($DRIFT_DERIVED_CACHE)"  # where the prior goes: d
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     from drift.data.outdir import OutputLock, check_output, output
     from drift.data.workers import check_workers
 

@@ -5,25 +5,39 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import add_wait, run
+from drift.cli import add_no_progress, add_wait, make_parser, run
+
+GOLDEN_V1 = "tests/data/golden/golden_v1.json"  # 59 cases of official NAVSIM v1.1 outputs
 
 
-def _golden_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="drift-eval golden", description="compare the scorer with official NAVSIM outputs"
+def build_golden_parser() -> argparse.ArgumentParser:
+    """drift-eval golden's arguments."""
+    parser = make_parser(
+        "drift-eval golden",
+        "Compare the scorer with official NAVSIM outputs: score each golden case (a scene and "
+        "a trajectory with NAVSIM's own sub-scores) and report every mismatch beyond the "
+        "tolerance. Exit 1 on a mismatch.",
+        f"drift-eval golden --cases {GOLDEN_V1}",
+        note="tests/data/golden/golden_v2.json holds the v2.2 (EPDMS) cases.",
     )
-    parser.add_argument("--cases", required=True, help="golden JSON file (navsim-pdms-golden/1)")
     parser.add_argument(
-        "--metrics", choices=["pdms", "epdms"], default=None, help="default: from the file's format"
+        "--cases", required=True,
+        help="golden JSON file (format navsim-pdms-golden/1 or navsim-epdms-golden/1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--metrics", choices=["pdms", "epdms"], default=None,
+        help="metric to check (default: from the file's format)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--tolerance", type=float, default=1e-6, help="largest accepted absolute difference"
     )
-    parser.add_argument("--tolerance", type=float, default=1e-6)
     return parser
 
 
 def golden(argv: list[str]) -> int:
     from drift.scoring.golden import check_cases, format_report, load_golden
 
-    args = _golden_parser().parse_args(argv)
+    args = build_golden_parser().parse_args(argv)
     data = load_golden(args.cases)
     metrics = args.metrics or ("epdms" if data["format"].startswith("navsim-epdms") else "pdms")
     checks = check_cases(data, metrics, args.tolerance)
@@ -31,10 +45,18 @@ def golden(argv: list[str]) -> int:
     return 1 if any(c.mismatches() for c in checks) else 0
 
 
-def _eval_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="drift-eval",
-        description="score predictions on a scene cache (drift-eval golden --help: check the scorer)",
+def build_parser() -> argparse.ArgumentParser:
+    """drift-eval's arguments (``drift-eval golden`` has its own: build_golden_parser)."""
+    parser = make_parser(
+        "drift-eval",
+        "Score predictions on a scene cache with PDMS (NAVSIM v1) and EPDMS (v2): per-scene "
+        "scores to scores_<metric>.csv, the totals with 95 % confidence intervals to "
+        "summary.json. `drift-eval golden --help`: check the scorer against NAVSIM's outputs.",
+        [
+            "drift-predict --agent constant_velocity --scenes data/synth/smoke-test --out cv.npz",
+            "drift-eval --scenes data/synth/smoke-test --predictions cv.npz --out runs/cv/scores "
+            "--workers 2",
+        ],
     )
     parser.add_argument("--scenes", required=True, help="scene cache directory")
     parser.add_argument(
@@ -47,11 +69,13 @@ def _eval_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="K",
-        help="prediction set K of a multi-seed .pkl submission (default 0)",
+        help="prediction set K of a multi-seed .pkl submission (default: 0)",
     )
-    parser.add_argument("--out", required=True, help="directory for scores_*.csv and summary.json")
+    parser.add_argument(
+        "--out", required=True, help="directory for scores_<metric>.csv and summary.json"
+    )
     parser.add_argument("--metrics", default="pdms,epdms", help="comma list of pdms, epdms")
-    parser.add_argument("--workers", type=int, default=1, help="scoring processes (≥ 1)")
+    parser.add_argument("--workers", type=int, default=1, help="scoring processes, at least 1")
     parser.add_argument(
         "--allow-missing",
         action="store_true",
@@ -62,7 +86,7 @@ def _eval_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="score one scene at a time on the reference path (slow; same answer)",
     )
-    parser.add_argument("--no-progress", action="store_true")
+    add_no_progress(parser)
     add_wait(parser)
     return parser
 
@@ -78,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     from drift.errors import DriftError
     from drift.scoring.evaluate import evaluate, write_scores
 
-    args = _eval_parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     if not metrics or set(metrics) - {"pdms", "epdms"}:
         raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")

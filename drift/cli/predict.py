@@ -5,25 +5,32 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import add_wait, run
+from drift.cli import add_no_progress, add_set, add_wait, make_parser, run
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="drift-predict", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    """drift-predict's arguments."""
+    parser = make_parser(
+        "drift-predict",
+        "Plan every scene of a scene cache with a registered agent (--agent) or a run trained "
+        "by drift-train (--checkpoint RUN_DIR) and write the trajectories to a predictions "
+        ".npz (tokens, poses) for drift-eval; optionally also as a NAVSIM v1 submission.",
+        [
+            "drift-predict --agent constant_velocity --scenes data/synth/smoke-test --out cv.npz",
+            "drift-predict --checkpoint runs/smoke/drift/seed_0 --scenes data/synth/smoke-test "
+            "--out mean.npz --set model.aggregator.name=mean",
+        ],
+        note="The second needs the run of drift-train's example (drift-train --help).",
+    )
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument(
         "--agent", help="registered agent: human, constant_velocity, pdm_closed, ..."
     )
     source.add_argument("--checkpoint", help="run directory written by drift-train")
-    parser.add_argument("--seed", type=int, default=0, help="proposal noise seed (checkpoints)")
     parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="inference-only config change, e.g. model.aggregator.name=mean",
+        "--seed", type=int, default=0, help="proposal noise seed (with --checkpoint)"
     )
+    add_set(parser, "the run's config, at inference only", "model.aggregator.name=mean")
     parser.add_argument("--scenes", required=True, help="scene cache directory")
     parser.add_argument("--out", required=True, help="predictions .npz to write")
     parser.add_argument(
@@ -33,11 +40,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     for flag in ("team-name", "authors", "email", "institution", "country"):
         parser.add_argument(
-            f"--{flag}", default="", help="submission header (with --navsim-submission)"
+            f"--{flag}", default="", help="submission header field (with --navsim-submission)"
         )
-    parser.add_argument("--no-progress", action="store_true")
+    add_no_progress(parser)
     add_wait(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
 
     from contextlib import ExitStack
 

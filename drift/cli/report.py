@@ -13,13 +13,21 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drift.cli import add_wait, run
+from drift.cli import add_wait, make_parser, run
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="drift-report", description=__doc__)
-    parser.add_argument("--runs", default="runs", help="run directory root (default: runs)")
-    parser.add_argument("--out", default="reports", help="report folder (default: reports)")
+def build_parser() -> argparse.ArgumentParser:
+    """drift-report's arguments."""
+    parser = make_parser(
+        "drift-report",
+        __doc__,
+        [
+            "drift-report --runs runs --out reports",
+            "drift-report --from-data reports/data --out reports",
+        ],
+    )
+    parser.add_argument("--runs", default="runs", help="run directory root")
+    parser.add_argument("--out", default="reports", help="report folder")
     parser.add_argument("--experiment", action="append", default=[],
                         help="only these experiment folders under --runs (repeatable)")  # fmt: skip
     parser.add_argument("--bench", nargs="+", default=[], metavar="FILE.json",
@@ -27,11 +35,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--from-data", nargs="+", default=[], metavar="PATH",
                         help="rebuild the tables from report data files (<out>/data/*.json.xz, "
                              "or a folder of them) alone, without the runs")  # fmt: skip
-    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--no-figures", action="store_true", help="tables only, no figures")
     parser.add_argument("--wandb", action="store_true", help="also log the tables to wandb")
-    parser.add_argument("--wandb-mode", default="offline", help="offline (default) or online")
+    parser.add_argument("--wandb-mode", default="offline", help="wandb mode: offline or online")
     add_wait(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
 
     from drift.data.outdir import output
 

@@ -14,7 +14,16 @@ import argparse
 import json
 import sys
 
-from drift.cli import run
+from drift.cli import (
+    add_command,
+    add_commands,
+    add_data_dir,
+    add_no_progress,
+    add_profile,
+    add_set,
+    make_parser,
+    run,
+)
 
 DEFAULT_STORAGE = "journal:runs/sweeps/optuna.journal"  # = drift.experiments.sweep.DEFAULT_STORAGE
 
@@ -23,51 +32,75 @@ def _storage(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--storage",
         default=DEFAULT_STORAGE,
-        help=f"journal:PATH, a journal path, postgresql://… or sqlite:///… (default: {DEFAULT_STORAGE})",
+        help="Optuna storage: journal:PATH, a journal file path, postgresql://... or sqlite:///...",
     )
 
 
 def _scenes(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", default="runs", help="runs directory (default: runs)")
-    parser.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
+    parser.add_argument("--runs", default="runs", help="runs directory (trials, best/)")
+    add_data_dir(parser)
     parser.add_argument(
-        "--workers", type=int, default=2, help="processes for a missing split build (≥ 1)"
+        "--workers", type=int, default=2, help="processes for a missing split build, at least 1"
     )
     parser.add_argument(
         "--train-scenes", default=None, help="train scene cache (default: the profile's)"
     )
-    parser.add_argument("--val-scenes", default=None, help="val scene cache: the objective")
     parser.add_argument(
-        "--test-scenes", default=None, help="test scene cache: the best trial's score"
+        "--val-scenes", default=None, help="val scene cache: the objective (default: the profile's)"
     )
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--test-scenes", default=None,
+        help="test scene cache: the best trial's score (default: the profile's)",
+    )  # fmt: skip
+    add_no_progress(parser)
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="drift-sweep", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    commands = parser.add_subparsers(dest="command", required=True)
-    create = commands.add_parser("create", help="create a study from a space file (once)")
+def build_parser() -> argparse.ArgumentParser:
+    """drift-sweep and its subcommands."""
+    parser = make_parser(
+        "drift-sweep",
+        __doc__,
+        "drift-sweep create --space sweeps/alpha_mix.yaml --profile smoke",
+    )
+    commands = add_commands(parser)
+    create = add_command(
+        commands, "create", "create a study from a search space file (once per study)",
+        "drift-sweep create --space sweeps/alpha_mix.yaml --profile smoke",
+        description="Create an Optuna study from a search space file (sweeps/*.yaml, "
+        "docs/sweeps.md): the space, the profile and the overrides are stored with the study, "
+        "so every worker runs the same trials. Once per study.",
+    )  # fmt: skip
     create.add_argument(
         "--space", required=True, help="search space YAML, e.g. sweeps/alpha_mix.yaml"
     )
     _storage(create)
     create.add_argument("--study", default=None, help="study name (default: the space's name)")
-    create.add_argument("--profile", default="cpu", help="smoke, cpu or paper (default: cpu)")
-    create.add_argument("--seed", type=int, default=0, help="TPE seed (default: 0)")
-    create.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="config override of every trial's training config")  # fmt: skip
-    worker = commands.add_parser("run", help="join a study and run trials until it has N finished")
+    add_profile(create)
+    create.add_argument("--seed", type=int, default=0, help="TPE sampler seed")
+    add_set(create, "every trial's training config", "train.stage2_epochs=4")
+    worker = add_command(
+        commands, "run", "join a study and run trials until it holds N finished",
+        "drift-sweep run --study alpha_mix --trials 4",
+        description="Join a study and run trials (train on train, score on val) until the "
+        "study holds --trials finished ones; start any number of workers on one study, on one "
+        "host or several sharing the storage. At the end the best trial is re-scored on test.",
+        note="Needs the study of `drift-sweep create` first (drift-sweep create --help).",
+    )  # fmt: skip
     _storage(worker)
-    worker.add_argument("--study", required=True)
+    worker.add_argument("--study", required=True, help="study name (as created)")
     worker.add_argument("--trials", type=int, required=True,
                         help="finished trials the study should hold in total (all workers)")  # fmt: skip
     worker.add_argument("--no-best", action="store_true",
                         help="do not re-score the best trial on test at the end")  # fmt: skip
     _scenes(worker)
-    best = commands.add_parser("best", help="the best trial (by val) re-scored on test")
+    best = add_command(
+        commands, "best", "the best trial (by val) re-scored on test",
+        "drift-sweep best --study alpha_mix",
+        description="The study's best trial by its val objective, re-scored on test (never "
+        "chosen on test); written to <runs>/sweeps/<study>/best/summary.json.",
+    )  # fmt: skip
     _storage(best)
-    best.add_argument("--study", required=True)
+    best.add_argument("--study", required=True, help="study name (as created)")
     best.add_argument("--json", action="store_true", help="print the whole summary.json")
     _scenes(best)
     return parser
@@ -121,7 +154,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     from drift.experiments import sweep
 
     _check_outputs(args)

@@ -10,26 +10,58 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
-from drift.cli import add_wait, run
+from drift.cli import (
+    add_data_dir,
+    add_no_progress,
+    add_profile,
+    add_set,
+    add_wait,
+    make_parser,
+    run,
+)
 
 if TYPE_CHECKING:
     from omegaconf import DictConfig
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="drift-train", description=__doc__)
-    parser.add_argument("--profile", default="cpu", help="smoke, cpu or paper (default: cpu)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    parser.add_argument("--out", required=True, help="run directory (resumes if it exists)")
-    parser.add_argument("--scenes", default=None, help="train scene cache (default: the profile's)")
-    parser.add_argument("--val-scenes", default=None, help="validation scene cache (optional)")
-    parser.add_argument("--data-dir", default=None, help="default: $DRIFT_DATA or data/")
-    parser.add_argument(
-        "--workers", type=int, default=2, help="processes for a missing split build"
+def build_parser() -> argparse.ArgumentParser:
+    """drift-train's arguments (tests/test_cli_help.py reads them; nothing heavy imported)."""
+    parser = make_parser(
+        "drift-train",
+        __doc__,
+        [
+            "drift-train --profile smoke --out runs/smoke/drift/seed_0",
+            "drift-train --profile cpu --scenes data/synth/train --val-scenes data/synth/val "
+            "--out runs/ego_mlp/seed_0 --set model.planner=ego_mlp",
+        ],
+        note="The first example builds the smoke profile's splits when missing (a few minutes "
+        "on 2 cores), the second needs the cpu splits (drift-data prepare). The run directory "
+        "gets config.yaml, data.json, metrics.csv and checkpoints/model.pt.",
     )
-    parser.add_argument("--no-progress", action="store_true")
+    add_profile(parser)
+    add_set(parser, "the training config")
+    parser.add_argument("--out", required=True, help="run directory (resumes if it exists)")
+    parser.add_argument(
+        "--scenes", default=None,
+        help="train scene cache (default: the profile's train split, built when missing); a "
+        "val or test split here gets a warning",
+    )  # fmt: skip
+    parser.add_argument(
+        "--val-scenes", default=None,
+        help="validation scene cache (default: the profile's val split without --scenes, "
+        "else none)",
+    )  # fmt: skip
+    add_data_dir(parser)
+    parser.add_argument(
+        "--workers", type=int, default=2, help="processes for a missing split build, at least 1"
+    )
+    add_no_progress(parser)
     add_wait(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
 
     from drift.config import load_config
     from drift.data.outdir import output
