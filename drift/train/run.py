@@ -421,6 +421,20 @@ def _say(progress: bool, text: str) -> None:
 
 
 # ---- the run -----------------------------------------------------------------------------------
+def evaluation_split_warning(scenes_dir: str | Path, split: str, cfg: DictConfig) -> str | None:
+    """The one line for training data that is an evaluation split (``data.curation.splits``:
+    val, test, navtest), or None. A planner that has seen the scenes it is scored on gets scores
+    that say nothing about other scenes; it is easy to do by mistake (``--scenes data/synth/test``)
+    and nothing later would show it."""
+    if split not in set(cfg.data.curation.splits):
+        return None
+    return (
+        f"warning: {scenes_dir} is the {split} split; training on it makes every {split} score "
+        f"meaningless (the planner has seen those scenes); train on a training split, e.g. "
+        f"drift-data build --split train"
+    )
+
+
 def train(
     cfg: DictConfig,
     out: str | Path,
@@ -471,6 +485,9 @@ def _train(
             f"{scenes_dir}: {scenes} scenes, fewer than train.batch_size="
             f"{cfg.train.batch_size}; lower it or build more scenes"
         )
+    warning = evaluation_split_warning(scenes_dir, data["train"]["split"], cfg)
+    if warning:  # a warning, not a refusal: a quick check on test data may be meant
+        print(warning, file=sys.stderr)
     pca = load_or_fit_pca(root, scenes_dir)
     anchors = load_or_fit_anchors(root, scenes_dir, cfg)
     # build every part once before anything is written: a bad component argument or a missing
