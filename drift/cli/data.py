@@ -134,8 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     show = add_command(
         sub, "show", "draw one scene: its BEV map beside the 4 camera frames",
         f"drift-data show {SMOKE_TEST} --out scene.jpg",
-        description="Draw one scene: the BEV map (roads, agents, the expert trajectory) beside "
-        "the 4 camera frames. The format follows the extension of --out: .png, .jpg / .jpeg, "
+        description="Draw one scene: the BEV map (roads, agents, route, the human's 4 s) "
+        "beside the front camera's last 4 frames. The format follows the extension of --out: .png, .jpg / .jpeg, "
         ".pdf or .svg.",
     )  # fmt: skip
     show.add_argument("cache", help="scene cache directory")
