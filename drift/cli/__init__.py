@@ -153,10 +153,14 @@ def add_wait(parser: argparse.ArgumentParser) -> None:
 
 def run(main: Callable[[list[str] | None], int | None], argv: list[str] | None = None) -> int:
     """Run a CLI body; user errors print one line to stderr and exit 2, no traceback."""
+    from drift.data.workers import sigterm_as_interrupt
     from drift.errors import DriftError
 
     try:
-        return int(main(argv) or 0)
+        # SIGTERM takes Ctrl-C's path in every command, serial ones too (one line, exit 143,
+        # atomic writes: nothing half-written); pools and the trainer install their own inside
+        with sigterm_as_interrupt():
+            return int(main(argv) or 0)
     except DriftError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
