@@ -8,8 +8,9 @@ import pytest
 from omegaconf import OmegaConf
 
 from drift.config import load_config
-from drift.data.build import ANNOTATE_HOOK, build_cache
+from drift.data.build import build_cache
 from drift.data.cache import SceneCache
+from drift.experiments.splits import ANNOTATE_HOOK
 
 DERIVED_ENV = "DRIFT_DERIVED_CACHE"  # drift/data/derived.py: where prior.npz / road.npz live
 

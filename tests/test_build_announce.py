@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from types import SimpleNamespace
 
-from drift.data.build import announce_build
+from drift.experiments.splits import announce_build
 
 
 def test_announce_names_split_size_place_and_estimate(tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ def test_profiles_load_and_document_runtime(profile: str) -> None:
 
 
 def test_paper_profile_reads_navsim_and_says_what_is_missing(tmp_path, monkeypatch) -> None:  # noqa: ANN001
-    from drift.data.build import ensure_splits
+    from drift.experiments.splits import ensure_splits
 
     for name in ("OPENSCENE_DATA_ROOT", "NUPLAN_MAPS_ROOT", "NAVSIM_DEVKIT_ROOT"):
         monkeypatch.delenv(name, raising=False)

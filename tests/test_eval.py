@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drift.data.build import ANNOTATE_HOOK, build_cache
+from drift.data.build import build_cache
 from drift.data.cache import SceneCache
 from drift.data.predictions import load_predictions
+from drift.experiments.splits import ANNOTATE_HOOK
 from drift.scoring.evaluate import EPDMS_COLUMNS, PDMS_COLUMNS, bootstrap_ci
 from tests.conftest import tiny_synth_config
 

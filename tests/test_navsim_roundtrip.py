@@ -14,12 +14,13 @@ import pytest
 from omegaconf import OmegaConf
 
 from drift.config import load_config
-from drift.data.build import ANNOTATE_HOOK, build_cache
+from drift.data.build import build_cache
 from drift.data.cache import SceneCache
 from drift.data.navsim.export import NETWORK_LOCATIONS, export_navsim, map_locations
 from drift.data.navsim.formats import FRAME_KEYS, NUPLAN_LOCATIONS, NUPLAN_MAP_VERSIONS
 from drift.data.scene import CURRENT_STATE, NUM_FRAMES
 from drift.errors import DriftError
+from drift.experiments.splits import ANNOTATE_HOOK
 from tests.conftest import CURATION_OFF, tiny_synth_config
 from tests.test_navsim_gpkg import _copy_gpkg
 from tests.test_navsim_submission import NUMPY_123, pickle_globals

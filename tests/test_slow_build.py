@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from drift.config import load_config
-from drift.data.build import ensure_splits
 from drift.data.cache import SceneCache
 from drift.data.info import cache_stats
+from drift.experiments.splits import ensure_splits
 
 
 @pytest.mark.slow

@@ -17,7 +17,7 @@ from drift.cli import (
     run,
 )
 
-# the smoke profile's splits (drift/data/build.py split_dir): the examples build and read them
+# the smoke profile's splits (drift/experiments/splits.py split_dir): the examples build and read them
 # in a minute or two on 2 cores, and drift-ablate / drift-train --profile smoke reuse them
 SMOKE_TEST = "data/synth/smoke-test"
 SMOKE_TRAIN = "data/synth/smoke-train"
@@ -233,8 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         from omegaconf import OmegaConf
 
         from drift.config import load_config
-        from drift.data.build import annotation_hook, build_cache
+        from drift.data.build import build_cache
         from drift.errors import DriftError
+        from drift.experiments.splits import annotation_hook
 
         overrides = [f"data.source={args.source}", *_navsim_overrides(args), *args.overrides]
         cfg = load_config(args.profile, overrides)
@@ -268,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         print(summary)
     elif args.command == "prepare":
         from drift.config import load_config
-        from drift.data.build import data_root, ensure_splits
+        from drift.experiments.splits import data_root, ensure_splits
 
         cfg = load_config(args.profile, args.overrides)
         root = data_root(args.data_dir, cfg.data.root)

@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
 def _train(args: argparse.Namespace, cfg: DictConfig) -> int:
     scenes, val = args.scenes, args.val_scenes
     if scenes is None:
-        from drift.data.build import data_root, ensure_splits
+        from drift.experiments.splits import data_root, ensure_splits
 
         paths = ensure_splits(cfg, data_root(args.data_dir, cfg.data.root), args.workers,
                               not args.no_progress)  # fmt: skip

@@ -6,9 +6,7 @@ is an independent, seeded job, written atomically, and skipped on rerun once it 
 
 from __future__ import annotations
 
-import importlib
 import json
-import os
 import sys
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, wait
@@ -23,25 +21,27 @@ from drift.data.workers import worker_pool
 from drift.errors import DriftError
 from drift.registry import SOURCES
 
+Hook = Callable[[Any, Any, dict[str, Any]], bool]  # f(scene, layers, config) -> keep
 
-def resolve_hook(spec: str) -> Callable[..., Any]:
-    """``"package.module:function"`` → the function (hooks travel to workers as strings)."""
-    module, _, name = spec.partition(":")
-    return getattr(importlib.import_module(module), name)
+
+def hook_name(hook: Hook | None) -> str | None:
+    """``"package.module:function"``: how build.json and the manifest record a hook (the
+    function itself travels to spawn workers, pickled by reference)."""
+    return None if hook is None else f"{hook.__module__}:{hook.__qualname__}"
 
 
 def _run_job(
     source_name: str,
     job: Any,
     out: str,
-    annotate: str | None = None,
+    annotate: Hook | None = None,
     annotate_config: dict | None = None,
 ) -> int:
     """Worker: build one shard and write it (each worker writes its own files atomically)."""
     source = SOURCES.create(source_name)
     keep = None
-    if annotate:
-        hook = resolve_hook(annotate)
+    if annotate is not None:
+        hook = annotate
 
         def keep(scene: Any, layers: Any) -> bool:
             return hook(scene, layers, annotate_config or {})
@@ -65,13 +65,14 @@ def build_cache(
     source_config: dict[str, Any],
     workers: int = 1,
     progress: bool = True,
-    annotate: str | None = None,
+    annotate: Hook | None = None,
     annotate_config: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Build (or resume, or confirm) the cache at ``out``; returns its manifest.
 
-    ``annotate`` names a hook ``f(scene, layers, annotate_config) -> keep`` run on every cut
-    scene (metric-cache fields, curation); the build command passes the scorer's.
+    ``annotate`` is a hook ``f(scene, layers, annotate_config) -> keep`` run on every cut scene
+    (metric-cache fields, curation): a module-level function, so it pickles to spawn workers.
+    drift/experiments/splits.py passes the scorer's; this module names no scorer.
     """
     source = SOURCES.create(source_name)
     open_count = getattr(source, "open_count", False)  # navsim: the scene filter decides
@@ -87,7 +88,7 @@ def build_cache(
         "requested": count,
         "image_width": image_width,
         "source_config": source_config,
-        "annotate": annotate,
+        "annotate": hook_name(annotate),
         "annotate_config": annotate_config,
     }
     request_path = out / "build.json"
@@ -184,7 +185,7 @@ def _run_pool(
     out: str,
     workers: int,
     bar: tqdm,
-    annotate: str | None,
+    annotate: Hook | None,
     annotate_config: dict | None,
 ) -> None:
     """The pending shards in a spawn pool (libsumo runs one simulation per process and must not
@@ -208,79 +209,3 @@ def _diff(previous: dict | None, request: dict) -> str:
     return ", ".join(
         f"{k}: {previous.get(k)!r} vs {request.get(k)!r}" for k in keys if k != "source_config"
     ) or ("source config differs")
-
-
-ANNOTATE_HOOK = "drift.scoring.curation:annotate"  # the scorer's build-time hook (ARCHITECTURE.md)
-
-
-def annotation_hook(cfg: Any, split: str | None = None) -> tuple[str | None, dict[str, Any] | None]:
-    """The build-time hook and its config from ``data.curation``: None when metric_cache is off
-    or ``split`` is not one of ``data.curation.splits`` (training splits need no metric cache)."""
-    from omegaconf import OmegaConf
-
-    curation = OmegaConf.to_container(cfg.data.curation, resolve=True)
-    if not curation["metric_cache"] or (split is not None and split not in curation["splits"]):
-        return None, None
-    if cfg.data.source == "navsim":
-        # NAVSIM's filters already select the scenes (navsim.md §1.7): metric cache only
-        curation["enabled"] = False
-    return ANNOTATE_HOOK, curation
-
-
-def split_dir(data_root: str | Path, source: str, split: str, profile: str = "cpu") -> Path:
-    """``data/synth/test`` for the default profile, ``data/synth/smoke-test`` for another."""
-    return Path(data_root) / source / (split if profile == "cpu" else f"{profile}-{split}")
-
-
-def data_root(cli_value: str | None, config_value: str) -> Path:
-    """--data-dir beats DRIFT_DATA beats the config's data.root (ARCHITECTURE.md profiles)."""
-    return Path(cli_value or os.environ.get("DRIFT_DATA") or config_value)
-
-
-# Build time per scene of the embedded benchmark with 2 workers on the 2-vCPU AMD EPYC project
-# machine (README "Splits": 2,000 uncurated train scenes in 10 min 18 s; curated val / test about
-# 10 min per 1,000 kept scenes, PDM-Closed and curation at build time). Only for the estimate a
-# first build announces; remeasure when the build gets faster (issue 15).
-SECONDS_PER_SCENE_2_WORKERS = {"plain": 0.31, "curated": 0.6}
-
-
-def announce_build(spec: Any, path: Path, curated: bool, workers: int, source: str) -> str:
-    """The line a command prints before it builds a missing split: what, where, about how long."""
-    per_scene = SECONDS_PER_SCENE_2_WORKERS["curated" if curated else "plain"]
-    minutes = spec.scenes * per_scene * 2 / max(1, min(workers, os.cpu_count() or 1)) / 60
-    resume = " (resuming an interrupted build)" if (path / "build.json").exists() else ""
-    kind = "curated " if curated else ""
-    estimate = f"about {minutes:.0f} min" if minutes >= 1 else "under a minute"
-    return (
-        f"building the {spec.split} split{resume}: {spec.scenes:,} {kind}{source} scenes "
-        f"(seed {spec.seed}) into {path}, {estimate} with {workers} worker(s) (measured on 2 cores); "
-        "an interrupted build resumes when the command is rerun"
-    )
-
-
-def ensure_splits(
-    cfg: Any,
-    root: Path,
-    workers: int = 1,
-    progress: bool = True,
-    only: list[str] | None = None,
-) -> dict[str, Path]:
-    """Build every split the profile names (or those of ``only``) not yet in the data directory."""
-    from omegaconf import OmegaConf
-
-    source_config = OmegaConf.to_container(getattr(cfg.data, cfg.data.source), resolve=True)
-    paths = {}
-    for spec in cfg.data.splits:
-        if only is not None and spec.split not in only:
-            continue
-        annotate, annotate_config = annotation_hook(cfg, spec.split)
-        path = split_dir(root, cfg.data.source, spec.split, cfg.profile)
-        if not (path / "manifest.json").exists():
-            curated = annotate is not None and bool(annotate_config.get("enabled", False))
-            print(announce_build(spec, path, curated, workers, cfg.data.source), file=sys.stderr)
-        build_cache(
-            cfg.data.source, spec.split, spec.scenes, spec.seed, path, cfg.data.image_width,
-            source_config, workers, progress, annotate, annotate_config,
-        )  # fmt: skip
-        paths[spec.split] = path
-    return paths

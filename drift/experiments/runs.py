@@ -53,7 +53,7 @@ def resolve_splits(
 ) -> Splits:
     """The profile's splits among ``needed``, built first when missing from the data directory
     (a grid scored on test does not build val; a sweep's objective needs val)."""
-    from drift.data.build import data_root, ensure_splits
+    from drift.experiments.splits import data_root, ensure_splits
 
     names = [s.split for s in cfg.data.splits]
     roles = {"train": names[0], "val": "val" if "val" in names else None}
