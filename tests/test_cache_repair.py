@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from drift.data.cache import CacheWriter, SceneCache
+from drift.data.cache import SceneCache
+from drift.data.cache_writer import CacheWriter
 from drift.errors import CacheError
 from tests.conftest import build_tiny
 from tests.test_cache_safety import SMALL

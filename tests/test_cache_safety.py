@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drift.data.cache import CacheWriter, SceneCache
+from drift.data.cache import SceneCache
+from drift.data.cache_writer import CacheWriter
 from drift.data.map import LANE, ROADBLOCK, WALKWAY, Area, Lane, MapLayers, Roadblock
 from drift.data.scene import Scene
 from drift.errors import CacheError

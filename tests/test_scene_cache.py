@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -11,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drift.data.cache import CacheWriter, SceneCache
+from drift.data.cache import SceneCache
+from drift.data.cache_writer import CacheWriter
 from drift.data.scene import scene_token
 from drift.errors import CacheError, DriftError
 from tests.conftest import build_tiny
@@ -19,8 +21,11 @@ from tests.conftest import build_tiny
 
 def test_tokens_are_16_hex_and_stable() -> None:
     token = scene_token("synth", "test", 0, 7)
-    assert len(token) == 16 and int(token, 16) >= 0
-    assert token == scene_token("synth", "test", 0, 7)
+    assert re.fullmatch(r"[0-9a-f]{16}", token), token
+    # stable across processes and versions: the value recorded when the scheme was written (a
+    # change would give every cache new tokens, and every stored prediction file would mismatch)
+    assert token == "cfa8d7516fe2f2e9"
+    assert scene_token("synth", "test", 0, 8) != token
     assert (
         len(
             {
@@ -45,6 +50,62 @@ def test_cache_roundtrip_and_memory_mapped_images(tiny_cache: SceneCache) -> Non
     assert frames.shape == (4, 36, 64, 3) and frames.dtype == np.uint8
     assert frames.std() > 5  # a rendered picture, not a blank
     assert tiny_cache.verify() == []
+
+
+def test_a_reader_holds_a_bounded_number_of_shards(tiny_cache: SceneCache) -> None:
+    cache = SceneCache(tiny_cache.root, max_shards_in_memory=1, max_open_image_files=1)
+    assert cache.shard_indices == [0, 1]
+    seen = []
+    for scene in cache:  # the whole cache, never more than one shard's records held
+        seen.append(scene.token)
+        assert len(cache.shards_in_memory) <= 1
+    assert seen == tiny_cache.tokens
+    first, last = tiny_cache.tokens[0], tiny_cache.tokens[-1]
+    kept = cache.images(first)
+    cache.images(last)  # maps shard 1, unmapping shard 0: a view handed out stays valid
+    assert cache.open_image_files == [1]
+    assert np.array_equal(kept, tiny_cache.images(first))
+    assert np.array_equal(cache.images(first), tiny_cache.images(first))
+    cache.release()
+    assert cache.shards_in_memory == [] and cache.open_image_files == []
+    with pytest.raises(ValueError):
+        SceneCache(tiny_cache.root, max_shards_in_memory=0)
+
+
+def test_iter_shards_walks_shard_by_shard_and_releases(tiny_cache: SceneCache) -> None:
+    cache = SceneCache(tiny_cache.root)
+    walked = []
+    for index, scenes in cache.iter_shards():
+        assert cache.shards_in_memory == [index]  # the one being read, no other
+        assert [s.token for s in scenes] == cache.shard_tokens(index)
+        walked += [s.token for s in scenes]
+    assert walked == cache.tokens and cache.shards_in_memory == []
+    cache.scene(cache.tokens[0])  # a shard loaded before a walk stays loaded after it
+    list(cache.iter_shards())
+    assert cache.shards_in_memory == [0]
+    cache.release(0)
+    assert cache.shards_in_memory == []
+    streamed = [s.token for s in cache.stream(reversed(cache.tokens))]
+    assert streamed == cache.tokens[::-1]
+    with pytest.raises(CacheError, match="no shard 7"):
+        cache.shard_tokens(7)
+
+
+def test_no_module_reaches_into_a_scene_cache() -> None:
+    """SceneCache's state is its own: others use shard_scenes / iter_shards / stream / release."""
+    root = Path(__file__).resolve().parents[1]
+    private = re.compile(
+        r"\.(_records|_images|_shard_cache|_image_cache|_location|_order|_tokens)\b"
+    )
+    offenders = []
+    for folder in ("drift", "components", "tests"):
+        for path in sorted((root / folder).rglob("*.py")):
+            if path == root / "drift" / "data" / "cache.py" or path == Path(__file__).resolve():
+                continue
+            for number, line in enumerate(path.read_text().splitlines(), 1):
+                if private.search(line):
+                    offenders.append(f"{path.relative_to(root)}:{number}: {line.strip()}")
+    assert offenders == []
 
 
 def test_same_request_twice_gives_the_same_content_hash(

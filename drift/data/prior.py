@@ -51,7 +51,7 @@ from drift.data.atomic import atomic_write_with
 from drift.data.cache import SceneCache
 from drift.data.derived import derived_dir
 from drift.data.geometry import local_to_global
-from drift.data.scene import NUM_TRAJECTORY_POSES, Scene
+from drift.data.scene import NUM_TRAJECTORY_POSES
 from drift.data.workers import worker_pool
 from drift.errors import CacheError, DriftError
 
@@ -286,15 +286,13 @@ def _select_chunk(
 def _read_scenes(cache: SceneCache) -> dict[str, Any]:
     """Tokens, links, maps, poses (N, 3) and expert positions (N, 8, 2) of every scene."""
     tokens, predecessors, maps, poses, experts = [], [], [], [], []
-    for shard in cache.manifest["shards"]:
-        for record in cache._records(shard["index"]):
-            scene = Scene.from_record(record)
+    for _, scenes in cache.iter_shards():  # one shard's records held at a time
+        for scene in scenes:
             tokens.append(scene.token)
             predecessors.append(scene.predecessor_token)
             maps.append(scene.map_name)
             poses.append(scene.ego_pose)
             experts.append(scene.human_trajectory()[:, :2])
-        cache._shard_cache.pop(shard["index"], None)  # SceneCache keeps every shard it loaded
     return {
         "tokens": tokens,
         "predecessors": predecessors,

@@ -55,7 +55,7 @@ class SceneDataset(Dataset):
         self.ego = np.asarray(egos, dtype=np.float32).reshape(-1, 4)
         self.expert = np.asarray(experts, dtype=np.float32).reshape(-1, 8, 3)
         self.expert_latent = pca.encode(self.expert[..., :2]).astype(np.float32)
-        self.cache._shard_cache.clear()  # the records are not needed after this
+        self.cache.release()  # the records are not needed after this
         self.prior_latent = self.prior_mask = None
         if with_prior:
             from drift.data.prior import ensure_prior, load_prior

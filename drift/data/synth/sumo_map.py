@@ -18,7 +18,11 @@ shape and its connector polygons (``intersection_hull=False`` keeps the plain un
 
 from __future__ import annotations
 
+import gzip
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree
 
 import numpy as np
 import shapely
@@ -111,55 +115,122 @@ def build_network_index(
     """Read a named network with sumolib and convert it (about 1 s for DRT).
 
     ``intersection_hull``: INTERSECTION = convex hull of (junction shape ∪ its connectors).
+    Map ids are handed out in one fixed order (edges, then connectors, intersections,
+    crosswalks), so the same network always gives the same map bytes.
     """
     import sumolib
 
-    net = sumolib.net.readNet(str(network_path(name)), withInternal=True)
-    ids = iter(range(1, 10**9))  # decimal string ids like nuPlan's integer fids
-    lanes: dict[str, Lane] = {}
-    roadblocks: dict[str, Roadblock] = {}
-    areas: dict[str, Area] = {}
-    lane_of_sumo: dict[str, str] = {}
-    roadblock_of_edge: dict[str, str] = {}
-    edge_length: dict[str, float] = {}
-    edge_midpoint: dict[str, tuple[float, float]] = {}
-    passenger_edges, pedestrian_edges = [], []
-
-    normal_edges = sorted(
-        (e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID()
+    path = network_path(name)
+    net = sumolib.net.readNet(str(path), withInternal=True)
+    build = _IndexBuilder(net)
+    build.edges(roadblock_margin_m)
+    build.connectors()
+    build.intersections(intersection_hull, intersection_margin_m)
+    build.crosswalks()
+    offset = net.getLocationOffset()
+    layers = MapLayers(
+        name=name,
+        lanes=build.lanes,
+        roadblocks=build.roadblocks,
+        areas=build.areas,
+        crs=_proj_parameter(path),
+        origin_offset=(-float(offset[0]), -float(offset[1])),
     )
-    # ---- roadblocks and lanes ---------------------------------------------------------------
-    for edge in normal_edges:
-        edge_length[edge.getID()] = edge.getLength()
-        mid = LineString(edge.getLanes()[0].getShape()).interpolate(0.5, normalized=True)
-        edge_midpoint[edge.getID()] = (mid.x, mid.y)
-        if edge.allows("pedestrian") and not edge.allows("passenger"):
-            pedestrian_edges.append(edge.getID())
-        drive = [lane for lane in edge.getLanes() if lane.allows("passenger")]
-        for lane in edge.getLanes():
-            if (
-                lane.allows("pedestrian")
-                and not lane.allows("passenger")
-                and not lane.allows("bicycle")
-            ):
-                shape = np.asarray(lane.getShape(), dtype=np.float64)
-                if len(shape) >= 2:
-                    area_id = str(next(ids))
-                    areas[area_id] = Area(
-                        area_id, lane.getID(), WALKWAY, _ring(_lane_polygon(shape, lane.getWidth()))
-                    )
-        if not drive:
-            continue
-        passenger_edges.append(edge.getID())
-        roadblock_id = str(next(ids))
-        roadblock_of_edge[edge.getID()] = roadblock_id
+    return NetworkIndex(
+        layers=layers,
+        lane_of_sumo=build.lane_of_sumo,
+        connector_of=build.connector_of,
+        roadblock_of_edge=build.roadblock_of_edge,
+        roadblock_connector_of=build.roadblock_connector_of,
+        tl_links=build.traffic_lights(),
+        passenger_edges=build.passenger_edges,
+        pedestrian_edges=build.pedestrian_edges,
+        edge_length=build.edge_length,
+        edge_midpoint=build.edge_midpoint,
+        junction_xy=build.junction_xy,
+        turnarounds=build.turnarounds,
+    )
+
+
+def _proj_parameter(path: Path) -> str:
+    """The net's ``<location projParameter=...>`` (its CRS), "" when it has none; read from the
+    file, as sumolib keeps it only in a private field. The element comes first, so this stops
+    after the file's first lines."""
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rb") as handle:
+        for _, element in ElementTree.iterparse(handle, events=("start",)):
+            if element.tag == "location":
+                return element.get("projParameter", "")
+            if element.tag in ("edge", "junction"):
+                break
+    return ""
+
+
+class _IndexBuilder:
+    """The state of one conversion: the id counter and the tables each stage fills in."""
+
+    def __init__(self, net: Any) -> None:
+        self.net = net
+        self.ids = iter(range(1, 10**9))  # decimal string ids like nuPlan's integer fids
+        self.lanes: dict[str, Lane] = {}
+        self.roadblocks: dict[str, Roadblock] = {}
+        self.areas: dict[str, Area] = {}
+        self.lane_of_sumo: dict[str, str] = {}
+        self.roadblock_of_edge: dict[str, str] = {}
+        self.edge_length: dict[str, float] = {}
+        self.edge_midpoint: dict[str, tuple[float, float]] = {}
+        self.passenger_edges: list[str] = []
+        self.pedestrian_edges: list[str] = []
+        self.connector_of: dict[tuple[str, str], str] = {}
+        self.turnarounds: set[str] = set()
+        self.roadblock_connector_of: dict[tuple[str, str], str] = {}
+        self.junction_parts: dict[str, list[Polygon]] = {}
+        self.junction_xy: dict[str, tuple[float, float]] = {}
+        self.normal_edges = sorted(
+            (e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID()
+        )
+
+    def next_id(self) -> str:
+        return str(next(self.ids))
+
+    # ---- roadblocks and lanes -----------------------------------------------------------------
+    def edges(self, roadblock_margin_m: float) -> None:
+        for edge in self.normal_edges:
+            self.edge_length[edge.getID()] = edge.getLength()
+            mid = LineString(edge.getLanes()[0].getShape()).interpolate(0.5, normalized=True)
+            self.edge_midpoint[edge.getID()] = (mid.x, mid.y)
+            if edge.allows("pedestrian") and not edge.allows("passenger"):
+                self.pedestrian_edges.append(edge.getID())
+            drive = [lane for lane in edge.getLanes() if lane.allows("passenger")]
+            for lane in edge.getLanes():
+                if (
+                    lane.allows("pedestrian")
+                    and not lane.allows("passenger")
+                    and not lane.allows("bicycle")
+                ):
+                    shape = np.asarray(lane.getShape(), dtype=np.float64)
+                    if len(shape) >= 2:
+                        area_id = self.next_id()
+                        self.areas[area_id] = Area(
+                            area_id,
+                            lane.getID(),
+                            WALKWAY,
+                            _ring(_lane_polygon(shape, lane.getWidth())),
+                        )
+            if drive:
+                self._roadblock(edge, drive, roadblock_margin_m)
+
+    def _roadblock(self, edge: Any, drive: list[Any], roadblock_margin_m: float) -> None:
+        self.passenger_edges.append(edge.getID())
+        roadblock_id = self.next_id()
+        self.roadblock_of_edge[edge.getID()] = roadblock_id
         polys, lane_ids = [], []
         for lane in drive:
             shape = np.asarray(lane.getShape(), dtype=np.float64)
             poly = _lane_polygon(shape, lane.getWidth())
-            lane_id = str(next(ids))
-            lane_of_sumo[lane.getID()] = lane_id
-            lanes[lane_id] = Lane(
+            lane_id = self.next_id()
+            self.lane_of_sumo[lane.getID()] = lane_id
+            self.lanes[lane_id] = Lane(
                 id=lane_id,
                 name=lane.getID(),
                 layer=LANE,
@@ -173,163 +244,155 @@ def build_network_index(
             lane_ids.append(lane_id)
         # SUMO index 0 is the rightmost lane; neighbours for lane markings
         for right, left in zip(lane_ids[:-1], lane_ids[1:], strict=True):
-            lanes[right].left_neighbor = left
-            lanes[left].right_neighbor = right
+            self.lanes[right].left_neighbor = left
+            self.lanes[left].right_neighbor = right
         surface = _single_polygon(polys)
         if roadblock_margin_m > 0:
             surface = surface.buffer(roadblock_margin_m, join_style="mitre", mitre_limit=2.0)
-        roadblocks[roadblock_id] = Roadblock(
+        self.roadblocks[roadblock_id] = Roadblock(
             roadblock_id, edge.getID(), ROADBLOCK, _ring(surface), lane_ids
         )
 
-    # ---- lane connectors and roadblock connectors ----------------------------------------
-    connector_of: dict[tuple[str, str], str] = {}
-    turnarounds: set[str] = set()
-    roadblock_connector_of: dict[tuple[str, str], str] = {}
-    junction_parts: dict[str, list[Polygon]] = {}
-    junction_xy: dict[str, tuple[float, float]] = {}
-    rbc_parts: dict[str, list[Polygon]] = {}
-    for edge in normal_edges:
-        if edge.getID() not in roadblock_of_edge:
-            continue
-        for lane in edge.getLanes():
-            if lane.getID() not in lane_of_sumo:
+    # ---- lane connectors and roadblock connectors ---------------------------------------------
+    def connectors(self) -> None:
+        rbc_parts: dict[str, list[Polygon]] = {}
+        for edge in self.normal_edges:
+            if edge.getID() not in self.roadblock_of_edge:
                 continue
-            for conn in sorted(lane.getOutgoing(), key=lambda c: c.getToLane().getID()):
-                to_lane = conn.getToLane()
-                if to_lane.getID() not in lane_of_sumo:
+            for lane in edge.getLanes():
+                if lane.getID() not in self.lane_of_sumo:
                     continue
-                to_edge = to_lane.getEdge().getID()
-                shapes, via_ids = [], []
-                via = conn.getViaLaneID()
-                while via:  # an internal lane may chain into another one (internal junctions)
-                    internal = net.getLane(via)
-                    shapes.append(np.asarray(internal.getShape(), dtype=np.float64))
-                    via_ids.append(via)
-                    nxt = [c for c in internal.getOutgoing() if c.getViaLaneID()]
-                    via = nxt[0].getViaLaneID() if nxt else ""
-                if shapes:
-                    shape = np.concatenate([shapes[0]] + [s[1:] for s in shapes[1:]])
-                    width = net.getLane(via_ids[0]).getWidth()
-                else:
-                    shape = np.array([lane.getShape()[-1], to_lane.getShape()[0]], dtype=np.float64)
-                    width = lane.getWidth()
-                if np.linalg.norm(shape[-1] - shape[0]) < MIN_CONNECTOR_LENGTH and len(shape) <= 2:
-                    heading = np.asarray(lane.getShape()[-1]) - np.asarray(lane.getShape()[-2])
-                    heading = heading / max(np.linalg.norm(heading), 1e-9)
-                    shape = np.array([shape[0], shape[0] + MIN_CONNECTOR_LENGTH * heading])
-                key = (edge.getID(), to_edge)
-                if key not in roadblock_connector_of:
-                    rbc_id = str(next(ids))
-                    roadblock_connector_of[key] = rbc_id
-                    roadblocks[rbc_id] = Roadblock(
-                        rbc_id,
-                        f"{edge.getID()}->{to_edge}",
-                        ROADBLOCK_CONNECTOR,
-                        np.zeros((0, 2)),
-                        [],
-                        incoming=[roadblock_of_edge[edge.getID()]],
-                        outgoing=[roadblock_of_edge[to_edge]],
-                        intersection_id=edge.getToNode().getID(),
-                    )
-                    roadblocks[roadblock_of_edge[edge.getID()]].outgoing.append(rbc_id)
-                    roadblocks[roadblock_of_edge[to_edge]].incoming.append(rbc_id)
-                rbc_id = roadblock_connector_of[key]
-                connector_id = str(next(ids))
-                poly = _lane_polygon(shape, width)
-                from_id, to_id = lane_of_sumo[lane.getID()], lane_of_sumo[to_lane.getID()]
-                lanes[connector_id] = Lane(
-                    id=connector_id,
-                    name=via_ids[0] if via_ids else f"{lane.getID()}->{to_lane.getID()}",
-                    layer=LANE_CONNECTOR,
-                    roadblock_id=rbc_id,
-                    polygon=_ring(poly),
-                    centerline=shape,
-                    speed_limit_mps=float(min(lane.getSpeed(), to_lane.getSpeed())),
-                    width=float(width),
-                    incoming=[from_id],
-                    outgoing=[to_id],
-                )
-                lanes[from_id].outgoing.append(connector_id)
-                lanes[to_id].incoming.append(connector_id)
-                roadblocks[rbc_id].lane_ids.append(connector_id)
-                connector_of[(lane.getID(), to_lane.getID())] = connector_id
-                if conn.getDirection() == "t":
-                    turnarounds.add(connector_id)
-                for via_id in via_ids:
-                    lane_of_sumo.setdefault(via_id, connector_id)
-                rbc_parts.setdefault(rbc_id, []).append(poly)
-                junction = edge.getToNode()
-                junction_parts.setdefault(junction.getID(), []).append(poly)
-                junction_xy[connector_id] = tuple(np.asarray(junction.getCoord()[:2], dtype=float))
+                for conn in sorted(lane.getOutgoing(), key=lambda c: c.getToLane().getID()):
+                    if conn.getToLane().getID() in self.lane_of_sumo:
+                        rbc_id, poly = self._connector(edge, lane, conn)
+                        rbc_parts.setdefault(rbc_id, []).append(poly)
+        for rbc_id, parts in rbc_parts.items():
+            self.roadblocks[rbc_id].polygon = _ring(_single_polygon(parts))
 
-    for rbc_id, parts in rbc_parts.items():
-        roadblocks[rbc_id].polygon = _ring(_single_polygon(parts))
+    def _connector_shape(self, lane: Any, conn: Any) -> tuple[np.ndarray, float, list[str]]:
+        """Centerline, width and internal lane ids of one connection."""
+        to_lane = conn.getToLane()
+        shapes, via_ids = [], []
+        via = conn.getViaLaneID()
+        while via:  # an internal lane may chain into another one (internal junctions)
+            internal = self.net.getLane(via)
+            shapes.append(np.asarray(internal.getShape(), dtype=np.float64))
+            via_ids.append(via)
+            nxt = [c for c in internal.getOutgoing() if c.getViaLaneID()]
+            via = nxt[0].getViaLaneID() if nxt else ""
+        if shapes:
+            shape = np.concatenate([shapes[0]] + [s[1:] for s in shapes[1:]])
+            width = self.net.getLane(via_ids[0]).getWidth()
+        else:
+            shape = np.array([lane.getShape()[-1], to_lane.getShape()[0]], dtype=np.float64)
+            width = lane.getWidth()
+        if np.linalg.norm(shape[-1] - shape[0]) < MIN_CONNECTOR_LENGTH and len(shape) <= 2:
+            heading = np.asarray(lane.getShape()[-1]) - np.asarray(lane.getShape()[-2])
+            heading = heading / max(np.linalg.norm(heading), 1e-9)
+            shape = np.array([shape[0], shape[0] + MIN_CONNECTOR_LENGTH * heading])
+        return shape, width, via_ids
+
+    def _roadblock_connector(self, edge: Any, to_edge: str) -> str:
+        key = (edge.getID(), to_edge)
+        if key not in self.roadblock_connector_of:
+            rbc_id = self.next_id()
+            self.roadblock_connector_of[key] = rbc_id
+            self.roadblocks[rbc_id] = Roadblock(
+                rbc_id,
+                f"{edge.getID()}->{to_edge}",
+                ROADBLOCK_CONNECTOR,
+                np.zeros((0, 2)),
+                [],
+                incoming=[self.roadblock_of_edge[edge.getID()]],
+                outgoing=[self.roadblock_of_edge[to_edge]],
+                intersection_id=edge.getToNode().getID(),
+            )
+            self.roadblocks[self.roadblock_of_edge[edge.getID()]].outgoing.append(rbc_id)
+            self.roadblocks[self.roadblock_of_edge[to_edge]].incoming.append(rbc_id)
+        return self.roadblock_connector_of[key]
+
+    def _connector(self, edge: Any, lane: Any, conn: Any) -> tuple[str, Polygon]:
+        """One lane connector (and its roadblock connector, once per edge pair)."""
+        to_lane = conn.getToLane()
+        shape, width, via_ids = self._connector_shape(lane, conn)
+        rbc_id = self._roadblock_connector(edge, to_lane.getEdge().getID())
+        connector_id = self.next_id()
+        poly = _lane_polygon(shape, width)
+        from_id, to_id = self.lane_of_sumo[lane.getID()], self.lane_of_sumo[to_lane.getID()]
+        self.lanes[connector_id] = Lane(
+            id=connector_id,
+            name=via_ids[0] if via_ids else f"{lane.getID()}->{to_lane.getID()}",
+            layer=LANE_CONNECTOR,
+            roadblock_id=rbc_id,
+            polygon=_ring(poly),
+            centerline=shape,
+            speed_limit_mps=float(min(lane.getSpeed(), to_lane.getSpeed())),
+            width=float(width),
+            incoming=[from_id],
+            outgoing=[to_id],
+        )
+        self.lanes[from_id].outgoing.append(connector_id)
+        self.lanes[to_id].incoming.append(connector_id)
+        self.roadblocks[rbc_id].lane_ids.append(connector_id)
+        self.connector_of[(lane.getID(), to_lane.getID())] = connector_id
+        if conn.getDirection() == "t":
+            self.turnarounds.add(connector_id)
+        for via_id in via_ids:
+            self.lane_of_sumo.setdefault(via_id, connector_id)
+        junction = edge.getToNode()
+        self.junction_parts.setdefault(junction.getID(), []).append(poly)
+        self.junction_xy[connector_id] = tuple(np.asarray(junction.getCoord()[:2], dtype=float))
+        return rbc_id, poly
 
     # ---- intersections: junction shape ∪ its connectors ---------------------------------------
-    for junction in sorted(net.getNodes(), key=lambda n: n.getID()):
-        parts = list(junction_parts.get(junction.getID(), []))
-        shape = junction.getShape()
-        if shape and len(shape) >= 3:
-            jpoly = Polygon(np.asarray(shape)[:, :2]).buffer(0)
-            if jpoly.area > 0.5 and parts:
-                parts.append(jpoly)
-        if not parts:
-            continue
-        merged = shapely.union_all(parts)
-        if intersection_hull:
-            # a junction's drivable area is its whole box, corners included, as nuPlan's
-            # intersection polygons are; SUMO's shape ∪ the turning strips leaves the swept
-            # corners of a turning car outside (documented deviation, config switch)
-            merged = merged.convex_hull
-        if intersection_margin_m > 0:
-            merged = merged.buffer(intersection_margin_m, join_style="round", quad_segs=4)
-        for k, part in enumerate(_polygon_parts(merged)):
-            area_id = str(next(ids))
-            area_name = junction.getID() if k == 0 else f"{junction.getID()}#{k}"
-            areas[area_id] = Area(area_id, area_name, INTERSECTION, _ring(Polygon(part.exterior)))
-
-    for edge in net.getEdges():
-        if edge.getFunction() == "crossing":
-            for lane in edge.getLanes():
-                shape = np.asarray(lane.getShape(), dtype=np.float64)
-                area_id = str(next(ids))
-                areas[area_id] = Area(
-                    area_id, lane.getID(), CROSSWALK, _ring(_lane_polygon(shape, lane.getWidth()))
+    def intersections(self, intersection_hull: bool, intersection_margin_m: float) -> None:
+        for junction in sorted(self.net.getNodes(), key=lambda n: n.getID()):
+            parts = list(self.junction_parts.get(junction.getID(), []))
+            shape = junction.getShape()
+            if shape and len(shape) >= 3:
+                jpoly = Polygon(np.asarray(shape)[:, :2]).buffer(0)
+                if jpoly.area > 0.5 and parts:
+                    parts.append(jpoly)
+            if not parts:
+                continue
+            merged = shapely.union_all(parts)
+            if intersection_hull:
+                # a junction's drivable area is its whole box, corners included, as nuPlan's
+                # intersection polygons are; SUMO's shape ∪ the turning strips leaves the swept
+                # corners of a turning car outside (documented deviation, config switch)
+                merged = merged.convex_hull
+            if intersection_margin_m > 0:
+                merged = merged.buffer(intersection_margin_m, join_style="round", quad_segs=4)
+            for k, part in enumerate(_polygon_parts(merged)):
+                area_id = self.next_id()
+                area_name = junction.getID() if k == 0 else f"{junction.getID()}#{k}"
+                self.areas[area_id] = Area(
+                    area_id, area_name, INTERSECTION, _ring(Polygon(part.exterior))
                 )
 
-    # ---- traffic lights: link index → connectors ---------------------------------------------
-    tl_links: dict[str, list[list[str]]] = {}
-    for tls in net.getTrafficLights():
-        links: dict[int, list[str]] = {}
-        for in_lane, out_lane, index in tls.getConnections():
-            cid = connector_of.get((in_lane.getID(), out_lane.getID()))
-            if cid is not None:
-                links.setdefault(index, []).append(cid)
-        if links:
-            size = max(links) + 1
-            tl_links[tls.getID()] = [links.get(i, []) for i in range(size)]
+    def crosswalks(self) -> None:
+        for edge in self.net.getEdges():
+            if edge.getFunction() == "crossing":
+                for lane in edge.getLanes():
+                    shape = np.asarray(lane.getShape(), dtype=np.float64)
+                    area_id = self.next_id()
+                    self.areas[area_id] = Area(
+                        area_id,
+                        lane.getID(),
+                        CROSSWALK,
+                        _ring(_lane_polygon(shape, lane.getWidth())),
+                    )
 
-    offset = net.getLocationOffset()
-    layers = MapLayers(
-        name=name,
-        lanes=lanes,
-        roadblocks=roadblocks,
-        areas=areas,
-        crs=net._location.get("projParameter", ""),
-        origin_offset=(-float(offset[0]), -float(offset[1])),
-    )
-    return NetworkIndex(
-        layers=layers,
-        lane_of_sumo=lane_of_sumo,
-        connector_of=connector_of,
-        roadblock_of_edge=roadblock_of_edge,
-        roadblock_connector_of=roadblock_connector_of,
-        tl_links=tl_links,
-        passenger_edges=passenger_edges,
-        pedestrian_edges=pedestrian_edges,
-        edge_length=edge_length,
-        edge_midpoint=edge_midpoint,
-        junction_xy=junction_xy,
-        turnarounds=turnarounds,
-    )
+    # ---- traffic lights: link index → connectors ----------------------------------------------
+    def traffic_lights(self) -> dict[str, list[list[str]]]:
+        tl_links: dict[str, list[list[str]]] = {}
+        for tls in self.net.getTrafficLights():
+            links: dict[int, list[str]] = {}
+            for in_lane, out_lane, index in tls.getConnections():
+                cid = self.connector_of.get((in_lane.getID(), out_lane.getID()))
+                if cid is not None:
+                    links.setdefault(index, []).append(cid)
+            if links:
+                size = max(links) + 1
+                tl_links[tls.getID()] = [links.get(i, []) for i in range(size)]
+        return tl_links
