@@ -16,7 +16,8 @@ from typing import Any
 from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_json, remove_stale_temps
-from drift.data.cache import CacheWriter, SceneCache
+from drift.data.cache import SceneCache
+from drift.data.cache_writer import CacheWriter
 from drift.data.workers import worker_pool
 from drift.errors import DriftError
 from drift.registry import SOURCES
