@@ -24,8 +24,8 @@ DENSIFY_STEP_M = 8.0  # longest polyline segment used for markings (perspective 
 FOG_DISTANCE_M = 110.0  # haze: f(x) = 1 − exp(−(x / FOG_DISTANCE_M)^FOG_POWER)
 FOG_POWER = 1.6
 SHIFT = 4  # sub-pixel bits for OpenCV drawing
-_ONE = 1 << SHIFT
-_COORD_LIMIT = float(1 << 26)  # keeps shifted int32 coordinates far from overflow
+ONE = 1 << SHIFT
+COORD_LIMIT = float(1 << 26)  # keeps shifted int32 coordinates far from overflow
 
 # ---- palette (RGB) -------------------------------------------------------------------------
 SKY_ZENITH = np.array([84.0, 138.0, 206.0])

@@ -6,12 +6,12 @@ intersections, carparks), walkways, crosswalks and lane markings on the ground p
 agents and traffic lights as shaded cuboids, far to near (painter's algorithm), with a distance
 haze so that the 100 m map patch does not end in a hard edge.
 
-The camera looks along the ego heading (frames and projection: ``camera_view``). Output is
+The camera looks along the ego heading (frames and projection: ``camera.view``). Output is
 deterministic: numpy arithmetic plus OpenCV rasterisation, no randomness.
 
-Modules: ``camera_view`` (camera model, frames, projection, near clipping, haze), ``camera_style``
-(constants), ``camera_ground`` (sky, haze, ground polygons, crosswalks), ``camera_markings``
-(lane lines), ``camera_parts`` (parts and their drawing) and ``camera_objects`` (agents and
+Modules: ``camera.view`` (camera model, frames, projection, near clipping, haze), ``camera.style``
+(constants), ``camera.ground`` (sky, haze, ground polygons, crosswalks), ``camera.markings``
+(lane lines), ``camera.parts`` (parts and their drawing) and ``camera.objects`` (agents and
 signals as parts); this module composes them.
 """
 
@@ -21,16 +21,16 @@ import cv2
 import numpy as np
 
 from drift.data.map import MapLayers
-from drift.data.synth.camera_ground import (
-    _compose_sky_and_haze,
-    _draw_ground_polygons,
-    _ground_layers,
+from drift.data.synth.camera.ground import (
+    compose_sky_and_haze,
+    draw_ground_polygons,
+    ground_layers,
 )
-from drift.data.synth.camera_markings import _draw_lane_markings, lane_boundaries
-from drift.data.synth.camera_objects import _build_parts, _signal_layout, _stop_lines
-from drift.data.synth.camera_parts import _draw_objects
-from drift.data.synth.camera_style import ASPHALT, GRASS
-from drift.data.synth.camera_view import CameraModel, _View, clip_near, fog_factor
+from drift.data.synth.camera.markings import draw_lane_markings, lane_boundaries
+from drift.data.synth.camera.objects import build_parts, signal_layout, stop_lines
+from drift.data.synth.camera.parts import draw_objects
+from drift.data.synth.camera.style import ASPHALT, GRASS
+from drift.data.synth.camera.view import CameraModel, View, clip_near, fog_factor
 
 __all__ = [
     "ASPHALT",
@@ -53,7 +53,7 @@ def project_points(
     meaningful where depth > 0. The same transform the renderer uses (for overlays and tests).
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    view = _View(camera, np.asarray(ego_pose, dtype=np.float64))
+    view = View(camera, np.asarray(ego_pose, dtype=np.float64))
     cam_pts = view.to_camera(pts[:, :2], pts[:, 2])
     return view.project(cam_pts), cam_pts[:, 0]
 
@@ -98,20 +98,20 @@ def render_front_camera(
     Returns (camera.height, camera.width, 3) uint8 RGB; identical inputs give identical bytes.
     """
     pose = np.asarray(ego_pose, dtype=np.float64)
-    view = _View(camera, pose)
+    view = View(camera, pose)
     # the flat ground layer is rasterised without anti-aliasing at ss× resolution and averaged
     # down: exact coverage for thin, far lines and no seams between adjacent road polygons
     ss = _supersampling(camera.width)
-    fine = _View(_scaled(camera, ss), pose)
+    fine = View(_scaled(camera, ss), pose)
     ground = np.empty((camera.height * ss, camera.width * ss, 3), dtype=np.uint8)
     cv2.rectangle(ground, (0, 0), (ground.shape[1], ground.shape[0]), GRASS, -1)
-    signal_layout = _signal_layout(map_patch, signals)
-    groups = _ground_layers(map_patch, fine, _stop_lines(signal_layout))
-    _draw_ground_polygons(ground, fine, groups)
-    _draw_lane_markings(ground, fine, map_patch, camera.fx)
+    placed = signal_layout(map_patch, signals)
+    groups = ground_layers(map_patch, fine, stop_lines(placed))
+    draw_ground_polygons(ground, fine, groups)
+    draw_lane_markings(ground, fine, map_patch, camera.fx)
     if ss > 1:
         ground = cv2.resize(ground, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
-    img = _compose_sky_and_haze(ground, camera)
-    parts, depths = _build_parts(view, agent_boxes, agent_types, agent_ids, signal_layout)
-    _draw_objects(img, view, parts, depths)
+    img = compose_sky_and_haze(ground, camera)
+    parts, depths = build_parts(view, agent_boxes, agent_types, agent_ids, placed)
+    draw_objects(img, view, parts, depths)
     return img

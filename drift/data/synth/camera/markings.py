@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from drift.data.map import LANE, Lane, MapLayers
-from drift.data.synth.camera_style import (
+from drift.data.synth.camera.style import (
     DASH_M,
     DASH_PERIOD_M,
     DENSIFY_STEP_M,
@@ -17,11 +17,11 @@ from drift.data.synth.camera_style import (
     NEAR_M,
     SHIFT,
 )
-from drift.data.synth.camera_view import _to_int, _View, clip_near
+from drift.data.synth.camera.view import View, clip_near, to_int
 
 
 # ---- lane markings ---------------------------------------------------------------------------
-def _line_starts(lengths: np.ndarray) -> np.ndarray:
+def line_starts(lengths: np.ndarray) -> np.ndarray:
     return np.cumsum(lengths) - lengths
 
 
@@ -29,7 +29,7 @@ def _set_normals(pts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """(N, 2) left unit normals at the vertices of concatenated polylines (averaged tangents)."""
     d = np.diff(pts[:, :2], axis=0)
     d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
-    d[_line_starts(lengths)[1:] - 1] = 0.0  # no segment joins two polylines
+    d[line_starts(lengths)[1:] - 1] = 0.0  # no segment joins two polylines
     tangent = np.zeros((len(pts), 2))
     tangent[:-1] += d
     tangent[1:] += d
@@ -50,7 +50,7 @@ def _set_densify(pts: np.ndarray, lengths: np.ndarray, step: float) -> tuple:
     frac = (np.arange(len(idx)) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
     nxt = np.minimum(idx + 1, len(pts) - 1)
     out = pts[idx] + frac[:, None] * (pts[nxt] - pts[idx])
-    return out, np.add.reduceat(k, _line_starts(lengths))
+    return out, np.add.reduceat(k, line_starts(lengths))
 
 
 def _marking_sides(lanes: dict[str, Lane], chosen: list[Lane]) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +87,7 @@ def _boundary_set(lanes: dict[str, Lane], chosen: list[Lane], pts: np.ndarray) -
     return points, out_lengths, dashed
 
 
-def _marking_lanes(map_patch: MapLayers) -> list[Lane]:
+def marking_lanes(map_patch: MapLayers) -> list[Lane]:
     return [ln for ln in map_patch.lanes.values() if ln.layer == LANE and len(ln.centerline) >= 2]
 
 
@@ -97,7 +97,7 @@ def lane_boundaries(map_patch: MapLayers) -> list[tuple[np.ndarray, bool]]:
     Dashed between two lanes of one roadblock (``left_neighbor`` / ``right_neighbor``), once per
     pair; solid at a roadblock border. Each is the lane centerline offset by ±width/2.
     """
-    chosen = _marking_lanes(map_patch)
+    chosen = marking_lanes(map_patch)
     if not chosen:
         return []
     pts = np.concatenate([np.asarray(ln.centerline, dtype=np.float64)[:, :2] for ln in chosen])
@@ -114,7 +114,7 @@ def _marking_half_width(x: np.ndarray, px_fx: float) -> np.ndarray:
 def _dash_quads(pts: np.ndarray, lengths: np.ndarray, px_fx: float) -> np.ndarray:
     """(D, 4, 3) dash quads along concatenated camera-frame polylines, by arc length."""
     seg = np.hypot(*np.diff(pts[:, :2], axis=0).T)
-    starts = _line_starts(lengths)
+    starts = line_starts(lengths)
     seg[starts[1:] - 1] = 1.0  # a gap between polylines keeps the interpolation apart
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     a0, a1 = arc[starts], arc[starts + lengths - 1]
@@ -139,17 +139,17 @@ def _dash_quads(pts: np.ndarray, lengths: np.ndarray, px_fx: float) -> np.ndarra
     return quads
 
 
-def _draw_lane_markings(img: np.ndarray, view: _View, map_patch: MapLayers, px_fx: float) -> None:
+def draw_lane_markings(img: np.ndarray, view: View, map_patch: MapLayers, px_fx: float) -> None:
     """Solid and dashed white lane lines on the ground, up to MARKING_RANGE_M ahead.
 
     ``px_fx`` is the focal length of the output image: lines stay ≥ MARKING_MIN_PX wide there.
     """
-    chosen = _marking_lanes(map_patch)
+    chosen = marking_lanes(map_patch)
     if not chosen:
         return
     cam = view.camera
     lengths = np.array([len(ln.centerline) for ln in chosen])
-    starts = _line_starts(lengths)
+    starts = line_starts(lengths)
     centre = np.concatenate([np.asarray(ln.centerline, dtype=np.float64)[:, :2] for ln in chosen])
     pts = view.to_camera(centre, 0.0)
     # cull whole lanes: behind, beyond the marking range or outside a side plane (with margin)
@@ -181,15 +181,15 @@ def _draw_lane_markings(img: np.ndarray, view: _View, map_patch: MapLayers, px_f
 
 
 def _draw_solid_lines(
-    img: np.ndarray, view: _View, pts: np.ndarray, lengths: np.ndarray, px_fx: float, colour
+    img: np.ndarray, view: View, pts: np.ndarray, lengths: np.ndarray, px_fx: float, colour
 ) -> None:
     """Solid lines as ground strips, one fill per line (coincident lines must not cancel)."""
     pts, lengths = _set_densify(pts, lengths, DENSIFY_STEP_M)
     off = np.zeros_like(pts)
     off[:, :2] = _set_normals(pts, lengths) * _marking_half_width(pts[:, 0], px_fx)[:, None]
     left, right = pts + off, pts - off
-    uv_left, uv_right = _to_int(view.project(left)), _to_int(view.project(right))
-    starts = _line_starts(lengths)
+    uv_left, uv_right = to_int(view.project(left)), to_int(view.project(right))
+    starts = line_starts(lengths)
     x_min = np.minimum.reduceat(np.minimum(left[:, 0], right[:, 0]), starts)
     x_max = np.maximum.reduceat(np.maximum(left[:, 0], right[:, 0]), starts)
     for i in np.flatnonzero((x_max > NEAR_M) & (x_min < MARKING_RANGE_M)):
@@ -201,11 +201,11 @@ def _draw_solid_lines(
             strip = clip_near(clip_near(strip), MARKING_RANGE_M, keep_below=True)
             if len(strip) < 3:
                 continue
-            ring = _to_int(view.project(strip))
+            ring = to_int(view.project(strip))
         cv2.fillPoly(img, [ring], colour, cv2.LINE_8, SHIFT)
 
 
-def _draw_dashes(img: np.ndarray, view: _View, quads: np.ndarray, colour) -> None:
+def _draw_dashes(img: np.ndarray, view: View, quads: np.ndarray, colour) -> None:
     """Dash quads, near-clipped; dashes never overlap, so one even-odd fill call is safe."""
     if not len(quads):
         return
@@ -213,10 +213,10 @@ def _draw_dashes(img: np.ndarray, view: _View, quads: np.ndarray, colour) -> Non
     quads = quads[(qx.max(axis=1) > NEAR_M) & (qx.min(axis=1) < MARKING_RANGE_M)]
     quads = quads[~view.outside_sides(quads)]
     front = quads[:, :, 0].min(axis=1) >= NEAR_M
-    rings = list(_to_int(view.project(quads[front])))
+    rings = list(to_int(view.project(quads[front])))
     for q in quads[~front]:
         clipped = clip_near(q)
         if len(clipped) >= 3:
-            rings.append(_to_int(view.project(clipped)))
+            rings.append(to_int(view.project(clipped)))
     if rings:
         cv2.fillPoly(img, rings, colour, cv2.LINE_8, SHIFT)

@@ -1,6 +1,6 @@
 """Ground layer of the semantic front camera: sky and haze, road and walkway polygons, crosswalks.
 
-Lane markings are drawn on the same layer by ``camera_markings``.
+Lane markings are drawn on the same layer by ``camera.markings``.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 
 from drift.data.map import CROSSWALK, WALKWAY, MapLayers
-from drift.data.synth.camera_markings import _line_starts
-from drift.data.synth.camera_style import (
+from drift.data.synth.camera.markings import line_starts
+from drift.data.synth.camera.style import (
     CROSSWALK_PATCH,
     CROSSWALK_STRIPE_M,
     CROSSWALK_STRIPE_RANGE_M,
@@ -25,7 +25,7 @@ from drift.data.synth.camera_style import (
     SKY_ZENITH,
     WALKWAY_GREY,
 )
-from drift.data.synth.camera_view import CameraModel, _to_int, _View, clip_near, fog_factor
+from drift.data.synth.camera.view import CameraModel, View, clip_near, fog_factor, to_int
 
 
 # ---- background ------------------------------------------------------------------------------
@@ -46,7 +46,7 @@ def _sky_rows(camera: CameraModel) -> np.ndarray:
     return SKY_HORIZON[None] * (1.0 - t[:, None]) + SKY_ZENITH[None] * t[:, None]
 
 
-def _compose_sky_and_haze(ground: np.ndarray, camera: CameraModel) -> np.ndarray:
+def compose_sky_and_haze(ground: np.ndarray, camera: CameraModel) -> np.ndarray:
     """Blend the ground layer toward the haze by row depth and put the sky above the horizon.
 
     Per row: out = ground · (1 − f)(1 − a) + haze · f (1 − a) + sky · a, with f the haze of the
@@ -74,8 +74,8 @@ def _compose_sky_and_haze(ground: np.ndarray, camera: CameraModel) -> np.ndarray
 
 
 # ---- ground polygons ---------------------------------------------------------------------------
-def _draw_ground_polygons(
-    img: np.ndarray, view: _View, groups: list[tuple[list[np.ndarray], tuple]]
+def draw_ground_polygons(
+    img: np.ndarray, view: View, groups: list[tuple[list[np.ndarray], tuple]]
 ) -> None:
     """Fill global (P, 2) ground polygons, culled and near-clipped, group by group in order.
 
@@ -87,7 +87,7 @@ def _draw_ground_polygons(
         return
     group_of = np.repeat(np.arange(len(groups)), [len(rings) for rings, _ in groups])
     lengths = np.array([len(p) for p in polys])
-    starts = _line_starts(lengths)
+    starts = line_starts(lengths)
     pts = view.to_camera(np.concatenate(polys, axis=0)[:, :2], 0.0)
     x = pts[:, 0]
     cam = view.camera
@@ -101,7 +101,7 @@ def _draw_ground_polygons(
     ):
         outside |= np.minimum.reduceat(plane, starts) > 0
     keep = (x_max > NEAR_M) & (x_min < FAR_M) & ~outside
-    uv_all = _to_int(view.project(pts))
+    uv_all = to_int(view.project(pts))
     kept = np.flatnonzero(keep)
     batch: list[np.ndarray] = []
     for n, i in enumerate(kept):
@@ -111,7 +111,7 @@ def _draw_ground_polygons(
         else:
             clipped = clip_near(pts[a:b])
             if len(clipped) >= 3:
-                batch.append(_to_int(view.project(clipped)))
+                batch.append(to_int(view.project(clipped)))
         if batch and (n + 1 == len(kept) or group_of[kept[n + 1]] != group_of[i]):
             cv2.fillPoly(img, batch, groups[group_of[i]][1], cv2.LINE_8, SHIFT)
             batch = []
@@ -144,8 +144,8 @@ def _crosswalk_stripes(polygon: np.ndarray) -> list[np.ndarray]:
     return list(centre + along * axis + across * normal)
 
 
-def _ground_layers(
-    map_patch: MapLayers, view: _View, stop_lines: list[np.ndarray]
+def ground_layers(
+    map_patch: MapLayers, view: View, stop_lines: list[np.ndarray]
 ) -> list[tuple[list[np.ndarray], tuple]]:
     """Ground polygon groups (rings, colour) in paint order: walkways, road, crosswalks, stop
     lines."""

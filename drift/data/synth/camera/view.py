@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drift.data.synth.camera_style import (
-    _COORD_LIMIT,
-    _ONE,
+from drift.data.synth.camera.style import (
+    COORD_LIMIT,
     FOG_DISTANCE_M,
     FOG_POWER,
     HAZE,
     NEAR_M,
+    ONE,
 )
 
 
@@ -56,7 +56,7 @@ class CameraModel:
 
 # ---- frames and projection -------------------------------------------------------------------
 @dataclass(frozen=True)
-class _View:
+class View:
     camera: CameraModel
     ego_pose: np.ndarray
 
@@ -84,7 +84,7 @@ class _View:
         uv = np.empty(pts.shape[:-1] + (2,))
         uv[..., 0] = cam.cx - cam.fx * pts[..., 1] * inv
         uv[..., 1] = cam.cy - cam.fy * pts[..., 2] * inv
-        return np.clip(uv, -_COORD_LIMIT, _COORD_LIMIT)
+        return np.clip(uv, -COORD_LIMIT, COORD_LIMIT)
 
     def outside_sides(self, pts: np.ndarray) -> np.ndarray:
         """(..., K, 3) point groups → (...,) True where all K lie outside one side plane."""
@@ -124,11 +124,11 @@ def fog_factor(x_forward: np.ndarray | float) -> np.ndarray:
     return 1.0 - np.exp(-((x / FOG_DISTANCE_M) ** FOG_POWER))
 
 
-def _fogged(colour: np.ndarray, x_forward: float, strength: float = 1.0) -> tuple:
+def fogged(colour: np.ndarray, x_forward: float, strength: float = 1.0) -> tuple:
     f = float(fog_factor(x_forward)) * strength
     c = np.asarray(colour, dtype=np.float64) * (1.0 - f) + HAZE * f
     return tuple(float(v) for v in np.clip(c, 0, 255))
 
 
-def _to_int(uv: np.ndarray) -> np.ndarray:
-    return np.round(uv * _ONE).astype(np.int32)
+def to_int(uv: np.ndarray) -> np.ndarray:
+    return np.round(uv * ONE).astype(np.int32)

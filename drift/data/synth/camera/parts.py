@@ -1,7 +1,7 @@
 """Hexahedral parts of the semantic camera's objects, drawn far to near (painter's algorithm).
 
-``_Parts`` collects the parts, decals and signal lamps that ``camera_objects`` builds for agents
-and traffic lights; ``_draw_objects`` shades (Lambert, back-face culled), hazes and fills them.
+``Parts`` collects the parts, decals and signal lamps that ``camera.objects`` builds for agents
+and traffic lights; ``draw_objects`` shades (Lambert, back-face culled), hazes and fills them.
 """
 
 from __future__ import annotations
@@ -11,8 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from drift.data.synth.camera_style import (
-    _ONE,
+from drift.data.synth.camera.style import (
     AMBIENT,
     DIFFUSE,
     FAR_M,
@@ -23,9 +22,10 @@ from drift.data.synth.camera_style import (
     LAMP_Z,
     LIGHT_DIR,
     NEAR_M,
+    ONE,
     SHIFT,
 )
-from drift.data.synth.camera_view import _fogged, _to_int, _View, clip_near, fog_factor
+from drift.data.synth.camera.view import View, clip_near, fog_factor, fogged, to_int
 
 # faces of an 8-corner part: bottom corners 0-3 (FL, FR, RR, RL), top corners 4-7 (same order)
 _FACES = np.array(
@@ -36,7 +36,7 @@ _TOP_FACE = 0
 
 
 @dataclass
-class _Parts:
+class Parts:
     """Hexahedral parts (a bottom and a top rectangle) grouped into objects, with decals.
 
     A decal is a quad on one face of a part, in the face's (a along the bottom edge, b up)
@@ -63,11 +63,11 @@ class _Parts:
 
 
 # face indices into _FACES
-_FRONT, _RIGHT, _REAR, _LEFT = 1, 2, 3, 4
-_SIDES = (_FRONT, _RIGHT, _REAR, _LEFT)
+FRONT, RIGHT, REAR, LEFT = 1, 2, 3, 4
+SIDES = (FRONT, RIGHT, REAR, LEFT)
 
 
-def _part_corners(view: _View, rows: np.ndarray) -> np.ndarray:
+def _part_corners(view: View, rows: np.ndarray) -> np.ndarray:
     """(P, 8, 3) camera-frame corners of hexahedral parts."""
     h = view.rotate(rows[:, 3])
     c, s = np.cos(h)[:, None], np.sin(h)[:, None]
@@ -110,7 +110,7 @@ def _decal_corners(corners: np.ndarray, decals: np.ndarray) -> np.ndarray:
     return np.stack([at(a0, b0), at(a1, b0), at(a1, b1), at(a0, b1)], axis=1)
 
 
-def _draw_lamps(img: np.ndarray, view: _View, lamp: tuple, depth: float) -> None:
+def _draw_lamps(img: np.ndarray, view: View, lamp: tuple, depth: float) -> None:
     """The three lamps of a signal head, the lit one bright, if its front faces the camera."""
     _, centre_xy, facing, state = lamp
     cam = view.camera
@@ -125,20 +125,20 @@ def _draw_lamps(img: np.ndarray, view: _View, lamp: tuple, depth: float) -> None
         p = centre + np.array([0.0, 0.0, z])
         lit = code == state
         radius = max(cam.fx * LAMP_RADIUS_M / p[0], 1.0 if lit else 0.5)
-        colour = _fogged(LAMP_ON[code] if lit else LAMP_OFF, depth, 0.4 if lit else 1.0)
-        centre_px = tuple(int(v) for v in _to_int(view.project(p)))
-        cv2.circle(img, centre_px, int(round(radius * _ONE)), colour, -1, cv2.LINE_AA, SHIFT)
+        colour = fogged(LAMP_ON[code] if lit else LAMP_OFF, depth, 0.4 if lit else 1.0)
+        centre_px = tuple(int(v) for v in to_int(view.project(p)))
+        cv2.circle(img, centre_px, int(round(radius * ONE)), colour, -1, cv2.LINE_AA, SHIFT)
 
 
-def _ring(view: _View, poly: np.ndarray, clip: bool) -> np.ndarray | None:
+def _ring(view: View, poly: np.ndarray, clip: bool) -> np.ndarray | None:
     if clip:
         poly = clip_near(poly)
         if len(poly) < 3:
             return None
-    return _to_int(view.project(poly))
+    return to_int(view.project(poly))
 
 
-def _draw_objects(img: np.ndarray, view: _View, parts: _Parts, obj_depth: np.ndarray) -> None:
+def draw_objects(img: np.ndarray, view: View, parts: Parts, obj_depth: np.ndarray) -> None:
     """Painter's algorithm over objects (far → near); per part its visible faces, then decals."""
     if not parts.rows:
         return
@@ -154,13 +154,13 @@ def _draw_objects(img: np.ndarray, view: _View, parts: _Parts, obj_depth: np.nda
     base[:, _TOP_FACE] = np.array(parts.top, dtype=np.float64)
     haze = fog_factor(obj_depth)[obj_of][:, None, None]
     face_rgb = (base * shade[..., None]) * (1 - haze) + HAZE * haze
-    face_rings = np.ascontiguousarray(_to_int(view.project(corners))[:, _FACES])  # (P,6,4,2)
+    face_rings = np.ascontiguousarray(to_int(view.project(corners))[:, _FACES])  # (P,6,4,2)
     decals = np.array(parts.decals, dtype=np.float64).reshape(-1, 10)
     part_decals: dict[int, list[int]] = {}
     if len(decals):
         d_part, d_face = decals[:, 0].astype(int), decals[:, 1].astype(int)
         d_quads = _decal_corners(corners, decals)
-        d_rings = np.ascontiguousarray(_to_int(view.project(d_quads)))
+        d_rings = np.ascontiguousarray(to_int(view.project(d_quads)))
         d_haze = fog_factor(obj_depth)[obj_of[d_part]][:, None]
         emissive = decals[:, 9:10] > 0
         d_shade = np.where(emissive, 1.0, shade[d_part, d_face][:, None])

@@ -6,9 +6,9 @@ import numpy as np
 
 from drift.data.map import Lane, MapLayers
 from drift.data.scene import AGENT_TYPES
-from drift.data.synth.camera_markings import _marking_lanes
-from drift.data.synth.camera_parts import _FRONT, _LEFT, _REAR, _RIGHT, _SIDES, _Parts
-from drift.data.synth.camera_style import (
+from drift.data.synth.camera.markings import marking_lanes
+from drift.data.synth.camera.parts import FRONT, LEFT, REAR, RIGHT, SIDES, Parts
+from drift.data.synth.camera.style import (
     BARRIER_ORANGE,
     CAR_PALETTE,
     CONE_ORANGE,
@@ -28,7 +28,7 @@ from drift.data.synth.camera_style import (
     TROUSERS,
     TYRE,
 )
-from drift.data.synth.camera_view import _View
+from drift.data.synth.camera.view import View
 
 _TYPE_INDEX = {name: i for i, name in enumerate(AGENT_TYPES)}
 _VEHICLE = _TYPE_INDEX["vehicle"]
@@ -46,13 +46,13 @@ def _pick(palette: np.ndarray, key: int, salt: int = 0) -> tuple:
     return tuple(palette[(hashed >> 11) % len(palette)])
 
 
-def _lights(parts: _Parts, body: int, b: tuple, inset: float = 0.04, size: float = 0.17) -> None:
+def _lights(parts: Parts, body: int, b: tuple, inset: float = 0.04, size: float = 0.17) -> None:
     for a in ((inset, inset + size), (1 - inset - size, 1 - inset)):
-        parts.decal(body, _REAR, a, b, TAIL_LIGHT, emissive=True)
-        parts.decal(body, _FRONT, a, b, HEAD_LIGHT, emissive=True)
+        parts.decal(body, REAR, a, b, TAIL_LIGHT, emissive=True)
+        parts.decal(body, FRONT, a, b, HEAD_LIGHT, emissive=True)
 
 
-def _vehicle_parts(parts: _Parts, obj: int, box: np.ndarray, colour: tuple) -> None:
+def _vehicle_parts(parts: Parts, obj: int, box: np.ndarray, colour: tuple) -> None:
     x, y, h, length, width, height = (float(v) for v in box[:6])
     hl, hw = 0.5 * length, 0.5 * width
     height = max(height, 0.5)
@@ -60,11 +60,11 @@ def _vehicle_parts(parts: _Parts, obj: int, box: np.ndarray, colour: tuple) -> N
     if length > 6.5 or height > 2.6:  # truck / bus: one tall body over the wheels
         parts.add(obj, x, y, h, hl * 0.95, hw * 0.9, 0.0, wheels, TYRE)
         body = parts.add(obj, x, y, h, hl, hw, wheels, height, colour)
-        parts.decal(body, _FRONT, (0.05, 0.95), (0.5, 0.92), GLASS)
+        parts.decal(body, FRONT, (0.05, 0.95), (0.5, 0.92), GLASS)
         if length > 9.5:  # bus: a band of side windows
-            for face in (_LEFT, _RIGHT):
+            for face in (LEFT, RIGHT):
                 parts.decal(body, face, (0.03, 0.97), (0.5, 0.9), GLASS)
-            parts.decal(body, _REAR, (0.1, 0.9), (0.6, 0.9), GLASS)
+            parts.decal(body, REAR, (0.1, 0.9), (0.6, 0.9), GLASS)
         _lights(parts, body, (0.08, 0.18), 0.03, 0.1)
         return
     belt = wheels + 0.45 * (height - wheels)
@@ -75,11 +75,11 @@ def _vehicle_parts(parts: _Parts, obj: int, box: np.ndarray, colour: tuple) -> N
         obj, x, y, h, hl * 0.56, hw * 0.94, belt, height, colour, colour,
         hl1=hl * 0.38, hw1=hw * 0.8, dx1=-0.06 * length,
     )  # fmt: skip
-    for face in _SIDES:
+    for face in SIDES:
         parts.decal(cabin, face, (0.08, 0.92), (0.1, 0.88), GLASS)
 
 
-def _person_parts(parts: _Parts, obj: int, box: np.ndarray, key: int, bicycle: bool) -> None:
+def _person_parts(parts: Parts, obj: int, box: np.ndarray, key: int, bicycle: bool) -> None:
     x, y, h, length, width, height = (float(v) for v in box[:6])
     height = max(height, 0.8)
     shirt, trousers, skin = _pick(SHIRTS, key), _pick(TROUSERS, key, 1), _pick(SKIN, key, 2)
@@ -95,18 +95,18 @@ def _person_parts(parts: _Parts, obj: int, box: np.ndarray, key: int, bicycle: b
     parts.add(obj, x, y, h, head, head, 0.87 * height, height, skin)
 
 
-def _static_parts(parts: _Parts, obj: int, box: np.ndarray, kind: int) -> None:
+def _static_parts(parts: Parts, obj: int, box: np.ndarray, kind: int) -> None:
     x, y, h, length, width, height = (float(v) for v in box[:6])
     hl, hw, height = 0.5 * length, 0.5 * width, max(height, 0.1)
     if kind == _CONE:
         cone = parts.add(
             obj, x, y, h, hl, hw, 0.0, height, CONE_ORANGE, hl1=0.15 * hl, hw1=0.15 * hw
         )
-        for face in _SIDES:
+        for face in SIDES:
             parts.decal(cone, face, (0.0, 1.0), (0.45, 0.65), STRIPE_WHITE)
     elif kind in (_BARRIER, _CZONE):
         barrier = parts.add(obj, x, y, h, hl, hw, 0.0, height, BARRIER_ORANGE)
-        for face in _SIDES:
+        for face in SIDES:
             parts.decal(barrier, face, (0.0, 1.0), (0.55, 0.8), STRIPE_WHITE)
     else:
         parts.add(obj, x, y, h, hl, hw, 0.0, height, OBJECT_GREY)
@@ -115,7 +115,7 @@ def _static_parts(parts: _Parts, obj: int, box: np.ndarray, kind: int) -> None:
 # ---- traffic lights --------------------------------------------------------------------------
 def _lane_ends(map_patch: MapLayers) -> tuple[list[Lane], np.ndarray]:
     """LANE objects and their centerline end points (K, 2), where signals stand."""
-    lanes = _marking_lanes(map_patch)
+    lanes = marking_lanes(map_patch)
     ends = np.array([ln.centerline[-1, :2] for ln in lanes], dtype=np.float64).reshape(-1, 2)
     return lanes, ends
 
@@ -146,7 +146,7 @@ def _signal_geometry(
     return heading + np.pi, offset + 0.6, float(best.width)
 
 
-def _signal_layout(
+def signal_layout(
     map_patch: MapLayers, signals: np.ndarray
 ) -> list[tuple[np.ndarray, int, tuple[float, float, float] | None]]:
     """Per signal: (global xy, state, lane geometry or None)."""
@@ -157,7 +157,7 @@ def _signal_layout(
     return [(s[:2].copy(), int(s[2]), _signal_geometry(map_patch, lane_ends, s[:2])) for s in sig]
 
 
-def _stop_lines(signals: list) -> list[np.ndarray]:
+def stop_lines(signals: list) -> list[np.ndarray]:
     """A 0.4 m white bar across the lane just before each signal (global (4, 2) quads)."""
     quads = []
     for xy, _, geometry in signals:
@@ -172,9 +172,9 @@ def _stop_lines(signals: list) -> list[np.ndarray]:
 
 
 def _signal_parts(
-    parts: _Parts,
+    parts: Parts,
     obj: int,
-    view: _View,
+    view: View,
     xy: np.ndarray,
     state: int,
     geometry: tuple[float, float, float] | None,
@@ -203,15 +203,15 @@ def _signal_parts(
 
 
 # ---- all objects of a frame ------------------------------------------------------------------
-def _build_parts(
-    view: _View,
+def build_parts(
+    view: View,
     agent_boxes: np.ndarray,
     agent_types: np.ndarray,
     agent_ids: np.ndarray,
     signals: list,
-) -> tuple[_Parts, np.ndarray]:
+) -> tuple[Parts, np.ndarray]:
     """Parts of every visible agent and signal, and each object's distance (sorting, haze)."""
-    parts = _Parts([], [], [], [], [])
+    parts = Parts([], [], [], [], [])
     depths: list[float] = []
     cam = view.camera
     boxes = np.asarray(agent_boxes, dtype=np.float64)
