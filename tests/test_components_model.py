@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from drift.config import load_config
+from drift.model.build import build_model
 from drift.model.pca import TrajectoryPCA
 from drift.model.planner import inference_alpha
 from drift.registry import AGGREGATORS, GENERATORS, LOSSES
-from drift.train.module import build_model
 
 B, K, S, D = 2, 6, 10, 16
 

@@ -23,9 +23,10 @@ from drift.config import load_config
 from drift.data.cache import SceneCache
 from drift.data.predictions import load_predictions
 from drift.errors import ConfigError, DriftError
+from drift.model.build import build_model
 from drift.model.pca import TrajectoryPCA, expert_positions
 from drift.model.planner import inference_alpha
-from drift.train.module import build_model, stage_weights
+from drift.train.module import stage_weights
 
 B, K, S, D = 2, 6, 10, 16
 TIMES = torch.arange(1, 9, dtype=torch.float32) * 0.5  # the 8 waypoints' times, s
@@ -212,7 +213,7 @@ def test_loss_supervises_the_nearest_anchor_mode() -> None:
 
 
 def test_kmeans_anchors_recover_clusters() -> None:
-    from drift.train.run import fit_anchors
+    from drift.model.anchors import fit_anchors
 
     rng = np.random.default_rng(0)
     centres = _anchors(3).numpy()
@@ -228,7 +229,8 @@ def test_kmeans_anchors_recover_clusters() -> None:
 
 def test_train_and_predict_diffusion(drt_cache: SceneCache, tmp_path: Path) -> None:
     from drift.experiments.predict import predict_checkpoint
-    from drift.train.run import fit_anchors, load_anchors, train
+    from drift.model.anchors import fit_anchors, load_anchors
+    from drift.train.run import train
 
     cfg = load_config("smoke", [
         "train.batch_size=8", "train.limit_train_batches=2", "model.generator.name=diffusion",

@@ -13,8 +13,6 @@ or SIGTERM stops it at the next batch with one line (:class:`TrainingInterrupted
 from __future__ import annotations
 
 import contextlib
-import inspect
-import io
 import logging
 import signal
 import sys
@@ -25,7 +23,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import lightning as L
-import numpy as np
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.callbacks.progress.tqdm_progress import Tqdm, convert_inf
@@ -33,8 +30,10 @@ from lightning.pytorch.loggers import CSVLogger
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader
 
-from drift.data.atomic import atomic_open, atomic_write_bytes
+from drift.data.atomic import atomic_open
 from drift.errors import DriftError
+from drift.model.anchors import ANCHORS_FILE, load_or_fit_anchors, save_anchors
+from drift.model.checkpoint import MODEL_FILE
 from drift.model.pca import TrajectoryPCA
 from drift.train.data import SceneDataset, collate
 from drift.train.module import (
@@ -52,7 +51,6 @@ from drift.train.rundir import (
     write_stage_times,
 )
 
-MODEL_FILE = "checkpoints/model.pt"
 # Lightning notices that are expected here and would bury the progress bars of a grid: no val
 # loader is given on purpose, a tiny epoch has fewer batches than the logging interval, workers
 # are 0 by default (deterministic, low memory), and a torch-internal pytree deprecation
@@ -64,8 +62,6 @@ QUIET_WARNINGS = (
 )
 for _pattern in QUIET_WARNINGS:
     warnings.filterwarnings("ignore", message=_pattern)
-ANCHORS_FILE = "anchors.npz"
-ANCHOR_KMEANS_ITERATIONS = 100  # Lloyd iterations of the anchors' K-means (methods.md §2.1)
 
 
 def stages(cfg: DictConfig) -> list[tuple[int, int]]:
@@ -143,76 +139,6 @@ def load_or_fit_pca(root: Path, scenes_dir: Path) -> TrajectoryPCA:
     from drift.model.pca import expert_positions
 
     return TrajectoryPCA.fit(expert_positions(SceneCache(scenes_dir)))
-
-
-def anchors_count(cfg: DictConfig) -> int | None:
-    """The number of fitted anchors the generator takes (its ``anchors_count`` argument), or
-    None when its constructor takes no ``anchors``."""
-    from drift.model.planner import check_component_args
-    from drift.registry import GENERATORS
-
-    if cfg.model.planner != "drift":
-        return None
-    name = cfg.model.generator.name
-    parameters = inspect.signature(GENERATORS.get(name)).parameters
-    if "anchors" not in parameters:
-        return None
-    args = check_component_args(GENERATORS, cfg.model.generator)
-    if "anchors_count" in args:
-        return int(args["anchors_count"])
-    default = parameters["anchors_count"].default if "anchors_count" in parameters else None
-    if not isinstance(default, int):
-        raise DriftError(f"generator {name!r} takes anchors but has no default anchors_count")
-    return default
-
-
-def fit_anchors(positions: np.ndarray, count: int, seed: int) -> np.ndarray:
-    """(count, 8, 2) K-means centres of expert positions (N, 8, 2), clustered as flattened
-    16-vectors in metres (methods.md §2.1: DiffusionDrive's anchors), k-means++ seeded."""
-    from scipy.cluster.vq import kmeans2
-
-    flat = np.asarray(positions, dtype=np.float64).reshape(len(positions), -1)
-    distinct = len(np.unique(flat, axis=0))
-    if distinct < count:
-        raise DriftError(
-            f"{count} anchors need at least {count} distinct train trajectories, got {distinct}; "
-            "lower model.generator.args.<name>.anchors_count or use more train scenes"
-        )
-    centres, _ = kmeans2(
-        flat, count, iter=ANCHOR_KMEANS_ITERATIONS, minit="++", missing="warn", seed=seed
-    )
-    return centres.reshape(count, *np.shape(positions)[1:]).astype(np.float32)
-
-
-def save_anchors(path: str | Path, anchors: np.ndarray) -> None:
-    buffer = io.BytesIO()
-    np.savez(buffer, anchors=np.asarray(anchors, dtype=np.float32))
-    atomic_write_bytes(path, buffer.getvalue())
-
-
-def load_anchors(path: str | Path) -> np.ndarray:
-    """(K, 8, 2) anchors saved by drift-train (``anchors.npz``)."""
-    try:
-        with np.load(path) as data:
-            return np.asarray(data["anchors"], dtype=np.float32)
-    except (OSError, KeyError, ValueError) as exc:
-        raise DriftError(f"{path}: not an anchors file ({type(exc).__name__}); refit it") from None
-
-
-def load_or_fit_anchors(root: Path, scenes_dir: Path, cfg: DictConfig) -> np.ndarray | None:
-    """The run's anchors (anchors.npz) or a new K-means fit on the train split's experts (the
-    PCA's data, drift.model.pca.expert_positions), seeded by ``cfg.seed``; None when the
-    generator takes no anchors."""
-    count = anchors_count(cfg)
-    if count is None:
-        return None
-    path = root / ANCHORS_FILE
-    if path.exists():
-        return load_anchors(path)
-    from drift.data.cache import SceneCache
-    from drift.model.pca import expert_positions
-
-    return fit_anchors(expert_positions(SceneCache(scenes_dir)), count, int(cfg.seed))
 
 
 def _loader(dataset: SceneDataset, cfg: DictConfig, train: bool) -> DataLoader:
