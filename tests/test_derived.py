@@ -46,7 +46,7 @@ def test_derived_location_follows_the_environment(
 ) -> None:
     from drift.data.derived import derived_dir, derived_root
     from drift.data.drivable import road_path
-    from drift.data.prior import prior_path
+    from drift.data.prior.file import prior_path
 
     monkeypatch.setenv("DRIFT_DERIVED_CACHE", str(tmp_path / "mine"))
     assert derived_root() == tmp_path / "mine"
@@ -120,8 +120,8 @@ def test_prior_cli_and_report_find_the_derived_prior(
     report's Fig. 2 reader finds it there by the same function."""
     from drift.cli import run
     from drift.cli.data import main
-    from drift.data.prior import prior_path
-    from drift.experiments.report import prior_figure
+    from drift.data.prior.file import prior_path
+    from drift.experiments.report.build import prior_figure
 
     before = snapshot(drt_cache.root)
     assert run(main, ["prior", "--scenes", str(drt_cache.root), "--no-progress"]) == 0

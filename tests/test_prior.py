@@ -10,22 +10,20 @@ import pytest
 import shapely
 from scipy.spatial.distance import pdist
 
-import drift.data.prior as prior_module
+import drift.data.prior.build as prior_module
 from drift.cli import run
 from drift.cli.data import main
 from drift.data.cache import SceneCache
 from drift.data.geometry import local_to_global
-from drift.data.prior import (
+from drift.data.prior.build import ego_runs, ensure_prior
+from drift.data.prior.file import load_prior, prior_path
+from drift.data.prior.selection import (
     NUM_PRIOR_TRAJECTORIES,
     PriorParams,
     TiledArea,
     admissible_mask,
     candidate_indices,
-    ego_runs,
-    ensure_prior,
     farthest_point_sampling,
-    load_prior,
-    prior_path,
     select_prior,
 )
 from drift.errors import CacheError

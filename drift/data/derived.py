@@ -7,7 +7,7 @@ files go into a cache of their own, one folder per input content hash::
     $DRIFT_DERIVED_CACHE                  if set, else
     $XDG_CACHE_HOME/drift/derived         if set, else
     ~/.cache/drift/derived                (the XDG Base Directory default)
-        <content hash>/prior.npz          drift/data/prior.py
+        <content hash>/prior.npz          drift/data/prior/
         <content hash>/road.npz           drift/data/drivable.py
 
 The content hash (the manifest's, drift/data/cache.py) names the scenes exactly, so two copies
