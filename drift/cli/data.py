@@ -286,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
         check_output(args.out, "file")
         print(show_scene(args.cache, args.token, args.out))
     elif args.command == "prior":
-        from drift.data.prior import draw_prior, ensure_prior, load_prior, prior_path
+        from drift.data.prior.build import ensure_prior
+        from drift.data.prior.file import draw_prior, load_prior, prior_path
 
         if args.png:
             check_output(args.png, "file", "--png")

@@ -58,7 +58,8 @@ class SceneDataset(Dataset):
         self.cache.release()  # the records are not needed after this
         self.prior_latent = self.prior_mask = None
         if with_prior:
-            from drift.data.prior import ensure_prior, load_prior
+            from drift.data.prior.build import ensure_prior
+            from drift.data.prior.file import load_prior
 
             ensure_prior(self.root, prior_pool, progress=progress)
             prior = load_prior(self.root)
