@@ -14,13 +14,9 @@ import pytest
 import shapely
 
 from drift.data.map import LANE, ROADBLOCK, ROADBLOCK_CONNECTOR, MapLayers
-from drift.data.navsim.gpkg import (
-    NUPLAN_LAYERS,
-    REQUIRED_LAYERS,
-    local_crs,
-    read_gpkg,
-    write_gpkg,
-)
+from drift.data.navsim.gpkg import NUPLAN_LAYERS, REQUIRED_LAYERS, local_crs
+from drift.data.navsim.gpkg_reader import read_gpkg
+from drift.data.navsim.gpkg_writer import write_gpkg
 from drift.data.synth.source import network_index
 from drift.errors import CacheError, DriftError
 

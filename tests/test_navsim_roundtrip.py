@@ -285,7 +285,8 @@ def test_export_holds_all_four_nuplan_locations(exported: Path) -> None:
     package's versions, each with every layer (geometry types: test_navsim_gpkg.py)."""
     import pyogrio
 
-    from drift.data.navsim.gpkg import NUPLAN_LAYERS, read_gpkg
+    from drift.data.navsim.gpkg import NUPLAN_LAYERS
+    from drift.data.navsim.gpkg_reader import read_gpkg
     from tests.test_navsim_gpkg import NUPLAN_GEOMETRY
 
     versions = json.loads((exported / "maps" / "nuplan-maps-v1.0.json").read_text())

@@ -7,7 +7,7 @@ Layout under ``out`` (OPENSCENE_DATA_ROOT and NUPLAN_MAPS_ROOT in one)::
     sensor_blobs/<split>/<log>/CAM_F0/<token>.jpg  the history frames' front camera
     README.md                                     what exists, the SensorConfig that loads it
     maps/nuplan-maps-v1.0.json                    the four nuPlan locations → version
-    maps/<location>/<version>/map.gpkg             nuPlan layers (drift.data.navsim.gpkg)
+    maps/<location>/<version>/map.gpkg             nuPlan layers (drift.data.navsim.gpkg_writer)
     scene_filter/<split>.yaml                     NAVSIM SceneFilter listing every scene token
 
 Maps. nuPlan's map DB opens all four of its locations when it starts and NAVSIM accepts no other
@@ -397,7 +397,7 @@ def write_maps(root: Path, layers: dict[str, MapLayers]) -> None:
     """The nuPlan map package under ``root`` (NUPLAN_MAPS_ROOT): ``layers`` per location, a map
     without objects for each other location (kept where an earlier export wrote one there), and
     the index naming all four (navsim.md §1.1, §2)."""
-    from drift.data.navsim.gpkg import write_gpkg
+    from drift.data.navsim.gpkg_writer import write_gpkg
 
     for location in NUPLAN_LOCATIONS:
         path = root / location / NUPLAN_MAP_VERSIONS[location] / "map.gpkg"

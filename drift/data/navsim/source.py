@@ -113,7 +113,7 @@ def map_location(name: str) -> str:
 @lru_cache(maxsize=8)
 def load_map(maps_root: str, location: str) -> MapLayers:
     """The MapLayers of a nuPlan location, from ``<maps_root>/<location>/<version>/map.gpkg``."""
-    from drift.data.navsim.gpkg import read_gpkg
+    from drift.data.navsim.gpkg_reader import read_gpkg
 
     index = Path(maps_root) / f"{MAP_VERSION}.json"
     try:
