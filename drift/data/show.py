@@ -21,6 +21,7 @@ from drift.data.map import (  # noqa: E402
     LANE_CONNECTOR,
     ROADBLOCK,
     WALKWAY,
+    MapLayers,
 )
 from drift.data.scene import (  # noqa: E402
     CURRENT_FRAME,
@@ -32,6 +33,7 @@ from drift.data.scene import (  # noqa: E402
     NUM_HISTORY_FRAMES,
     TL_RED,
     TL_YELLOW,
+    Scene,
 )
 from drift.errors import CacheError, DriftError  # noqa: E402
 
@@ -62,9 +64,24 @@ def _poly(ax, points, origin, **style) -> None:  # noqa: ANN001
 
 
 def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
+    """One scene's BEV in the ego frame (x forward drawn up): its map patch, the agents of the
+    history frames, the ego with its past and the human's 4 s future."""
     scene = cache.scene(token)
     origin = scene.ego_pose
-    patch = cache.map_patch(scene)
+    _draw_map(ax, scene, cache.map_patch(scene), origin)
+    _draw_agents(ax, scene, origin)
+    _draw_ego(ax, scene)
+    x0, x1, y0, y1 = VIEW_M
+    ax.set_xlim(-y1, -y0)
+    ax.set_ylim(x0, x1)
+    ax.set_aspect("equal")
+    ax.set_facecolor("#eef2ea")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
+
+
+def _draw_map(ax, scene: Scene, patch: MapLayers, origin: np.ndarray) -> None:  # noqa: ANN001
     for area in patch.areas.values():
         if area.layer == WALKWAY:
             _poly(ax, area.polygon, origin, facecolor=COLORS["walk"], edgecolor="none", zorder=1)
@@ -132,6 +149,8 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
         label="route centerline",
     )
 
+
+def _draw_agents(ax, scene: Scene, origin: np.ndarray) -> None:  # noqa: ANN001
     # agents: past frames faded, current frame solid, with a heading tick
     for f in range(NUM_HISTORY_FRAMES):
         boxes, velocity, types, _ = scene.agents_at(f)
@@ -152,6 +171,9 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
             if f == CURRENT_FRAME and kind != 1:
                 nose = _xy(np.array([box[:2], (corners[0] + corners[1]) / 2]), origin)
                 ax.plot(nose[:, 0], nose[:, 1], color="white", lw=0.8, zorder=8)
+
+
+def _draw_ego(ax, scene: Scene) -> None:  # noqa: ANN001
     # ego (Pacifica footprint around the rear axle) and its past / future
     ego = np.array(
         [
@@ -188,14 +210,6 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
         zorder=10,
         label="human 4 s",
     )
-    x0, x1, y0, y1 = VIEW_M
-    ax.set_xlim(-y1, -y0)
-    ax.set_ylim(x0, x1)
-    ax.set_aspect("equal")
-    ax.set_facecolor("#eef2ea")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
 
 
 # the figure formats ``drift-data show --out`` writes, by file extension (matplotlib's writers;
