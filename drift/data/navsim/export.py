@@ -26,6 +26,10 @@ What the format cannot carry: the 10 Hz ego states between frames (the reader in
 NAVSIM does), yellow lights (NAVSIM keeps is_red only), camera pixels bit-exactly (JPEG is lossy:
 quality 95, 4:4:4), the seven cameras besides CAM_F0 and the lidar (entries carry calibration
 and paths, no files), and the metric-cache extras (the reader's build recomputes them).
+
+Over 400 lines because the export is one pipeline whose steps (chains of scenes, ego-frame
+annotations that invert the reader's transform bit-exactly, camera entries, map locations)
+share the reader's conventions; split apart, each would need the others to be checked.
 """
 
 from __future__ import annotations

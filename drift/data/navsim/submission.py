@@ -16,6 +16,9 @@ NumPy 2 reads both.
 
 Reading never runs code: the unpickler resolves only the two classes and the numpy globals an
 array needs, and refuses a file that names anything else.
+
+Over 400 lines because the writer and the reader share the shim classes and must agree on one
+pickled layout; keeping them together keeps that contract in one place.
 """
 
 from __future__ import annotations
