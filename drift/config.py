@@ -8,133 +8,32 @@ unknown keys, wrong types, unknown registry names and values outside a field's d
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from drift.data.config import DataConfig, SplitSpec
 from drift.errors import ConfigError
 from drift.ranges import (
     COUNT,
     EPOCHS,
     FRACTION,
-    INT32_MAX,
     NONNEG,
     NONNEG_COUNT,
     POSITIVE,
     SEED,
+    one_of,
     ranged,
 )
 
-
-@dataclass
-class SplitSpec:
-    """One split a profile needs: built on demand when missing from the data directory."""
-
-    split: str = "train"
-    scenes: int = ranged(100, COUNT)
-    seed: int = ranged(0, SEED)
-
-
-@dataclass
-class SynthConfig:
-    """The embedded SUMO benchmark (sumo.md). Defaults are the `cpu` profile's."""
-
-    networks: list[str] = field(default_factory=lambda: ["DRT", "A10KW", "bs3d", "fkk_in"])
-    # side of the square cells assigned to train / val / test
-    region_cell_m: float = ranged(400.0, POSITIVE)
-    # of each network's street km (and, as near as its cells allow, of its traffic lights)
-    split_fractions: list[float] = ranged(lambda: [0.7, 0.1, 0.2], POSITIVE)
-    shard_size: int = ranged(100, COUNT)  # at most this many scenes per shard = per SUMO simulation
-    warmup_s: float = ranged(60.0, NONNEG)  # traffic builds up before scenes are taken
-    sim_duration_s: float = ranged(360.0, POSITIVE)  # simulated seconds per shard after warm-up
-    # departures per km of in-region road per hour
-    trips_per_km_hour: float = ranged(400.0, POSITIVE)
-    # trips entering / leaving the region: crossing, oncoming traffic
-    through_fraction: float = ranged(0.25, FRACTION)
-    # vehicles that stop on the lane 20–90 s (stopped ahead)
-    stop_probability: float = ranged(0.05, FRACTION)
-    # walkers on sidewalks where the network has them
-    pedestrians_per_km_hour: float = ranged(150.0, NONNEG)
-    # consecutive scenes 0.5 s apart per ego: predecessor for 2-frame comfort
-    scenes_per_run: int = ranged(2, COUNT)
-    # diversity: at most this many runs per simulated ego
-    max_runs_per_vehicle: int = ranged(2, COUNT)
-    min_run_gap_s: float = ranged(8.0, NONNEG)  # two runs of one ego are at least this far apart
-    # command balance: at most this share of straight scenes
-    straight_max_fraction: float = ranged(0.5, FRACTION)
-    # at most this share of scenes with the ego standing
-    stationary_max_fraction: float = ranged(0.15, FRACTION)
-    allow_turnarounds: bool = False  # keep windows in which the ego makes a U-turn (> 150°)
-    # near-trivial prefilter: the human within this of constant velocity over 4 s is skipped
-    # (on val: 67 % of windows, 90 % of them with CV PDMS ≥ 0.8; 0 keeps them)
-    trivial_deviation_m: float = ranged(1.0, NONNEG)
-    # m/s²: windows above it are SUMO artifacts (comfort bound 4.89)
-    max_lateral_accel: float = ranged(4.0, POSITIVE)
-    # annotated agents within this radius of the ego, per frame
-    agent_radius_m: float = ranged(80.0, POSITIVE)
-
-
-@dataclass
-class CurationConfig:
-    """Build-time metric-cache fields and navtest-style curation (drift/scoring/curation.py)."""
-
-    metric_cache: bool = True  # run PDM-Closed per scene at build time (NAVSIM's metric cache)
-    enabled: bool = True  # drop scenes the human fails and near-trivial ones
-    drop_human_failures: bool = True  # human NC, DAC or TTC below 1: a simulation artifact
-    # near-trivial: constant velocity already scores this. Chosen on val (`drift-data
-    # curation-stats`, 400 uncurated val scenes): 0.8 keeps 21 % with CV PDMS 0.21 and human
-    # 0.91 on the kept, near navtest's CV 20.6 and human 94.8 (NAVSIM paper, Table 1)
-    cv_max_pdms: float = ranged(0.8, FRACTION)
-    # the splits the metric cache and curation apply to: evaluation splits, like navtest. A
-    # training split only needs the expert, the map and the images (NAVSIM trains on navtrain
-    # without PDM-Closed), and skipping them makes the cpu train build ~15× faster
-    splits: list[str] = field(default_factory=lambda: ["val", "test", "navtest"])
-
-
-@dataclass
-class NavsimConfig:
-    """The real NAVSIM data (navsim.md §1–2; `drift-data build --source navsim`, README
-    "Real NAVSIM data"). Paths default to NAVSIM's own environment variables."""
-
-    openscene_root: str = "${oc.env:OPENSCENE_DATA_ROOT,''}"  # holds navsim_logs/, sensor_blobs/
-    maps_root: str = (
-        "${oc.env:NUPLAN_MAPS_ROOT,''}"  # nuplan-maps-v1.0.json, <location>/<v>/map.gpkg
-    )
-    sensor_root: str = ""  # default: <openscene_root>/sensor_blobs
-    # split → NAVSIM scene-filter YAML (train_test_split/scene_filter/<split>.yaml of the devkit)
-    filters: dict[str, str] = field(
-        default_factory=lambda: {
-            s: "${oc.env:NAVSIM_DEVKIT_ROOT,''}/navsim/planning/script/config/common/"
-            f"train_test_split/scene_filter/{s}.yaml"
-            for s in ("navtrain", "navtest", "navmini")
-        }
-    )
-    data_splits: dict[str, str] = field(default_factory=dict)  # extra split → trainval|test|mini
-    # rows cut at top and bottom of the 1920×1080 frame before resizing (at most 539: 2 rows left)
-    crop_rows: int = ranged(0, "[0, 539]")
-    # 0: nuPlan's aspect after the crop (16:9 without one)
-    image_height: int = ranged(0, NONNEG_COUNT)
-
-
-@dataclass
-class DataConfig:
-    source: str = "synth"  # registry SOURCES
-    root: str = "data"  # data directory; `--data-dir` or DRIFT_DATA change it
-    # camera frames: CAM_F0 intrinsics scaled to this width (16:9)
-    image_width: int = ranged(160, f"[16, {INT32_MAX}]")
-    splits: list[SplitSpec] = field(
-        default_factory=lambda: [
-            SplitSpec("train", 10000, 0),
-            SplitSpec("val", 1000, 0),
-            SplitSpec("test", 2000, 0),
-        ]
-    )
-    synth: SynthConfig = field(default_factory=SynthConfig)
-    navsim: NavsimConfig = field(default_factory=NavsimConfig)
-    curation: CurationConfig = field(default_factory=CurationConfig)
+# the stage-weight key of the generator's own proposal loss (LossesConfig); written "drift"
+# before issue 14, which RENAMED maps
+PROPOSAL = "proposal"
 
 
 @dataclass
@@ -175,78 +74,21 @@ class ModelConfig:
     )
     train_proposals: int = ranged(32, COUNT)  # paper §IV-B: 32 proposals per scene in both stages
     # paper §IV-B: α ~ U[0, 1] per proposal in training; "inference_mix" trains on the inference set
-    train_alpha: str = "uniform"
+    train_alpha: str = one_of("uniform", ("uniform", "inference_mix"))
     inference: InferenceConfig = field(default_factory=InferenceConfig)
 
 
 @dataclass
-class DriftLossConfig:
-    """Latent drift field (paper §III-C; methods.md §1.10 lists the open choices)."""
-
-    enabled: bool = True
-    # paper §III-C: "RBF kernel at temperature τ": exp(−d²/τ); "laplace" is the original
-    # Drifting Models kernel exp(−d/τ) (methods.md §0.1)
-    kernel: str = "rbf"
-    # paper §III-C: "Sinkhorn symmetrization"; "geometric" is the one-step geometric mean of the
-    # original Drifting code (methods.md §1.3)
-    normalization: str = "sinkhorn"
-    # methods.md §1.8: 20 in the Sinkhorn-Drifting reference code
-    sinkhorn_iters: int = ranged(20, COUNT)
-    # Drifting Models' temperatures on mean-1 distances (methods.md §1.3); the paper sums over
-    # "multiple temperatures" without naming them
-    temperatures: list[float] = ranged(lambda: [0.02, 0.05, 0.2], POSITIVE)
-    # paper §III-C formula: row-normalized positive / negative centroids; "official" is the
-    # cross-weighted Algorithm 2 of Drifting Models (methods.md §1.2)
-    weighting: str = "paper"
-    self_mask: bool = True  # a proposal is not its own negative (methods.md §1.2)
-
-
-@dataclass
-class TrajectoryLossConfig:
-    enabled: bool = True
-    # methods.md §4: Drive-JEPA calls its arc-length L1 with 5.0
-    gamma: float = ranged(5.0, POSITIVE)
-    wrap_heading: bool = False  # plain θ difference as Drive-JEPA (components/losses/trajectory.py)
-    # paper Eq. traj_loss: per pose the L1 norm |Δx| + |Δy| + |Δθ|; "drive_jepa" is Drive-JEPA's
-    # mean over the three channels (methods.md §4), a third of the paper's scale
-    reduction: str = "paper"
-
-
-@dataclass
-class RoadLossConfig:
-    enabled: bool = True  # the `losses.road.enabled=off` ablation (paper Table IV)
-    # paper Eq. road_loss leaves the values open; defended in components/losses/road.py
-    m_safe: float = ranged(0.5, NONNEG)
-    m_soft: float = ranged(1.0, POSITIVE)
-    epsilon: float = ranged(0.1, POSITIVE)
-    # None: r(0) + q(0), the largest inside value (monotone)
-    c_out: float | None = ranged(None, NONNEG)
-
-
-@dataclass
-class DiffusionLossConfig:
-    """DiffusionDrive's loss of the `diffusion` generator (components/losses/diffusion.py); it
-    takes the drift loss's place and weights in the stages (drift/train/module.py)."""
-
-    enabled: bool = True
-    # methods.md §2.4: focal loss on the nearest anchor, weight 10
-    cls_weight: float = ranged(10.0, NONNEG)
-    # methods.md §2.4: L1 on that mode's regression, weight 8
-    reg_weight: float = ranged(8.0, NONNEG)
-    focal_gamma: float = ranged(2.0, NONNEG)  # methods.md §2.4: sigmoid focal loss γ = 2
-    focal_alpha: float = ranged(0.25, FRACTION)  # methods.md §2.4: sigmoid focal loss α = 0.25
-
-
-@dataclass
 class LossesConfig:
-    trajectory: TrajectoryLossConfig = field(default_factory=TrajectoryLossConfig)
-    drift: DriftLossConfig = field(default_factory=DriftLossConfig)
-    road: RoadLossConfig = field(default_factory=RoadLossConfig)
-    diffusion: DiffusionLossConfig = field(default_factory=DiffusionLossConfig)
+    """The core of ``losses``: the stage weights. Each loss's own section ``losses.<name>`` is
+    the config dataclass it registers with (``LOSSES.register(name, config=...)``), collected
+    by :func:`schema`. A weight names a loss, or ``proposal``: the generator's own proposal loss
+    (its ``proposal_loss``: drift for `drift`, diffusion for `diffusion`, none for `none`)."""
+
     # paper §IV-B: stage 1 drift only (weight 1); stage 2 1·traj + 0.1·drift + 0.2·road
-    stage1_weights: dict[str, float] = ranged(lambda: {"drift": 1.0}, NONNEG)
+    stage1_weights: dict[str, float] = ranged(lambda: {PROPOSAL: 1.0}, NONNEG)
     stage2_weights: dict[str, float] = ranged(
-        lambda: {"trajectory": 1.0, "drift": 0.1, "road": 0.2}, NONNEG
+        lambda: {"trajectory": 1.0, PROPOSAL: 0.1, "road": 0.2}, NONNEG
     )
 
 
@@ -273,7 +115,7 @@ class TrainConfig:
     # to the planner width still learns, as Drive-JEPA's); "frozen_if_pretrained" trains a
     # from-scratch backbone in both stages (then Full DRIFT's encoder gets stage1 + stage2
     # epochs and w/o Decoder's stage2 only: unequal rows); "trainable" never freezes it
-    stage1_encoder: str = "frozen"
+    stage1_encoder: str = one_of("frozen", ("frozen", "frozen_if_pretrained", "trainable"))
     shuffle: bool = True  # the train loader's order (off: the DDP-equivalence test)
     # DataLoader workers (0: in the main process; deterministic, low memory)
     num_workers: int = ranged(0, NONNEG_COUNT)
@@ -292,9 +134,6 @@ class TrainConfig:
     predict_batch_size: int = ranged(64, COUNT)
 
 
-STAGE1_ENCODER = ("frozen", "frozen_if_pretrained", "trainable")  # TrainConfig.stage1_encoder
-
-
 @dataclass
 class Config:
     profile: str = "cpu"
@@ -305,6 +144,101 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
+STAGE_WEIGHTS = tuple(f.name for f in dataclasses.fields(LossesConfig))
+
+
+# ---- the schema: Config with one losses section per registered loss -------------------------
+_SCHEMAS: dict[tuple, type] = {}
+
+
+def loss_sections() -> list[tuple[str, type]]:
+    """(name, config dataclass) of every registered loss: those of components/losses/ in its
+    import order (components/losses/__init__.py: config.yaml and config hashes keep their
+    layout), then plug-in losses by name, so no import order changes a config's layout."""
+    from drift.registry import LOSSES
+
+    configs = LOSSES.configs()
+    missing = sorted(set(LOSSES.names()) - set(configs))
+    if missing:
+        raise ConfigError(
+            f"loss {missing[0]!r} is registered without a config: register it with "
+            "LOSSES.register(name, config=<its dataclass>)"
+        )
+    own = [n for n in configs if LOSSES.get(n).__module__.startswith(f"{LOSSES.package}.")]
+    return [(n, configs[n]) for n in own + sorted(set(configs) - set(own))]
+
+
+def schema() -> type[Config]:
+    """The full config dataclass: :class:`Config` whose ``losses`` holds a section per
+    registered loss (its own config dataclass) before the stage weights. Built once per set of
+    losses; named ``drift.config.Schema`` (module ``__getattr__``) so a config pickles."""
+    sections = tuple(loss_sections())
+    if sections not in _SCHEMAS:
+        hints = typing.get_type_hints(LossesConfig)
+        weights = [
+            (f.name, hints[f.name], field(default_factory=f.default_factory, metadata=f.metadata))
+            for f in dataclasses.fields(LossesConfig)
+        ]
+        losses = make_dataclass(
+            "SchemaLosses", [(n, c, field(default_factory=c)) for n, c in sections] + weights
+        )
+        full = make_dataclass(
+            "Schema", [("losses", losses, field(default_factory=losses))], bases=(Config,)
+        )
+        for cls in (losses, full):
+            cls.__module__ = __name__
+            cls.__qualname__ = cls.__name__
+        _SCHEMAS.clear()
+        _SCHEMAS[sections] = full
+    return _SCHEMAS[sections]
+
+
+def __getattr__(name: str) -> type:  # PEP 562: pickle finds the built schema classes by name
+    if name == "Schema":
+        return schema()
+    if name == "SchemaLosses":
+        return typing.get_type_hints(schema())["losses"]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+# Keys renamed since run directories were written: (section, old key, new key). A saved
+# config.yaml is read through upgrade() (saved_config: the one place old names are mapped), and
+# config hashes are taken with the old names (hash_form), so a run directory or grid cell from
+# before a rename loads, predicts and is found as before.
+RENAMED = (
+    ("stage1_weights", "drift", PROPOSAL),  # issue 14: "drift" meant the proposal loss
+    ("stage2_weights", "drift", PROPOSAL),
+)
+
+
+def _rename(data: dict, direction: int) -> dict:
+    losses = data.get("losses")
+    for section, *names in RENAMED:
+        old, new = names[::direction]
+        weights = losses.get(section) if isinstance(losses, dict) else None
+        if isinstance(weights, dict) and old in weights and new not in weights:
+            losses[section] = {new if k == old else k: v for k, v in weights.items()}
+    return data
+
+
+def upgrade(data: dict) -> dict:
+    """A saved config (plain dict) with renamed keys under their current names, in place."""
+    return _rename(data, 1)
+
+
+def hash_form(data: dict) -> dict:
+    """A resolved config (plain dict) with renamed keys under their first names, in place: what
+    config hashes are taken of, so a rename changes no run's hash."""
+    return _rename(data, -1)
+
+
+def saved_config(saved: DictConfig) -> DictConfig:
+    """A run's config.yaml (loaded) merged into the schema, old key names upgraded: the run's
+    resolved config as it trained (OmegaConf errors propagate to the caller's message)."""
+    data = upgrade(OmegaConf.to_container(saved, resolve=False))
+    return structured(OmegaConf.merge(OmegaConf.structured(schema()), data))
+
+
 # ---- profiles ---------------------------------------------------------------------------------
 def smoke() -> Config:
     """CI and tests: a few hundred embedded scenes, tiny images.
@@ -312,7 +246,7 @@ def smoke() -> Config:
     Expected: building all 350 curated scenes takes about 4 minutes on a 2-core CPU (about
     1 minute with ``data.curation.enabled=false``); every later grid end to end in about a minute.
     """
-    cfg = Config(profile="smoke")
+    cfg = schema()(profile="smoke")
     cfg.data.image_width = 64
     cfg.data.splits = [
         SplitSpec("train", 200, 0),
@@ -342,7 +276,7 @@ def cpu() -> Config:
     18 s on a quiet 2-core AMD EPYC; issue 15 measured 409 s per 1,000; 80 % of it in SUMO's
     simulationStep), so about 1.5 hours in all; about 2.5 GB on disk. Training (drift-train): see README "Measured".
     """
-    return Config(profile="cpu")
+    return schema()(profile="cpu")
 
 
 def paper() -> Config:
@@ -369,7 +303,7 @@ def paper() -> Config:
     (NAVSIM's TransFuser takes ~24 h, navsim.md §6); scoring navtest's 12,146 scenes is about an
     hour on 16 cores with ``--workers``.
     """
-    cfg = Config(profile="paper")
+    cfg = schema()(profile="paper")
     cfg.model.dim = 256
     cfg.model.encoder = ComponentConfig(
         "vjepa2",
@@ -429,6 +363,10 @@ def structured(cfg: DictConfig) -> DictConfig:
     # --set data.navsim.filters.mysplit=PATH (values stay typed str)
     OmegaConf.set_struct(cfg.data.navsim.filters, False)
     OmegaConf.set_struct(cfg.data.navsim.data_splits, False)
+    # loss-keyed maps: any loss may get a weight (losses.stage1_weights.road=0.1, values stay
+    # typed float); validate() checks each key names a loss or `proposal`
+    for stage in STAGE_WEIGHTS:
+        OmegaConf.set_struct(cfg.losses[stage], False)
     return cfg
 
 
@@ -460,7 +398,7 @@ def validate(cfg: DictConfig) -> None:
     from drift.ranges import check_ranges
     from drift.registry import SOURCES
 
-    check_ranges(cfg, Config)
+    check_ranges(cfg, schema())
     for i, spec in enumerate(cfg.data.splits):  # data/<source>/<split>: a folder name
         path_name(spec.split, f"data.splits[{i}].split")
 
@@ -495,33 +433,9 @@ def validate(cfg: DictConfig) -> None:
     ):
         args = check_component_args(registry, part)
         check_component_ranges(registry.kind, registry.get(part.name), part.name, args)
-    from components.losses.drift_field import KERNELS, NORMALIZATIONS, WEIGHTINGS
-
-    drift_loss = cfg.losses.drift
-    for key, valid in (
-        ("kernel", KERNELS),
-        ("normalization", NORMALIZATIONS),
-        ("weighting", WEIGHTINGS),
-    ):
-        if drift_loss[key] not in valid:
-            raise ConfigError(f"losses.drift.{key}={drift_loss[key]!r}; valid: {', '.join(valid)}")
-    from components.losses.trajectory import REDUCTIONS
-
-    if cfg.losses.trajectory.reduction not in REDUCTIONS:  # checked before stage 1 starts
-        raise ConfigError(
-            f"losses.trajectory.reduction={cfg.losses.trajectory.reduction!r}; "
-            f"valid: {', '.join(REDUCTIONS)}"
-        )
     if cfg.model.planner not in ("drift", "ego_mlp"):
         raise ConfigError(f"model.planner={cfg.model.planner!r}; valid: drift, ego_mlp")
-    if cfg.train.stage1_encoder not in STAGE1_ENCODER:
-        raise ConfigError(
-            f"train.stage1_encoder={cfg.train.stage1_encoder!r}; valid: {', '.join(STAGE1_ENCODER)}"
-        )
-    if cfg.model.train_alpha not in ("uniform", "inference_mix"):
-        raise ConfigError(
-            f"model.train_alpha={cfg.model.train_alpha!r}; valid: inference_mix, uniform"
-        )
+    check_stage_weights(cfg)
     fractions = list(cfg.data.synth.split_fractions)
     if len(fractions) != 3 or min(fractions) <= 0:
         raise ConfigError(
@@ -534,6 +448,34 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(
                 f"unknown network {name!r} in data.synth.networks; valid networks: {', '.join(sorted(NETWORKS))}"
             )
+
+
+def check_stage_weights(cfg: DictConfig) -> None:
+    """Every stage weight names ``proposal`` or a loss; none names the generator's proposal
+    loss a second time (``proposal`` and its own name: the old key ``drift`` is ``proposal``)."""
+    from drift.registry import GENERATORS
+
+    own = getattr(GENERATORS.get(cfg.model.generator.name), "proposal_loss", None)
+    losses = loss_names(cfg)
+    for stage in STAGE_WEIGHTS:
+        names = list(cfg.losses[stage])
+        for name in names:
+            if name != PROPOSAL and name not in losses:
+                raise ConfigError(
+                    f"losses.{stage}.{name}: no loss {name!r}; a weight names {PROPOSAL!r} (the "
+                    f"generator's own loss) or a loss: {', '.join(losses)}"
+                )
+        if PROPOSAL in names and own in names:
+            raise ConfigError(
+                f"losses.{stage} weights loss {own!r} twice: as itself and as {PROPOSAL!r} "
+                f"(generator {cfg.model.generator.name!r}'s own loss); keep one ({PROPOSAL!r} "
+                "was called 'drift' before issue 14)"
+            )
+
+
+def loss_names(cfg: DictConfig) -> list[str]:
+    """The loss sections of ``cfg.losses`` (every key but the stage weights)."""
+    return [str(k) for k in cfg.losses if k not in STAGE_WEIGHTS]
 
 
 def to_yaml(cfg: DictConfig) -> str:

@@ -1,6 +1,6 @@
-"""Declared ranges of numeric config values, checked when a config is built and when a sweep space
-is loaded (issue 13: ``train.batch_size=0`` crashed later with a traceback, ``stage2_epochs=-1``
-trained forever, a sweep could sample −1 epochs).
+"""Declared ranges of numeric config values (and the names a str field takes), checked when a
+config is built and when a sweep space is loaded (issue 13: ``train.batch_size=0`` crashed later
+with a traceback, ``stage2_epochs=-1`` trained forever, a sweep could sample −1 epochs).
 
 A config dataclass field declares its range where its value lives::
 
@@ -11,7 +11,8 @@ A range is interval text, ``[lo, hi]`` closed, ``(lo, hi)`` open, ``inf`` for un
 list or dict field's range applies to each element. A plug-in (an encoder, generator or
 aggregator class under ``components/``) declares the ranges of its numeric constructor
 arguments in a class attribute ``ARG_RANGES = {"heads": COUNT, ...}``. Values are finite
-numbers, never bools; an int field takes only integers.
+numbers, never bools; an int field takes only integers. A str field that takes one of a few
+names declares them the same way: ``kernel: str = one_of("rbf", KERNELS)``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import Any
 from drift.errors import ConfigError
 
 RANGE = "range"  # the dataclass field metadata key
+CHOICES = "choices"  # the metadata key of a field that takes one of a few names (one_of)
 
 INT32_MAX = 2**31 - 1  # torch / numpy int32 indices and sizes: a count beyond it is a typo
 SEED = f"[0, {2**32 - 1}]"  # numpy's SeedSequence and Lightning's seed_everything: 0 … 2³² − 1
@@ -83,6 +85,13 @@ def ranged(default: Any, interval: str) -> Any:
     if callable(default):
         return field(default_factory=default, metadata=metadata)
     return field(default=default, metadata=metadata)
+
+
+def one_of(default: str, choices: tuple[str, ...]) -> Any:
+    """A str dataclass field that takes one of ``choices`` (checked with the ranges)."""
+    if default not in choices:
+        raise ValueError(f"default {default!r} is not one of {choices}")
+    return field(default=default, metadata={CHOICES: tuple(choices)})
 
 
 # ---- the schema walk ------------------------------------------------------------------------
@@ -173,6 +182,9 @@ def check_ranges(cfg: Any, schema: type, prefix: str = "") -> None:
             for i, element in enumerate(value if many else [value]):
                 check_ranges(element, nested, f"{key}[{i}]." if many else f"{key}.")
             continue
+        choices = item.metadata.get(CHOICES)
+        if choices is not None and value not in choices:
+            raise ConfigError(f"{key}={value!r}; valid: {', '.join(choices)}")
         interval = item.metadata.get(RANGE)
         kind = _numeric(hints[item.name])
         if interval is not None and kind is not None:

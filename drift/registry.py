@@ -24,6 +24,7 @@ class Registry:
         self.__doc__ = contract
         self.package = package  # where the entries live; imported on first lookup
         self._entries: dict[str, Callable[..., Any]] = {}
+        self._configs: dict[str, type] = {}  # name → the plug-in's config dataclass (losses)
         self._loaded = False
 
     def _load(self) -> None:
@@ -36,13 +37,19 @@ class Registry:
         for info in pkgutil.walk_packages(package.__path__, prefix=f"{self.package}."):
             importlib.import_module(info.name)
 
-    def register(self, name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-        """Decorator: ``@ENCODERS.register("cnn")`` on a class or factory function."""
+    def register(
+        self, name: str, config: type | None = None
+    ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+        """Decorator: ``@ENCODERS.register("cnn")`` on a class or factory function;
+        ``config``: the plug-in's config dataclass (every loss has one: drift/config.py puts it
+        in the schema as ``losses.<name>``)."""
 
         def decorator(factory: Callable[..., Any]) -> Callable[..., Any]:
             if name in self._entries:
                 raise KeyError(f"{self.kind} {name!r} is already registered")
             self._entries[name] = factory
+            if config is not None:
+                self._configs[name] = config
             return factory
 
         return decorator
@@ -56,6 +63,11 @@ class Registry:
 
     def create(self, name: str, *args: Any, **kwargs: Any) -> Any:
         return self.get(name)(*args, **kwargs)
+
+    def configs(self) -> dict[str, type]:
+        """name → config dataclass of the entries registered with one, in registration order."""
+        self._load()
+        return dict(self._configs)
 
     def names(self, pattern: str = "*") -> list[str]:
         """Sorted registered names, optionally filtered by a wildcard (``"vjepa*"``)."""

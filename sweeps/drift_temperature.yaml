@@ -19,7 +19,7 @@ params:
   road_weight: {type: float, low: 0.05, high: 0.5, log: true}
 overrides:
   - "losses.drift.temperatures=[${tau_small},${tau_mid},${tau_large}]"
-  - "losses.stage2_weights.drift=${drift_weight}"
+  - "losses.stage2_weights.proposal=${drift_weight}"
   - "losses.stage2_weights.road=${road_weight}"
 enqueue:
   - {tau_small: 0.02, tau_mid: 0.05, tau_large: 0.2, drift_weight: 0.1, road_weight: 0.2}

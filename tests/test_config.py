@@ -1,19 +1,107 @@
 from __future__ import annotations
 
+import dataclasses
+import re
 import subprocess
 import sys
 
 import pytest
+from omegaconf import OmegaConf
 
-from drift.config import PROFILES, load_config
+from drift.config import PROFILES, load_config, to_yaml
 from drift.errors import ConfigError
 
 
-@pytest.mark.parametrize("profile", ["smoke", "cpu"])
+@pytest.mark.parametrize("profile", sorted(PROFILES))
 def test_profiles_load_and_document_runtime(profile: str) -> None:
+    """Each profile's docstring states an expected runtime on named hardware (ARCHITECTURE
+    "Profiles"), and load_config gives exactly the profile's values (nothing dropped or reset)."""
+    doc = " ".join(PROFILES[profile].__doc__.split())
+    expected = doc[doc.index("Expected") :]
+    assert re.search(r"\d+(\.\d+)? ?(s|ms|minutes?|hours?)\b", expected), expected
+    assert re.search(r"CPU|GPU|RTX|cores", expected), expected
     cfg = load_config(profile)
+    built = OmegaConf.to_container(OmegaConf.structured(PROFILES[profile]()), resolve=True)
+    assert OmegaConf.to_container(cfg, resolve=True) == built
     assert cfg.profile == profile
-    assert "Expected" in PROFILES[profile].__doc__
+
+
+def test_smoke_is_smaller_than_cpu() -> None:
+    """The smoke profile is what CI can run: fewer scenes, a narrower model, fewer epochs."""
+    smoke, cpu = load_config("smoke"), load_config("cpu")
+    assert sum(s.scenes for s in smoke.data.splits) < sum(s.scenes for s in cpu.data.splits) / 10
+    assert smoke.model.dim < cpu.model.dim and smoke.data.image_width < cpu.data.image_width
+    assert smoke.train.stage2_epochs < cpu.train.stage2_epochs
+
+
+def _old_run_config(cfg) -> str:  # noqa: ANN001
+    """config.yaml as drift-train wrote it before issue 14: the stage-weight key "drift"."""
+    text = to_yaml(cfg)
+    assert text.count("    proposal: ") == 2  # one per stage
+    return text.replace("    proposal: ", "    drift: ")
+
+
+def test_old_run_config_loads_with_the_proposal_key(tmp_path) -> None:  # noqa: ANN001
+    """A run directory written before the rename loads to the same resolved config (so the same
+    model and predictions), and its config hash, the key of grid cells and shared training
+    runs, is unchanged: an old grid's cells are found, not refused as another config."""
+    from drift.experiments.runs import config_hash
+    from drift.train.rundir import load_run_config
+
+    cfg = load_config("smoke", ["model.generator.name=diffusion", "losses.road.enabled=false"])
+    (tmp_path / "config.yaml").write_text(_old_run_config(cfg))
+    loaded = load_run_config(tmp_path)
+    assert to_yaml(loaded) == to_yaml(cfg)
+    assert dict(loaded.losses.stage2_weights) == {"trajectory": 1.0, "proposal": 0.1, "road": 0.2}
+    old = OmegaConf.to_container(OmegaConf.create(_old_run_config(cfg)))
+    assert config_hash(OmegaConf.create(old)) == config_hash(cfg)
+    # what drift gave before issue 14 (commit 3831aaa): a schema change that changes it makes
+    # every grid cell (cell.json) a "different config" and orphans runs/_train/<hash>/
+    assert config_hash(load_config("smoke")) == "9bcebbe23111"
+
+
+def test_a_stage_weight_names_proposal_or_a_loss() -> None:
+    """Any loss may get a weight; an unknown name, or the old key "drift" beside `proposal` for
+    the drift generator (its proposal loss weighted twice), is one line."""
+    cfg = load_config("smoke", ["losses.stage1_weights.road=0.5"])
+    assert dict(cfg.losses.stage1_weights) == {"proposal": 1.0, "road": 0.5}
+    with pytest.raises(ConfigError, match="no loss 'drfit'.*'proposal'.*trajectory, drift"):
+        load_config("smoke", ["losses.stage1_weights.drfit=1.0"])
+    with pytest.raises(
+        ConfigError, match="stage2_weights weights loss 'drift' twice.*called 'drift' before"
+    ):
+        load_config("smoke", ["losses.stage2_weights.drift=0.3"])
+    # the drift loss weighted as itself and as the drift generator's proposal loss: twice
+    with pytest.raises(ConfigError, match="weights loss 'drift' twice"):
+        load_config("smoke", ["losses.stage1_weights={proposal: 1.0, drift: 1.0}"])
+    # for another generator the drift loss may be weighted by name (it is not its proposal loss)
+    cfg = load_config(
+        "smoke",
+        ["model.generator.name=diffusion", "losses.stage1_weights={proposal: 1.0, drift: 0.5}"],
+    )
+    assert dict(cfg.losses.stage1_weights) == {"proposal": 1.0, "drift": 0.5}
+
+
+def test_drift_config_names_no_component_and_each_loss_default_once() -> None:
+    """drift/config.py asks the LOSSES registry for the loss sections: it imports nothing from
+    components/, and each loss default lives in its loss's config dataclass only."""
+    import ast
+    from pathlib import Path
+
+    from drift.registry import LOSSES
+
+    source = (Path(__file__).resolve().parents[1] / "drift" / "config.py").read_text()
+    imported = [
+        node.module if isinstance(node, ast.ImportFrom) else alias.name
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, (ast.Import, ast.ImportFrom))
+        for alias in node.names
+    ]
+    assert not [m for m in imported if m and m.split(".")[0] == "components"], imported
+    for name, config in LOSSES.configs().items():
+        assert LOSSES.get(name).__module__ == config.__module__, name  # declared with its loss
+        for field in dataclasses.fields(config):
+            assert f"{field.name}: " not in source or field.name == "enabled", (name, field.name)
 
 
 def test_paper_profile_reads_navsim_and_says_what_is_missing(tmp_path, monkeypatch) -> None:  # noqa: ANN001

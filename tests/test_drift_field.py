@@ -19,12 +19,13 @@ from components.losses.drift_field import (
 )
 
 VARIANTS = [
-    FieldConfig(kernel, normalization, 20, weighting)
+    FieldConfig(kernel, normalization, 20, weighting, True)
     for kernel in ("rbf", "laplace")
     for normalization in ("sinkhorn", "geometric")
     for weighting in ("paper", "official")
 ]
 IDS = [f"{c.kernel}-{c.normalization}-{c.weighting}" for c in VARIANTS]
+DEFAULT = DriftLoss().field  # losses.drift's defaults (DriftLossConfig, written there once)
 
 
 def _batch(x: torch.Tensor, expert: torch.Tensor, prior: torch.Tensor) -> dict:
@@ -41,7 +42,7 @@ def test_alpha_one_points_to_expert_alpha_zero_to_prior(cfg: FieldConfig) -> Non
     x = torch.randn(1, 16, 8) * 0.3  # proposals around the origin
     expert = torch.full((1, 8), 3.0)  # expert far along +1
     prior = torch.randn(1, 32, 8) * 0.3 - 3.0  # prior cloud far along −1
-    loss = DriftLoss(cfg.kernel, cfg.normalization, 20, (0.02, 0.05, 0.2), cfg.weighting)
+    loss = DriftLoss(kernel=cfg.kernel, normalization=cfg.normalization, weighting=cfg.weighting)
     v_cond, v_unc, _ = loss.fields(x, _batch(x, expert, prior))
     to_expert = expert[:, None, :] - x
     to_prior = prior.mean(1, keepdim=True) - x
@@ -158,7 +159,7 @@ def test_padded_prior_and_scene_without_prior() -> None:
 
 def test_unknown_choice_is_refused() -> None:
     with pytest.raises(ValueError, match="valid: rbf, laplace"):
-        FieldConfig(kernel="cosine")
+        FieldConfig("cosine", "sinkhorn", 20, "paper", True)
 
 
 def _probe_clouds() -> dict[str, tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
@@ -186,7 +187,7 @@ def test_no_proposal_loses_its_attraction_at_low_temperature(case: str) -> None:
     c = scale / 8**0.5
     xn, en = x / c, expert / c
     dx, de = pairwise_distance(x, x) / scale, pairwise_distance(x, expert) / scale
-    attraction, _ = field_at_temperature(xn, en, one, dx, de, 0.02, FieldConfig())
+    attraction, _ = field_at_temperature(xn, en, one, dx, de, 0.02, DEFAULT)
     to_expert = en - xn  # one positive: attraction = (Σ_m w_m) (y − x)
     weight_sum = (attraction * to_expert).sum(-1) / to_expert.square().sum(-1)
     assert (weight_sum - 1).abs().max() < 1e-5
@@ -194,6 +195,6 @@ def test_no_proposal_loses_its_attraction_at_low_temperature(case: str) -> None:
     dp = pairwise_distance(x, prior) / scale
     logits = -torch.cat([dx + 100 * torch.eye(32), dp], -1).square() / 0.02
     mask = torch.ones(32, 64, dtype=torch.bool)
-    cfg = FieldConfig()
+    cfg = DEFAULT
     _, w_pos = centroid_weights(log_affinity(logits, mask, cfg), mask, 32, cfg)
     assert (w_pos.sum(-1) - 1).abs().max() < 1e-5

@@ -29,6 +29,7 @@ from components.losses.drift_field import (
 from tests import drift_field_oracle as oracle
 
 TEMPERATURES = [0.02, 0.05, 0.2]  # methods.md §1.3: Drifting Models' R_list
+DEFAULT = DriftLoss().field  # losses.drift's defaults (DriftLossConfig)
 VARIANTS = [
     FieldConfig(kernel, normalization, 20, weighting, self_mask)
     for kernel in ("rbf", "laplace")
@@ -110,8 +111,9 @@ def _code_loss(cfg: FieldConfig, data: dict) -> tuple[float, np.ndarray, float]:
         "prior_latent": _t(data["positives"]),
         "prior_mask": _t(data["mask"]),
     }
-    loss_fn = DriftLoss(cfg.kernel, cfg.normalization, cfg.sinkhorn_iters, tuple(TEMPERATURES),
-                        cfg.weighting, cfg.self_mask)  # fmt: skip
+    loss_fn = DriftLoss(kernel=cfg.kernel, normalization=cfg.normalization,
+                        sinkhorn_iters=cfg.sinkhorn_iters, temperatures=list(TEMPERATURES),
+                        weighting=cfg.weighting, self_mask=cfg.self_mask)  # fmt: skip
     value, logs = loss_fn({"x": x, "alpha": _t(data["alpha"])}, batch)
     value.backward()
     return float(value.detach()), x.grad.numpy(), logs["drift/scale"]
@@ -167,9 +169,9 @@ def test_float32_default_loss_matches_oracle() -> None:
     x = expert[:, None, :] + 1.5 * (direction + rng.normal(size=(32, 32, 8)))  # 2σ off
     data = {"x": x, "expert": expert, "positives": prior, "mask": np.ones((32, 32), dtype=bool),
             "alpha": rng.uniform(size=(32, 32))}  # fmt: skip
-    expected_value, expected_grad, _ = _oracle_loss(FieldConfig(), data)
+    expected_value, expected_grad, _ = _oracle_loss(DEFAULT, data)
     as32 = {k: v.astype(np.float32) if v.dtype == np.float64 else v for k, v in data.items()}
-    value, grad, _ = _code_loss(FieldConfig(), as32)
+    value, grad, _ = _code_loss(DEFAULT, as32)
     assert value == pytest.approx(expected_value, rel=1e-3)
     scale = np.abs(expected_grad).max()
     np.testing.assert_allclose(grad, expected_grad, rtol=0, atol=1e-3 * scale)
@@ -244,7 +246,7 @@ MUTANTS = {
 
 @pytest.mark.parametrize("name", sorted(MUTANTS) + ["reversed_alpha"])
 @pytest.mark.parametrize(
-    "cfg", [FieldConfig(), FieldConfig("laplace", "geometric", 20, "official")], ids=["rbf", "lap"]
+    "cfg", [DEFAULT, FieldConfig("laplace", "geometric", 20, "official", True)], ids=["rbf", "lap"]
 )
 def test_each_mutant_departs_from_the_oracle(
     name: str, cfg: FieldConfig, monkeypatch: pytest.MonkeyPatch

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from omegaconf import DictConfig
 
-from drift.config import Config, apply_overrides, load_config, validate
+from drift.config import apply_overrides, load_config, schema, validate
 from drift.errors import ConfigError
 from drift.ranges import Interval, NumericField, numeric_fields
 
@@ -27,7 +27,7 @@ ISSUE_13 = [
     ("train.lr=inf", "train.lr", "inf", "[0, inf)"),
     ("model.inference.counts=[32,0]", "model.inference.counts[1]", "0", "[1, "),
     ("model.inference.alphas=[0.5,1.5]", "model.inference.alphas[1]", "1.5", "[0, 1]"),
-    ("losses.stage2_weights.drift=-0.1", "losses.stage2_weights.drift", "-0.1", "[0, inf)"),
+    ("losses.stage2_weights.proposal=-0.1", "losses.stage2_weights.proposal", "-0.1", "[0, inf)"),
     ("data.synth.stop_probability=2", "data.synth.stop_probability", "2", "[0, 1]"),
     ("seed=-1", "seed", "-1", "[0, 4294967295]"),
     ("model.encoder.args.cnn.dim=0", "model.encoder.args.cnn.dim", "0", "[1, "),
@@ -66,7 +66,7 @@ def _outside(interval: Interval, integer: bool) -> list[object]:
     return [int(v) if integer and isinstance(v, float) and math.isfinite(v) else v for v in values]
 
 
-FIELDS = [f for f in numeric_fields(Config) if f.interval is not None]
+FIELDS = [f for f in numeric_fields(schema()) if f.interval is not None]
 CASES = [
     pytest.param(f, value, id=f"{f.key}={value}")
     for f in FIELDS
@@ -76,7 +76,7 @@ CASES = [
 
 def test_every_numeric_field_declares_a_range() -> None:
     """A new int / float field (or list / dict of them) without a range fails here."""
-    missing = [f.key for f in numeric_fields(Config) if f.interval is None]
+    missing = [f.key for f in numeric_fields(schema()) if f.interval is None]
     assert not missing, f"numeric config fields without a declared range: {missing}"
     assert len(FIELDS) > 50  # the walk reaches the nested dataclasses and list elements
 
@@ -90,7 +90,7 @@ def _override(f: NumericField, value: object) -> str:
     if f.container == "list":
         return f"{f.key}=[{text}]"
     if f.container == "dict":
-        return f"{f.key}.drift={text}"
+        return f"{f.key}.proposal={text}"
     return f"{f.key}={text}"
 
 
@@ -212,7 +212,7 @@ BAD_SPACE_RANGES = {
 
 @pytest.mark.parametrize("case", BAD_SPACE_RANGES)
 def test_sweep_space_outside_a_field_range_fails_at_load(case: str, tmp_path: Path) -> None:
-    from drift.experiments.sweep import load_space
+    from drift.experiments.sweep.space import load_space
 
     param, derived, override, needle = BAD_SPACE_RANGES[case]
     path = tmp_path / "space.yaml"
@@ -224,7 +224,7 @@ def test_sweep_space_outside_a_field_range_fails_at_load(case: str, tmp_path: Pa
 
 
 def test_shipped_sweep_spaces_are_inside_their_ranges() -> None:
-    from drift.experiments.sweep import load_space
+    from drift.experiments.sweep.space import load_space
 
     root = Path(__file__).resolve().parents[1] / "sweeps"
     for path in sorted(root.glob("*.yaml")):

@@ -8,26 +8,41 @@ For every cascade layer of the decoder:
   - regression: L1 between the expert's (x, y) and that mode's regressed positions, mean over
     the B × 8 × 2 numbers, weight 8 (DiffusionDrive also regresses the heading; ours has none:
     the Aggregation Head predicts heading).
-The layers' losses are summed. It takes the place of the drift loss in the stage weights
-(drift/train/module.py: the generator's ``proposal_loss``).
+The layers' losses are summed. It is the `diffusion` generator's ``proposal_loss``, so it takes
+the stage weights' ``proposal`` entry (drift/train/module.py).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
 import torch
 import torch.nn.functional as F
 
+from drift.ranges import FRACTION, NONNEG, ranged
 from drift.registry import LOSSES
 
-CLS_WEIGHT = 10.0  # methods.md §2.4: classification weight 10
-REG_WEIGHT = 8.0  # methods.md §2.4: regression weight 8
-FOCAL_GAMMA = 2.0  # methods.md §2.4
-FOCAL_ALPHA = 0.25  # methods.md §2.4
+
+@dataclass
+class DiffusionLossConfig:
+    """``losses.diffusion``: DiffusionDrive's loss of the `diffusion` generator; it is that
+    generator's proposal loss, so it takes the stage weights' ``proposal`` entry."""
+
+    enabled: bool = True
+    # methods.md §2.4: focal loss on the nearest anchor, weight 10
+    cls_weight: float = ranged(10.0, NONNEG)
+    # methods.md §2.4: L1 on that mode's regression, weight 8
+    reg_weight: float = ranged(8.0, NONNEG)
+    focal_gamma: float = ranged(2.0, NONNEG)  # methods.md §2.4: sigmoid focal loss γ = 2
+    focal_alpha: float = ranged(0.25, FRACTION)  # methods.md §2.4: sigmoid focal loss α = 0.25
 
 
 def sigmoid_focal_loss(
-    logits: torch.Tensor, targets: torch.Tensor, gamma: float = FOCAL_GAMMA,
-    alpha: float = FOCAL_ALPHA,
+    logits: torch.Tensor, targets: torch.Tensor,
+    gamma: float = DiffusionLossConfig.focal_gamma,
+    alpha: float = DiffusionLossConfig.focal_alpha,
 ) -> torch.Tensor:  # fmt: skip
     """Mean over all elements of α_t (1 − p_t)^γ · BCE(logits, targets) (Lin et al. 2017)."""
     targets = targets.to(logits.dtype)
@@ -45,18 +60,16 @@ def nearest_anchor(expert: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
     return distance.argmin(dim=-1)
 
 
-@LOSSES.register("diffusion")
+@LOSSES.register("diffusion", config=DiffusionLossConfig)
 class DiffusionLoss:
     """outputs["diffusion"]: cls (L, B, K) logits, reg (L, B, K, 8, 2) metres, anchors (K, 8, 2);
     batch["expert"] (B, 8, 3) metres, local frame → (Σ_layers 10·focal + 8·L1, logs)."""
 
-    def __init__(
-        self,
-        cls_weight: float = CLS_WEIGHT,
-        reg_weight: float = REG_WEIGHT,
-        focal_gamma: float = FOCAL_GAMMA,
-        focal_alpha: float = FOCAL_ALPHA,
-    ) -> None:
+    def __init__(self, cfg: DiffusionLossConfig | None = None, **changes: Any) -> None:
+        """``cfg`` (default: the config's defaults), with ``changes`` of its fields on top."""
+        cfg = dataclasses.replace(cfg or DiffusionLossConfig(), **changes)
+        cls_weight, reg_weight = cfg.cls_weight, cfg.reg_weight
+        focal_gamma, focal_alpha = cfg.focal_gamma, cfg.focal_alpha
         self.cls_weight = float(cls_weight)
         self.reg_weight = float(reg_weight)
         self.focal_gamma = float(focal_gamma)

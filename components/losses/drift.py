@@ -11,28 +11,60 @@ mean(V_τ²) per field and temperature is what shows convergence.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
 import torch
 
-from components.losses.drift_field import FieldConfig, batch_scale, multi_temperature_field
+from components.losses.drift_field import (
+    KERNELS,
+    NORMALIZATIONS,
+    WEIGHTINGS,
+    FieldConfig,
+    batch_scale,
+    multi_temperature_field,
+)
+from drift.ranges import COUNT, POSITIVE, one_of, ranged
 from drift.registry import LOSSES
 
 
-@LOSSES.register("drift")
+@dataclass
+class DriftLossConfig:
+    """``losses.drift``: the latent drift field (paper §III-C; methods.md §1.10 lists the open
+    choices)."""
+
+    enabled: bool = True
+    # paper §III-C: "RBF kernel at temperature τ": exp(−d²/τ); "laplace" is the original
+    # Drifting Models kernel exp(−d/τ) (methods.md §0.1)
+    kernel: str = one_of("rbf", KERNELS)
+    # paper §III-C: "Sinkhorn symmetrization"; "geometric" is the one-step geometric mean of the
+    # original Drifting code (methods.md §1.3)
+    normalization: str = one_of("sinkhorn", NORMALIZATIONS)
+    # methods.md §1.8: 20 in the Sinkhorn-Drifting reference code
+    sinkhorn_iters: int = ranged(20, COUNT)
+    # Drifting Models' temperatures on mean-1 distances (methods.md §1.3); the paper sums over
+    # "multiple temperatures" without naming them
+    temperatures: list[float] = ranged(lambda: [0.02, 0.05, 0.2], POSITIVE)
+    # paper §III-C formula: row-normalized positive / negative centroids; "official" is the
+    # cross-weighted Algorithm 2 of Drifting Models (methods.md §1.2)
+    weighting: str = one_of("paper", WEIGHTINGS)
+    self_mask: bool = True  # a proposal is not its own negative (methods.md §1.2)
+
+
+@LOSSES.register("drift", config=DriftLossConfig)
 class DriftLoss:
     """outputs: x (B, K, d) PCA coefficients, alpha (B, K); batch: expert_latent (B, d),
     prior_latent (B, U, d), prior_mask (B, U) bool. A scene without any prior trajectory uses
     V_unc = V_cond (its total field is the conditional one)."""
 
-    def __init__(
-        self,
-        kernel: str = "rbf",
-        normalization: str = "sinkhorn",
-        sinkhorn_iters: int = 20,
-        temperatures: tuple[float, ...] = (0.02, 0.05, 0.2),
-        weighting: str = "paper",
-        self_mask: bool = True,
-    ) -> None:
-        self.field = FieldConfig(kernel, normalization, sinkhorn_iters, weighting, self_mask)
+    def __init__(self, cfg: DriftLossConfig | None = None, **changes: Any) -> None:
+        """``cfg`` (default: the config's defaults), with ``changes`` of its fields on top."""
+        cfg = dataclasses.replace(cfg or DriftLossConfig(), **changes)
+        self.field = FieldConfig(
+            cfg.kernel, cfg.normalization, cfg.sinkhorn_iters, cfg.weighting, cfg.self_mask
+        )
+        temperatures = cfg.temperatures
         self.temperatures = [float(t) for t in temperatures]
         if not self.temperatures or min(self.temperatures) <= 0:
             raise ValueError(f"drift temperatures must be positive, got {temperatures}")

@@ -24,13 +24,14 @@ AFFINITY_FLOOR = 1.0e-6  # methods.md ยง1.3: the official clamp of softmax_row โ
 
 @dataclass(frozen=True)
 class FieldConfig:
-    """Kernel, normalization and weighting of one field (DriftLossConfig, drift/config.py)."""
+    """Kernel, normalization and weighting of one field: the values (and their defaults, with
+    their sources) are DriftLossConfig's (components/losses/drift.py)."""
 
-    kernel: str = "rbf"
-    normalization: str = "sinkhorn"
-    sinkhorn_iters: int = 20
-    weighting: str = "paper"
-    self_mask: bool = True
+    kernel: str
+    normalization: str
+    sinkhorn_iters: int
+    weighting: str
+    self_mask: bool
 
     def __post_init__(self) -> None:
         for value, valid, what in (

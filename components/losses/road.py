@@ -19,10 +19,15 @@ imitation loss, as the paper says.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
 import torch
 
 from drift.data.drivable import DEFAULT_BOX, KIND_BOUNDARY, KIND_PAD
 from drift.errors import ConfigError
+from drift.ranges import NONNEG, POSITIVE, ranged
 from drift.registry import LOSSES
 
 _FAR = 1e6  # m²: squared distance put on non-boundary segments (finite, so min/sqrt stay clean)
@@ -69,7 +74,20 @@ def boundary_distance(
     return squared.min(dim=-1).values.clamp_min(_MIN_SQUARED).sqrt()
 
 
-@LOSSES.register("road")
+@dataclass
+class RoadLossConfig:
+    """``losses.road``: the margins of the road boundary loss (RoadBoundaryLoss defends them)."""
+
+    enabled: bool = True  # the `losses.road.enabled=off` ablation (paper Table IV)
+    # paper Eq. road_loss leaves the values open; defended in RoadBoundaryLoss
+    m_safe: float = ranged(0.5, NONNEG)
+    m_soft: float = ranged(1.0, POSITIVE)
+    epsilon: float = ranged(0.1, POSITIVE)
+    # None: r(0) + q(0), the largest inside value (monotone)
+    c_out: float | None = ranged(None, NONNEG)
+
+
+@LOSSES.register("road", config=RoadLossConfig)
 class RoadBoundaryLoss:
     """Road boundary loss (paper §III-E, Eq. road_loss); the paper gives no values, so:
 
@@ -94,12 +112,13 @@ class RoadBoundaryLoss:
 
     def __init__(
         self,
-        m_safe: float = 0.5,
-        m_soft: float = 1.0,
-        epsilon: float = 0.1,
-        c_out: float | None = None,
+        cfg: RoadLossConfig | None = None,
         box: tuple[float, float, float, float] = DEFAULT_BOX,
+        **changes: Any,
     ) -> None:
+        """``cfg`` (default: the config's defaults), with ``changes`` of its fields on top."""
+        cfg = dataclasses.replace(cfg or RoadLossConfig(), **changes)
+        m_safe, m_soft, epsilon, c_out = cfg.m_safe, cfg.m_soft, cfg.epsilon, cfg.c_out
         if not 0.0 <= m_safe < m_soft:
             raise ConfigError(f"road loss: need 0 ≤ m_safe < m_soft, got {m_safe}, {m_soft}")
         if epsilon <= 0.0:

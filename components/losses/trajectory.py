@@ -16,19 +16,35 @@ does not leave the small errors of near-static plans unpunished.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 
 from drift.errors import ConfigError
+from drift.ranges import POSITIVE, one_of, ranged
 from drift.registry import LOSSES
 
-GAMMA = 5.0  # methods.md §4: Drive-JEPA calls its `alpha` (the paper's γ) with 5.0
 # per-pose reduction over (x, y, θ): the paper's L1 norm (Eq. traj_loss) or Drive-JEPA's mean
 REDUCTIONS = ("paper", "drive_jepa")
 
 
-@LOSSES.register("trajectory")
+@dataclass
+class TrajectoryLossConfig:
+    """``losses.trajectory``: the arc-length-weighted L1 (the values are defended below)."""
+
+    enabled: bool = True
+    # methods.md §4: Drive-JEPA calls its `alpha` (the paper's γ) with 5.0
+    gamma: float = ranged(5.0, POSITIVE)
+    wrap_heading: bool = False  # plain θ difference as Drive-JEPA (ArcLengthL1Loss)
+    # paper Eq. traj_loss: per pose the L1 norm |Δx| + |Δy| + |Δθ|; "drive_jepa" is Drive-JEPA's
+    # mean over the three channels (methods.md §4), a third of the paper's scale
+    reduction: str = one_of("paper", REDUCTIONS)
+
+
+@LOSSES.register("trajectory", config=TrajectoryLossConfig)
 class ArcLengthL1Loss:
     """Arc-length-weighted L1 between ``outputs["trajectory"]`` and ``batch["expert"]``.
 
@@ -44,9 +60,10 @@ class ArcLengthL1Loss:
       giving a third of the paper's value and gradient.
     """
 
-    def __init__(
-        self, gamma: float = GAMMA, wrap_heading: bool = False, reduction: str = "paper"
-    ) -> None:
+    def __init__(self, cfg: TrajectoryLossConfig | None = None, **changes: Any) -> None:
+        """``cfg`` (default: the config's defaults), with ``changes`` of its fields on top."""
+        cfg = dataclasses.replace(cfg or TrajectoryLossConfig(), **changes)
+        gamma, wrap_heading, reduction = cfg.gamma, cfg.wrap_heading, cfg.reduction
         if gamma <= 0.0:
             raise ConfigError(f"trajectory loss: gamma {gamma} must be positive (w = 1/(γ + ℓ))")
         if reduction not in REDUCTIONS:

@@ -83,7 +83,9 @@ def data_key(train: str | Path) -> str:
 
 
 def _hash(data: dict) -> str:
-    text = OmegaConf.to_yaml(OmegaConf.create(data))
+    from drift.config import hash_form  # renamed keys hash as before (a rename orphans no run)
+
+    text = OmegaConf.to_yaml(OmegaConf.create(hash_form(data)))
     return hashlib.sha256(text.encode()).hexdigest()[:HASH_CHARS]
 
 

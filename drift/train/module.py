@@ -5,8 +5,8 @@ frozen (``train.stage1_encoder``: so every row of the component table trains its
 the same stage-2 epochs, as the paper's frozen pretrained ViT does); the Aggregation Head is not
 used. Stage 2: everything trains on
 1·traj + 0.1·drift + 0.2·road. Both use 32 proposals per scene with α ~ U[0, 1], AdamW and a
-cosine schedule (with a short linear warm-up) per stage. "drift" in the stage weights stands for
-the generator's own proposal loss (``proposal_loss``, e.g. DiffusionDrive's for `diffusion`).
+cosine schedule (with a short linear warm-up) per stage. ``proposal`` in the stage weights stands
+for the generator's own proposal loss (``proposal_loss``, e.g. DiffusionDrive's for `diffusion`).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import lightning as L
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from drift.config import PROPOSAL
 from drift.errors import DriftError
 from drift.model.pca import TrajectoryPCA
 from drift.registry import GENERATORS, LOSSES
@@ -52,12 +53,12 @@ def stage_weights(cfg: DictConfig, stage: int) -> dict[str, float]:
     own = proposal_loss(cfg)
     out = {}
     for name, weight in weights.items():
-        if name not in cfg.losses:
+        if name != PROPOSAL and name not in cfg.losses:
             raise DriftError(f"losses.stage{stage}_weights names unknown loss {name!r}")
-        if name == "drift":
-            # the "drift" weight is the proposal generator's own loss: none for `none` (nothing
-            # to drift, paper Table IV); DiffusionDrive's loss for `diffusion`, at the drift
-            # loss's weights (stage 1: 1, stage 2: 0.1): our choice, documented
+        if name == PROPOSAL:
+            # the proposal generator's own loss: none for `none` (nothing to drift, paper
+            # Table IV); DiffusionDrive's loss for `diffusion`, at the drift loss's weights
+            # (stage 1: 1, stage 2: 0.1): our choice, documented
             if own is None:
                 continue
             if own not in cfg.losses:

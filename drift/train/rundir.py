@@ -166,10 +166,10 @@ def load_run_config(run_dir: str | Path) -> DictConfig:
     from omegaconf.errors import OmegaConfBaseException
     from yaml import YAMLError
 
-    from drift.config import Config, structured
+    from drift.config import saved_config
 
     try:
-        return structured(OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.load(path)))
+        return saved_config(OmegaConf.load(path))
     except (YAMLError, OmegaConfBaseException, UnicodeDecodeError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DriftError(

@@ -418,13 +418,13 @@ def check_ranges(space: Space) -> None:
     field's declared range (drift/ranges.py): a space that could sample −1 or 3e100 epochs
     fails when it is loaded, before any trial (issue 13). Keys without a declared range are
     left to Sweep.check, which builds whole configs at create time."""
-    from drift.config import Config
+    from drift.config import schema
     from drift.ranges import check_value, field_range
 
     base = _samples(space)[0]
     for item in space.overrides:
         key, template = item.split("=", 1)
-        declared = field_range(Config, key)
+        declared = field_range(schema(), key)
         if declared is None:
             continue
         for corner in _corners(space, _params_used(space, template)):
