@@ -133,6 +133,11 @@ def load_map(maps_root: str, location: str) -> MapLayers:
 _LOADED: dict[str, MapLayers] = {}  # maps this process read, handed to the cache writer
 
 
+def loaded_map(name: str) -> MapLayers:
+    """A map this process read while building shards (the cache writer stores it)."""
+    return _LOADED[name]
+
+
 def build_shard(
     job: LogJob, keep: Callable[[Scene, MapLayers], bool] | None = None
 ) -> tuple[list[Scene], np.ndarray, dict]:

@@ -31,9 +31,9 @@ class NavsimSource:
         return build_shard(job, keep)
 
     def map_layers(self, name: str) -> MapLayers:
-        from drift.data.navsim.source import _LOADED
+        from drift.data.navsim.source import loaded_map
 
-        return _LOADED[name]
+        return loaded_map(name)
 
     def after_build(self, split: str, config: dict[str, Any], built: set, failed: set) -> list:
         """Problems only the whole build can see: filter tokens that no log holds."""
