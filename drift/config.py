@@ -4,6 +4,19 @@ A profile is a function returning a :class:`Config` (big_vision style); its docs
 the expected runtime and result on named hardware. ``--set a.b=c`` overrides are merged on top;
 unknown keys, wrong types, unknown registry names and values outside a field's declared range
 (``ranged(default, interval)``, drift/ranges.py) fail at parse time with one line.
+
+Plug-in configs come from the registries: each loss registers its own config dataclass with
+itself (``LOSSES.register(name, config=...)``, in its file under components/losses/ or in an
+installed plug-in package, drift/registry.py), and :func:`schema` puts it in ``losses.<name>``;
+this module imports no component. Keys renamed since runs were written (``RENAMED``) are
+mapped in one place: a saved config.yaml is upgraded on read (:func:`saved_config`) and config
+hashes are taken under the old names (:func:`hash_form`).
+
+Over 400 lines: the whole core schema with each default's source next to it (about 200 lines
+of fields and comments), the three documented profiles (about 100) and the one loading path
+every command shares (schema assembly, renamed keys, overrides, validation); split further, a
+default and the check of its value would live in different files. The ``data.*`` dataclasses
+are in drift/data/config.py.
 """
 
 from __future__ import annotations
