@@ -89,6 +89,10 @@ class ModelConfig:
     # paper §IV-B: α ~ U[0, 1] per proposal in training; "inference_mix" trains on the inference set
     train_alpha: str = one_of("uniform", ("uniform", "inference_mix"))
     inference: InferenceConfig = field(default_factory=InferenceConfig)
+    # architecture, unlike model.inference: the α groups the planner is built for (the learned
+    # Aggregation Head's per-α query pools; a fixed-slot generator's slot α, alphas × counts);
+    # a run directory from before this key held them in model.inference (upgrade() copies it)
+    alpha_groups: InferenceConfig = field(default_factory=InferenceConfig)
 
 
 @dataclass
@@ -234,15 +238,28 @@ def _rename(data: dict, direction: int) -> dict:
     return data
 
 
+def _alpha_groups(data: dict, direction: int) -> dict:
+    """model.alpha_groups of a config from before it was a key: the trained model.inference
+    (direction 1); for the hash (direction -1) it is left out where it equals model.inference."""
+    model = data.get("model")
+    if not isinstance(model, dict) or not isinstance(model.get("inference"), dict):
+        return data
+    if direction == 1 and "alpha_groups" not in model:
+        model["alpha_groups"] = dict(model["inference"])
+    elif direction == -1 and model.get("alpha_groups") == model["inference"]:
+        del model["alpha_groups"]
+    return data
+
+
 def upgrade(data: dict) -> dict:
     """A saved config (plain dict) with renamed keys under their current names, in place."""
-    return _rename(data, 1)
+    return _alpha_groups(_rename(data, 1), 1)
 
 
 def hash_form(data: dict) -> dict:
     """A resolved config (plain dict) with renamed keys under their first names, in place: what
     config hashes are taken of, so a rename changes no run's hash."""
-    return _rename(data, -1)
+    return _alpha_groups(_rename(data, -1), -1)
 
 
 def saved_config(saved: DictConfig) -> DictConfig:
@@ -446,8 +463,12 @@ def validate(cfg: DictConfig) -> None:
     ):
         args = check_component_args(registry, part)
         check_component_ranges(registry.kind, registry.get(part.name), part.name, args)
-    if cfg.model.planner not in ("drift", "ego_mlp"):
-        raise ConfigError(f"model.planner={cfg.model.planner!r}; valid: drift, ego_mlp")
+    from drift.registry import PLANNERS
+
+    if cfg.model.planner not in PLANNERS:
+        raise ConfigError(
+            f"model.planner={cfg.model.planner!r}; valid: {', '.join(PLANNERS.names())}"
+        )
     check_stage_weights(cfg)
     fractions = list(cfg.data.synth.split_fractions)
     if len(fractions) != 3 or min(fractions) <= 0:

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import fnmatch
 import importlib
-import importlib.metadata
 import pkgutil
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar, Protocol
 
 from drift.errors import ConfigError
 
@@ -37,16 +36,6 @@ class Registry:
         package = importlib.import_module(self.package)
         for info in pkgutil.walk_packages(package.__path__, prefix=f"{self.package}."):
             importlib.import_module(info.name)
-        # plug-in packages outside components/: installed distributions that name a module in
-        # the entry point group "drift.<package's last part>" (drift.losses, drift.generators,
-        # ...), imported here by module name; a config or grid file never names a module
-        for entry in importlib.metadata.entry_points(group=self.entry_point_group):
-            importlib.import_module(entry.module)
-
-    @property
-    def entry_point_group(self) -> str:
-        """``drift.losses`` for LOSSES: where an installed plug-in package lists its modules."""
-        return f"drift.{self.package.rsplit('.', 1)[-1]}"
 
     def register(
         self, name: str, config: type | None = None
@@ -101,20 +90,30 @@ ENCODERS = Registry(
 GENERATORS = Registry(
     "generator",
     "Generator: (scene tokens (B, S, D), nav token (B, D), ego token (B, D), alpha per proposal "
-    "(B, K)) → hidden proposal features h (B, K, D), PCA coefficients x (B, K, d), decoded "
-    "positions p (B, K, 8, 2).",
+    "(B, K), noise or None) → {'h': hidden proposal features (B, K, D), 'x': PCA coefficients "
+    "(B, K, d) or None, 'p': decoded positions (B, K, 8, 2) or None, 'alpha': the α per "
+    "proposal (B, K) the aggregator groups by}.",
     "components.generators",
 )
 AGGREGATORS = Registry(
     "aggregator",
-    "Aggregator: (h (B, K, D), x (B, K, d), p (B, K, 8, 2), alpha (B, K), scene tokens (B, S, D), "
-    "nav and ego tokens) → final trajectory (B, 8, 3) rear-axle local poses.",
+    "Aggregator: (h (B, K, D), alpha (B, K), scene tokens (B, S, D), nav token (B, D), ego "
+    "token (B, D), decoded positions p (B, K, 8, 2) or None) → final trajectory (B, 8, 3) "
+    "rear-axle local poses (the call in drift/model/planner.py, DriftPlanner.forward).",
     "components.aggregators",
 )
 LOSSES = Registry(
     "loss",
     "Loss: (model outputs, batch) → scalar tensor plus a dict of logged floats.",
     "components.losses",
+)
+PLANNERS = Registry(
+    "planner",
+    "Planner: a class with from_config(model config, PCA decoder, anchors or None) → module; "
+    "forward(batch, alpha (B, K) or None, noise) → {'trajectory' (B, 8, 3), 'h', 'x', 'p', "
+    "'alpha'}; propose(batch, alpha=None, noise=None) runs it on its own proposal set, "
+    "proposal_alpha(B) → (B, K) or None; class attributes takes_frames, proposes, loss_weights.",
+    "components.planners",
 )
 AGENTS = Registry(
     "agent",
@@ -128,10 +127,102 @@ SOURCES = Registry(
     "drift.data.sources",
 )
 
-ALL_REGISTRIES = (ENCODERS, GENERATORS, AGGREGATORS, LOSSES, AGENTS, SOURCES)
+ALL_REGISTRIES = (ENCODERS, GENERATORS, AGGREGATORS, LOSSES, PLANNERS, AGENTS, SOURCES)
 
 
 def load_components() -> None:
     """Import every registry's package (tests and listings)."""
     for registry in ALL_REGISTRIES:
         registry._load()
+
+
+# ---- call contracts ------------------------------------------------------------------------
+# One typing.Protocol per registry: the methods (with their leading parameter names, in order)
+# and class attributes every registered entry has. tests/test_registry.py checks every
+# registered name against its registry's protocol, and the shapes by calling a tiny instance.
+class Encoder(Protocol):
+    """frames (B, 4, 3, H, W) float in [0, 1] → scene tokens (B, S, dim)."""
+
+    def forward(self, frames: Any) -> Any: ...
+
+
+class Generator(Protocol):
+    """See GENERATORS. ``proposal_loss``: the loss that trains its proposals (None: none);
+    ``decodes_proposals``: whether ``p`` is not None; ``count_arg``: the constructor argument
+    that fixes the number of proposals K (one slot per anchor: ``anchors_count``), or None when
+    any K goes through one pass; ``tiny_kwargs()``: arguments of a test-size instance."""
+
+    proposal_loss: ClassVar[str | None]
+    decodes_proposals: ClassVar[bool]
+    count_arg: ClassVar[str | None]
+
+    def forward(self, scene_tokens: Any, nav: Any, ego: Any, alpha: Any, noise: Any) -> Any: ...
+
+    @classmethod
+    def tiny_kwargs(cls) -> dict: ...
+
+
+class Aggregator(Protocol):
+    """See AGGREGATORS. ``needs_proposals``: it reads the decoded positions p (a generator with
+    ``decodes_proposals`` false cannot feed it)."""
+
+    needs_proposals: ClassVar[bool]
+
+    def forward(
+        self, h: Any, alpha: Any, scene_tokens: Any, nav: Any, ego: Any, proposals: Any
+    ) -> Any: ...
+
+    @classmethod
+    def tiny_kwargs(cls) -> dict: ...
+
+
+class Loss(Protocol):
+    """(model outputs dict, batch dict) → (scalar tensor, {name: float} to log)."""
+
+    def __call__(self, outputs: dict, batch: dict) -> Any: ...
+
+
+class Planner(Protocol):
+    """See PLANNERS. ``takes_frames``: it reads the camera history (the dataset loads frames);
+    ``proposes``: it has a proposal set (α per proposal, stage 1 trains the generator);
+    ``loss_weights``: fixed loss weights, or None for the config's stage weights."""
+
+    takes_frames: ClassVar[bool]
+    proposes: ClassVar[bool]
+    loss_weights: ClassVar[dict[str, float] | None]
+
+    @classmethod
+    def from_config(cls, model_cfg: Any, pca: Any, anchors: Any) -> Any: ...
+
+    def forward(self, batch: dict, alpha: Any, noise: Any) -> dict: ...
+
+    def propose(self, batch: dict, alpha: Any, noise: Any) -> dict: ...
+
+    def proposal_alpha(self, batch_size: int) -> Any: ...
+
+
+class Agent(Protocol):
+    """scene → (8, 3) float32 local rear-axle poses."""
+
+    def plan(self, scene: Any) -> Any: ...
+
+
+class Source(Protocol):
+    """A scene source: the build plan, one shard's scenes and frames, a map's layers."""
+
+    def plan(self, split: str, count: int, seed: int, image_width: int, config: Any) -> Any: ...
+
+    def build_shard(self, job: Any, keep: Any) -> Any: ...
+
+    def map_layers(self, name: str) -> Any: ...
+
+
+PROTOCOLS: dict[str, type] = {
+    "encoder": Encoder,
+    "generator": Generator,
+    "aggregator": Aggregator,
+    "loss": Loss,
+    "planner": Planner,
+    "agent": Agent,
+    "source": Source,
+}  # registry kind → its call contract

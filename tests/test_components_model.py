@@ -37,6 +37,8 @@ def test_generator_contract(name: str) -> None:
     torch.manual_seed(1)
     out = generator(scene, nav, ego, alpha)
     assert out["h"].shape == (B, K, D) and torch.isfinite(out["h"]).all()
+    assert (out["p"] is not None) == factory.decodes_proposals  # the capability attribute
+    assert out["alpha"].shape == (B, K)
     if out["x"] is not None:
         assert out["x"].shape == (B, K, 8) and out["p"].shape == (B, K, 8, 2)
         assert torch.isfinite(out["p"]).all()
@@ -124,8 +126,10 @@ def test_mean_aggregator_is_the_proposal_mean() -> None:
 @pytest.mark.parametrize("generator", GENERATORS.names())
 @pytest.mark.parametrize("aggregator", AGGREGATORS.names())
 def test_planner_assembles_every_pair(generator: str, aggregator: str) -> None:
-    if generator == "none" and aggregator == "mean":
-        pytest.skip("mean aggregates decoded proposals; generator none has none")
+    if AGGREGATORS.get(aggregator).needs_proposals and not (
+        GENERATORS.get(generator).decodes_proposals
+    ):
+        pytest.skip(f"{aggregator} aggregates decoded proposals; generator {generator} has none")
     cfg = load_config(
         "smoke", [f"model.generator.name={generator}", f"model.aggregator.name={aggregator}"]
     )

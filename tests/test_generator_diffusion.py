@@ -137,13 +137,15 @@ def test_inference_is_two_decoder_calls_with_a_ddim_step_between() -> None:
 
 
 def test_anchor_count_mismatch_is_one_clear_error() -> None:
-    with pytest.raises(ValueError, match="set model.inference.counts to sum to 6"):
+    with pytest.raises(ValueError, match="set model.alpha_groups.counts to sum to 6"):
         _generator(slot_alphas=(0.5,) * 4)
     generator = _generator().eval()
     scene, nav, ego = _inputs()
     with pytest.raises(ValueError, match="set model.inference.counts to sum to 6"):
         generator(scene, nav, ego, torch.rand(B, 4))
-    cfg = load_config("smoke", ["model.generator.name=diffusion", "model.inference.counts=[16,8]"])
+    cfg = load_config(
+        "smoke", ["model.generator.name=diffusion", "model.alpha_groups.counts=[16,8]"]
+    )
     with pytest.raises(ConfigError, match="sum to 48"):
         build_model(cfg, _pca())
 
@@ -235,6 +237,7 @@ def test_train_and_predict_diffusion(drt_cache: SceneCache, tmp_path: Path) -> N
     cfg = load_config("smoke", [
         "train.batch_size=8", "train.limit_train_batches=2", "model.generator.name=diffusion",
         "model.generator.args.diffusion.anchors_count=8", "model.inference.counts=[4,4]",
+        "model.alpha_groups.counts=[4,4]",
     ])  # fmt: skip
     run = tmp_path / "run"
     train(cfg, run, drt_cache.root, progress=False)

@@ -53,6 +53,7 @@ class AggBlock(nn.Module):
 class LearnedAggregator(nn.Module):
     """(h (B, K, D), α (B, K), scene tokens (B, S, D), nav (B, D), ego (B, D)) → (B, 8, 3)."""
 
+    needs_proposals = False  # it reads h only (paper §III-D)
     # checked when the config is built (drift/ranges.py)
     ARG_RANGES = {
         "blocks": NONNEG_COUNT,

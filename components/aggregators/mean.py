@@ -33,6 +33,8 @@ def path_headings(positions: torch.Tensor) -> torch.Tensor:
 class MeanAggregator(nn.Module):
     """(h, α, scene tokens, nav, ego, proposals p (B, K, 8, 2)) → (B, 8, 3); no parameters."""
 
+    needs_proposals = True  # the mean of the decoded positions p
+
     def __init__(self, dim: int = 0, group_alphas: tuple[float, ...] = ()) -> None:
         super().__init__()
 

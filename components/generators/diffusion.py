@@ -50,14 +50,14 @@ Aggregation Head (methods.md §2.6), so the two planners differ only in the prop
   the normalized box), so drift-predict's per-scene seeds work; None draws it.
 
 α: a diffusion head has no drift intensity. The generator always returns its K anchors' modes;
-anchor i carries the α of slot i of the inference proposal set (``model.inference``; the
+anchor i carries the α of slot i of the architecture's α groups (``model.alpha_groups``; the
 planner passes that row as the fixed argument ``slot_alphas``) and returns it as
 ``out["alpha"]``, which the planner hands to the aggregator in place of its input α: the learned
 head's per-α pooling then sees the same fixed groups of anchors in training and prediction. The
 input α is otherwise unused: in training the module's α draws (32 α ~ U[0, 1]) are ignored; at
 inference its count K must be the anchor count, else a ValueError (AnchorCountError, also a
-one-line ConfigError) says to set ``model.inference.counts`` summing to it. The default set
-(32 + 16 = 48) matches the default 48 anchors; the planner checks the count when it is built.
+one-line ConfigError) says to set ``model.inference.counts`` summing to it. The default sets
+(32 + 16 = 48) match the default 48 anchors; the constructor checks ``model.alpha_groups``.
 """
 
 from __future__ import annotations
@@ -281,6 +281,8 @@ class DiffusionGenerator(nn.Module):
     h (B, K, D), p (B, K, 8, 2), x (B, K, d), α (B, K) per anchor, best (B, 8, 2), diffusion."""
 
     proposal_loss = "diffusion"  # components/losses/diffusion.py trains it (drift/train/module.py)
+    decodes_proposals = True  # p: the denoised modes
+    count_arg = "anchors_count"  # one proposal per anchor: K is fixed by this argument
     noise_dim = NUM_POSES * 2  # ε of one anchor, in the normalized box
     # checked when the config is built (drift/ranges.py)
     ARG_RANGES = {"anchors_count": COUNT, "layers": COUNT, "heads": COUNT, "dropout": FRACTION}
@@ -317,8 +319,8 @@ class DiffusionGenerator(nn.Module):
         if slot_alphas is not None and len(slot_alphas) != count:
             raise AnchorCountError(
                 f"generator diffusion has {count} anchors (model.generator.args.diffusion."
-                f"anchors_count) but the inference proposal set has {len(slot_alphas)} slots: set "
-                f"model.inference.counts to sum to {count}"
+                f"anchors_count) but model.alpha_groups has {len(slot_alphas)} slots: set "
+                f"model.alpha_groups.counts to sum to {count}"
             )
         # the per-anchor α and the schedule follow from the config: not part of the state dict
         slots = None if slot_alphas is None else torch.tensor([float(a) for a in slot_alphas])

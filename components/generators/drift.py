@@ -43,6 +43,8 @@ class DriftGenerator(nn.Module):
     p (B, K, 8, 2). ``pca`` is the fixed decoder module (drift.model.pca.TrajectoryPCA)."""
 
     proposal_loss = "drift"  # the loss that trains the proposals (drift/train/module.py)
+    decodes_proposals = True  # p: the PCA-decoded positions
+    count_arg = None  # any number of proposals in one pass
     # checked when the config is built (drift/ranges.py)
     ARG_RANGES = {"blocks": NONNEG_COUNT, "heads": COUNT, "noise_dim": COUNT}
 

@@ -19,6 +19,8 @@ class NoGenerator(nn.Module):
     """(scene tokens, nav, ego, α (B, K)) → h (B, K, D) learned tokens; x and p are None."""
 
     proposal_loss = None  # no proposals, so no proposal loss (paper Table IV)
+    decodes_proposals = False  # x and p are None
+    count_arg = None  # K only sizes the learned query tokens
 
     def __init__(self, dim: int, pca: nn.Module | None = None, latent_dim: int = 8) -> None:
         super().__init__()

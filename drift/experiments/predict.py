@@ -50,33 +50,22 @@ def predict_checkpoint(
     ``model.inference.counts=[16,8]``, …); the weights are those of the run.
     """
     from drift.model.checkpoint import load_planner
-    from drift.model.planner import inference_alpha
     from drift.train.data import SceneDataset, collate
 
     cfg, model, pca = load_planner(run_dir, overrides or ())
-    is_drift = cfg.model.planner == "drift"
-    dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=is_drift)
-    if is_drift:
-        inf = cfg.model.inference
-        alpha_row = inference_alpha(1, list(inf.alphas), list(inf.counts))[0]
-        noise_dim = getattr(model.generator, "noise_dim", None)
+    dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=model.takes_frames)
+    alpha_row = model.proposal_alpha(1)  # (1, K) the planner's proposal set, or None
     poses, proposals = [], []
     size = int(cfg.train.predict_batch_size)
     loader = torch.utils.data.DataLoader(dataset, batch_size=size, collate_fn=collate)
     with torch.no_grad():
         for batch in tqdm(loader, desc="predict", unit="batch", disable=not progress):
-            b = batch["ego"].shape[0]
-            if not is_drift:
-                poses.append(model(batch)["trajectory"].numpy())
-                continue
-            alpha = alpha_row.expand(b, -1)
             noise = None
-            if noise_dim is not None:
+            if model.noise_dim is not None:
                 tokens = [dataset.tokens[i] for i in batch["index"].tolist()]
-                noise = torch.stack(
-                    [scene_noise(t, seed, (alpha.shape[1], noise_dim)) for t in tokens]
-                )
-            outputs = model(batch, alpha, noise)
+                shape = (alpha_row.shape[1], model.noise_dim)
+                noise = torch.stack([scene_noise(t, seed, shape) for t in tokens])
+            outputs = model.propose(batch, noise=noise)
             poses.append(outputs["trajectory"].numpy())
             if outputs["p"] is not None:
                 proposals.append(outputs["p"].numpy())
@@ -84,7 +73,7 @@ def predict_checkpoint(
     if proposals:
         extra = {
             "proposals": np.concatenate(proposals).astype(np.float32),
-            "proposal_alpha": alpha_row.numpy().astype(np.float32),
+            "proposal_alpha": alpha_row[0].numpy().astype(np.float32),
         }
     stacked = np.concatenate(poses) if poses else np.zeros((0, 8, 3), np.float32)
     save_predictions(out, dataset.tokens, stacked, **extra)

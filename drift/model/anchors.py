@@ -24,10 +24,11 @@ ANCHOR_KMEANS_ITERATIONS = 100  # Lloyd iterations of the anchors' K-means (meth
 def anchors_count(cfg: DictConfig) -> int | None:
     """The number of fitted anchors the generator takes (its ``anchors_count`` argument), or
     None when its constructor takes no ``anchors``."""
+    from drift.model.build import planner_class
     from drift.model.planner import check_component_args
     from drift.registry import GENERATORS
 
-    if cfg.model.planner != "drift":
+    if not planner_class(cfg).proposes:
         return None
     name = cfg.model.generator.name
     parameters = inspect.signature(GENERATORS.get(name)).parameters

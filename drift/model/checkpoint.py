@@ -88,8 +88,7 @@ def load_planner(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainedP
     from drift.train.rundir import load_run_config
 
     run_dir = Path(run_dir)
-    trained = load_run_config(run_dir)
-    cfg = apply_overrides(trained, list(overrides))
+    cfg = apply_overrides(load_run_config(run_dir), list(overrides))
     validate(cfg)
     weights_path = run_dir / MODEL_FILE
     if not weights_path.exists():
@@ -97,24 +96,14 @@ def load_planner(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainedP
             f"{run_dir}: no final weights {weights_path.name}; finish drift-train first"
         )
     pca = TrajectoryPCA.load(run_dir / "pca.npz")
-    # the model is built with the proposal set it was trained with (the Aggregation Head's α
-    # groups, a diffusion head's slot α); an inference α mix or count is pooled by the nearest
-    # trained group (components/aggregators/learned.py)
-    trained_set = trained.model.inference
-    built = apply_overrides(
-        cfg,
-        [
-            f"model.inference.alphas={list(trained_set.alphas)}",
-            f"model.inference.counts={list(trained_set.counts)}",
-        ],
-    )
     anchors_path = run_dir / ANCHORS_FILE  # a generator's fitted anchors (drift/model/anchors.py)
     anchors = load_anchors(anchors_path) if anchors_path.exists() else None
-    model = build_model(built, pca, anchors)
+    # runtime overrides build the model as they say: model.inference sizes no parameter (the
+    # α groups are model.alpha_groups, an architecture key), so nothing is undone here
+    model = build_model(cfg, pca, anchors)
     state = load_weights(weights_path)
-    if cfg.model.planner == "drift" and not any(
-        k.startswith("aggregator.") for k in model.state_dict()
-    ):  # e.g. `mean` on the full model's checkpoint (paper Table IV)
+    if not any(k.startswith("aggregator.") for k in model.state_dict()):
+        # an aggregator without weights (`mean`) on the full model's checkpoint (Table IV)
         state = {k: v for k, v in state.items() if not k.startswith("aggregator.")}
     check_state(run_dir, model.state_dict(), state)
     model.load_state_dict(state)

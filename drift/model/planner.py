@@ -5,13 +5,16 @@ Inputs are a batch dict (drift/train/data.py): frames (B, 4, 3, H, W) float in [
 command (B, 4) one-hot, ego (B, 4) = (vx, vy, ax, ay).
 
 The aggregator gets the generator's ``out["alpha"]``: the input α for `drift` and `none`; for a
-generator with fixed proposal slots (`diffusion`: one mode per anchor) the α of each slot in
-the inference set, which the planner passes as the fixed argument ``slot_alphas``.
+generator with fixed proposal slots (`diffusion`: one mode per anchor) the α of each slot,
+which the planner passes as the fixed argument ``slot_alphas``. Both the aggregator's α groups
+(``group_alphas``) and the slot α come from ``model.alpha_groups``, an architecture setting;
+``model.inference`` (the proposal set :meth:`DriftPlanner.propose` runs) is runtime only.
 """
 
 from __future__ import annotations
 
 import inspect
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -27,7 +30,7 @@ EGO_SCALE = (10.0, 2.0, 3.0, 3.0)
 
 # constructor arguments the planner sets itself (not config): generators and aggregators.
 # anchors: fitted trajectory anchors (K, 8, 2) from the run directory (drift/train/run.py) or
-# None; slot_alphas: the α of each slot of the inference proposal set (model.inference)
+# None; slot_alphas: the α of each slot, group_alphas: the α groups (model.alpha_groups)
 FIXED_ARGS = {
     "generator": ("dim", "pca", "latent_dim", "anchors", "slot_alphas"),
     "aggregator": ("dim", "group_alphas"),
@@ -75,26 +78,62 @@ class ConditionTokens(nn.Module):
 class DriftPlanner(nn.Module):
     """frames, command, ego, α (B, K) → {"h", "x", "p", "alpha", "trajectory" (B, 8, 3)}.
 
-    ``anchors`` (K, 8, 2) or None: the fitted anchors of a generator that takes them."""
+    ``anchors`` (K, 8, 2) or None: the fitted anchors of a generator that takes them. The
+    planner owns its inference proposal set (``model.inference``, a runtime setting: no
+    parameter depends on it): :meth:`proposal_alpha` is the one place its (B, K) α row is
+    built, :meth:`propose` runs the planner on it."""
+
+    takes_frames = True  # the encoder reads the camera history
+    proposes = True  # a proposal set: α per proposal, stage 1 trains the generator
+    loss_weights = None  # the config's stage weights (drift/train/module.py)
+
+    @classmethod
+    def from_config(cls, model_cfg: Any, pca: nn.Module, anchors: Any = None) -> DriftPlanner:
+        return cls(model_cfg, pca, anchors=anchors)
 
     def __init__(self, model_cfg: Any, pca: nn.Module, anchors: Any = None) -> None:
         super().__init__()
+        inference = model_cfg.inference
+        self.inference_set = (
+            tuple(float(a) for a in inference.alphas),
+            tuple(int(n) for n in inference.counts),
+        )
         dim = int(model_cfg.dim)
         self.dim = dim
         self.encoder = create_component(ENCODERS, model_cfg.encoder)
         encoder_dim = getattr(self.encoder, "dim", dim)
         self.scene_projection = nn.Linear(encoder_dim, dim) if encoder_dim != dim else nn.Identity()
         self.conditions = ConditionTokens(dim)
-        inf = model_cfg.inference
-        slot_alphas = tuple(inference_alpha(1, list(inf.alphas), list(inf.counts))[0].tolist())
+        # architecture (model.alpha_groups), not the runtime inference set: the head's per-α
+        # query pools and a fixed-slot generator's slot α do not change with model.inference
+        groups = model_cfg.alpha_groups
+        self.group_alphas = tuple(float(a) for a in groups.alphas)
+        slot_alphas = tuple(inference_alpha(1, groups.alphas, groups.counts)[0].tolist())
         self.generator = create_component(
             GENERATORS, model_cfg.generator, dim=dim, pca=pca, latent_dim=int(model_cfg.latent_dim),
             anchors=anchors, slot_alphas=slot_alphas,
         )  # fmt: skip
-        self.group_alphas = tuple(float(a) for a in model_cfg.inference.alphas)
         self.aggregator = create_component(
             AGGREGATORS, model_cfg.aggregator, dim=dim, group_alphas=self.group_alphas,
         )  # fmt: skip
+
+    @property
+    def noise_dim(self) -> int | None:
+        """Size of one proposal's noise vector (drift-predict's per-scene seeds), or None."""
+        return getattr(self.generator, "noise_dim", None)
+
+    def proposal_alpha(self, batch_size: int) -> torch.Tensor:
+        """(B, K) the inference proposal set on the planner's device (paper §III-D)."""
+        device = next(self.parameters()).device
+        return inference_alpha(batch_size, *self.inference_set).to(device)
+
+    def propose(
+        self, batch: dict, alpha: torch.Tensor | None = None, noise: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The planner on its proposal set (``alpha`` None) or on a given (B, K) α."""
+        if alpha is None:
+            alpha = self.proposal_alpha(batch["command"].shape[0])
+        return self(batch, alpha, noise)
 
     @property
     def encoder_pretrained(self) -> bool:
@@ -122,8 +161,11 @@ class DriftPlanner(nn.Module):
         return out
 
 
-def inference_alpha(batch_size: int, alphas: list[float], counts: list[int]) -> torch.Tensor:
-    """(B, K) the fixed proposal set: counts[i] proposals at alphas[i] (paper §III-D)."""
+def inference_alpha(
+    batch_size: int, alphas: Sequence[float], counts: Sequence[int]
+) -> torch.Tensor:
+    """(B, K) the fixed proposal set: counts[i] proposals at alphas[i] (paper §III-D); callers
+    outside this module use :meth:`DriftPlanner.proposal_alpha`."""
     if len(alphas) != len(counts) or min(counts, default=0) <= 0:
         raise ConfigError(
             f"model.inference: alphas {list(alphas)} and counts {list(counts)} need equal "

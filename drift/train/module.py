@@ -20,23 +20,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from drift.config import PROPOSAL
 from drift.errors import DriftError
+from drift.model.build import build_model, planner_class
 from drift.model.pca import TrajectoryPCA
 from drift.registry import GENERATORS, LOSSES
 
 
 class NonFiniteLossError(DriftError):
     """A NaN / inf loss: the run stops; the last good checkpoint is kept."""
-
-
-def build_model(cfg: DictConfig, pca: TrajectoryPCA, anchors: Any = None) -> torch.nn.Module:
-    """The planner; ``anchors`` (K, 8, 2): a run's fitted generator anchors (anchors.npz) or None."""
-    if cfg.model.planner == "ego_mlp":
-        from drift.model.ego_mlp import EgoStatusMLP
-
-        return EgoStatusMLP()
-    from drift.model.planner import DriftPlanner
-
-    return DriftPlanner(cfg.model, pca.torch_decoder(), anchors=anchors)
 
 
 def proposal_loss(cfg: DictConfig) -> str | None:
@@ -47,8 +37,9 @@ def proposal_loss(cfg: DictConfig) -> str | None:
 
 def stage_weights(cfg: DictConfig, stage: int) -> dict[str, float]:
     """The loss weights of a stage, without disabled losses (``losses.<name>.enabled=false``)."""
-    if cfg.model.planner == "ego_mlp":
-        return {"trajectory": 1.0}  # navsim.md §5.1: the ego MLP's only loss is on its poses
+    fixed = planner_class(cfg).loss_weights
+    if fixed is not None:
+        return dict(fixed)  # a planner with its own losses (ego_mlp: its poses only, §5.1)
     weights = cfg.losses.stage1_weights if stage == 1 else cfg.losses.stage2_weights
     own = proposal_loss(cfg)
     out = {}
@@ -99,9 +90,9 @@ class PlannerModule(L.LightningModule):
         if not self.weights:
             raise DriftError(f"stage {stage} has no enabled loss with a positive weight")
         self.losses = create_losses(cfg, list(self.weights))
-        self.is_drift = cfg.model.planner == "drift"
+        self.proposes = bool(self.model.proposes)  # a proposal set: α draws, stage 1
         self.total_steps: int | None = None  # optimizer steps of this stage (drift/train/run.py)
-        if self.is_drift and stage == 1:
+        if self.proposes and stage == 1:
             frozen = encoder_frozen_in_stage1(cfg, self.model.encoder_pretrained)
             # paper §IV-B: the pretrained ViT is frozen; its projection to the planner width
             # (new, untrained) keeps learning, as in Drive-JEPA
@@ -117,16 +108,13 @@ class PlannerModule(L.LightningModule):
     # ---- forward ---------------------------------------------------------------------------
     def training_alpha(self, batch_size: int) -> torch.Tensor:
         if self.cfg.model.train_alpha == "inference_mix":
-            from drift.model.planner import inference_alpha
-
-            inf = self.cfg.model.inference
-            return inference_alpha(batch_size, list(inf.alphas), list(inf.counts)).to(self.device)
+            return self.model.proposal_alpha(batch_size)
         k = int(self.cfg.model.train_proposals)
         return torch.rand(batch_size, k, device=self.device)  # paper §IV-B: α ~ U[0, 1]
 
     def _step(self, batch: dict, prefix: str) -> torch.Tensor:
-        alpha = self.training_alpha(batch["ego"].shape[0]) if self.is_drift else None
-        if self.is_drift:
+        alpha = self.training_alpha(batch["ego"].shape[0]) if self.proposes else None
+        if self.proposes:
             outputs = self.model(batch, alpha, aggregate=self.stage == 2)
         else:
             outputs = self.model(batch, alpha)

@@ -33,6 +33,7 @@ from torch.utils.data import DataLoader
 from drift.data.atomic import atomic_open
 from drift.errors import DriftError
 from drift.model.anchors import ANCHORS_FILE, load_or_fit_anchors, save_anchors
+from drift.model.build import planner_class
 from drift.model.checkpoint import MODEL_FILE
 from drift.model.pca import TrajectoryPCA
 from drift.train.data import SceneDataset, collate
@@ -68,7 +69,7 @@ def stages(cfg: DictConfig) -> list[tuple[int, int]]:
     """(stage, epochs) to run. ego_mlp has one stage (its epochs are stage2_epochs); so has a
     planner without a proposal generator (``generator=none``): stage 1 trains the decoder on the
     drift loss alone, and there is neither (paper Table IV, "w/o Decoder")."""
-    if cfg.model.planner == "ego_mlp" or not stage_weights(cfg, 1):
+    if not planner_class(cfg).proposes or not stage_weights(cfg, 1):
         return [(2, int(cfg.train.stage2_epochs))]
     return [(1, int(cfg.train.stage1_epochs)), (2, int(cfg.train.stage2_epochs))]
 
@@ -81,7 +82,7 @@ def training_budget(cfg: DictConfig) -> dict[str, int]:
     epochs = dict(stages(cfg))
     encoder = cfg.model.encoder
     pretrained = bool((encoder.args.get(encoder.name) or {}).get("weights"))
-    has_encoder = cfg.model.planner == "drift"
+    has_encoder = planner_class(cfg).takes_frames
     stage1 = epochs.get(1, 0)
     return {
         "stage1_epochs": stage1,
@@ -389,6 +390,54 @@ def train(
         raise TrainingInterrupted(signum, state["where"]) from None
 
 
+def _datasets(
+    cfg: DictConfig, pca: TrajectoryPCA, scenes_dir: Path, val_dir: str | Path | None,
+    progress: bool,
+) -> tuple[SceneDataset, SceneDataset | None]:  # fmt: skip
+    """The train and val datasets with what the stages' losses need (the drift loss's prior
+    sets, the road loss's raster) and the camera frames when the planner reads them; they write
+    only to the derived-data cache (prior, road), never to the caches."""
+    needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
+    proposes, frames = planner_class(cfg).proposes, planner_class(cfg).takes_frames
+    train_set = SceneDataset(
+        scenes_dir, pca, with_prior="drift" in needs and proposes,
+        with_road="road" in needs, progress=progress, with_frames=frames,
+    )  # fmt: skip
+    val_set = None
+    if val_dir is not None:
+        val_set = SceneDataset(
+            val_dir, pca, with_prior="drift" in needs and proposes,
+            with_road="road" in needs, prior_pool=scenes_dir, progress=progress,
+            with_frames=frames,
+        )  # fmt: skip
+    return train_set, val_set
+
+
+def _trainer(
+    cfg: DictConfig, root: Path, stage: int, epochs: int, label: str, request: _StopRequest,
+    progress: bool,
+) -> L.Trainer:  # fmt: skip
+    """The Lightning Trainer of one stage: checkpoints of every epoch in its stage folder,
+    per-batch re-seeding, the stop request, the stage's progress bar."""
+    checkpoint = ModelCheckpoint(
+        # top_k 1 without a monitor keeps the newest epoch; Lightning writes last.ckpt only
+        # when it saved a checkpoint in that step, so top_k 0 would never save one
+        dirpath=root / "checkpoints" / f"stage{stage}", filename="epoch{epoch:03d}",
+        save_last=True, save_top_k=1, every_n_epochs=1, auto_insert_metric_name=False,
+    )  # fmt: skip
+    return L.Trainer(
+        max_epochs=epochs, accelerator=cfg.train.accelerator, devices=int(cfg.train.devices),
+        num_nodes=int(cfg.train.num_nodes), strategy=cfg.train.strategy,
+        precision=cfg.train.precision, deterministic=bool(cfg.train.deterministic),
+        gradient_clip_val=float(cfg.train.grad_clip), logger=_logger(cfg, root, stage),
+        callbacks=[checkpoint, EpochSeed(int(cfg.seed), stage), _StopAtBatch(request),
+                   *([StageProgressBar(label, epochs)] if progress else [])],
+        enable_progress_bar=progress, log_every_n_steps=int(cfg.train.log_every_n_steps),
+        limit_train_batches=cfg.train.limit_train_batches, enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )  # fmt: skip
+
+
 def _train(
     cfg: DictConfig,
     root: Path,
@@ -419,22 +468,9 @@ def _train(
     # build every part once before anything is written: a bad component argument or a missing
     # weights folder fails here with its one line and leaves no half-made run directory
     first = PlannerModule(cfg, pca, stages(cfg)[0][0], anchors)
-    frozen = first.is_drift and encoder_frozen_in_stage1(cfg, first.model.encoder_pretrained)
+    frozen = first.proposes and encoder_frozen_in_stage1(cfg, first.model.encoder_pretrained)
     del first
-    needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
-    drift_planner = cfg.model.planner == "drift"
-    # the datasets write only to the derived-data cache (prior, road), never to the caches
-    train_set = SceneDataset(
-        scenes_dir, pca, with_prior="drift" in needs and drift_planner,
-        with_road="road" in needs, progress=progress, with_frames=drift_planner,
-    )  # fmt: skip
-    val_set = None
-    if val_dir is not None:
-        val_set = SceneDataset(
-            val_dir, pca, with_prior="drift" in needs and drift_planner,
-            with_road="road" in needs, prior_pool=scenes_dir, progress=progress,
-            with_frames=drift_planner,
-        )  # fmt: skip
+    train_set, val_set = _datasets(cfg, pca, scenes_dir, val_dir, progress)
     prepare_run_dir(root, cfg, data)
     if not (root / "pca.npz").exists():
         pca.save(root / "pca.npz")
@@ -458,23 +494,7 @@ def _train(
         if previous_state is not None:
             module.model.load_state_dict(previous_state)  # stage 2 starts from stage 1
         L.seed_everything(int(cfg.seed) + stage, workers=True, verbose=False)
-        checkpoint = ModelCheckpoint(
-            # top_k 1 without a monitor keeps the newest epoch; Lightning writes last.ckpt only
-            # when it saved a checkpoint in that step, so top_k 0 would never save one
-            dirpath=stage_dir, filename="epoch{epoch:03d}", save_last=True, save_top_k=1,
-            every_n_epochs=1, auto_insert_metric_name=False,
-        )  # fmt: skip
-        trainer = L.Trainer(
-            max_epochs=epochs, accelerator=cfg.train.accelerator, devices=int(cfg.train.devices),
-            num_nodes=int(cfg.train.num_nodes), strategy=cfg.train.strategy,
-            precision=cfg.train.precision, deterministic=bool(cfg.train.deterministic),
-            gradient_clip_val=float(cfg.train.grad_clip), logger=_logger(cfg, root, stage),
-            callbacks=[checkpoint, EpochSeed(int(cfg.seed), stage), _StopAtBatch(request),
-                       *([StageProgressBar(label, epochs)] if progress else [])],
-            enable_progress_bar=progress, log_every_n_steps=int(cfg.train.log_every_n_steps),
-            limit_train_batches=cfg.train.limit_train_batches, enable_model_summary=False,
-            num_sanity_val_steps=0,
-        )  # fmt: skip
+        trainer = _trainer(cfg, root, stage, epochs, label, request, progress)
         last = stage_dir / "last.ckpt"
         if not announced:  # once per run, before the first stage that trains
             announced = True
