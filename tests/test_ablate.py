@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from drift.data.cache import SceneCache
-from drift.experiments.grid import load_grid
+from drift.experiments.grid.grid import load_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIDS = sorted(p.stem for p in (ROOT / "ablations").glob("*.yaml"))
@@ -40,7 +40,7 @@ def ablate_command(runs: Path, train: Path, test: Path, *extra: str, grid: str) 
 @pytest.mark.parametrize("name", GRIDS)
 def test_every_grid_resolves(name: str, tmp_path: Path) -> None:
     """Every shipped grid parses and every cell's config (train + inference) is valid."""
-    from drift.experiments.ablate import plan_tasks
+    from drift.experiments.grid.ablate import plan_tasks
 
     grid = load_grid(name)
     assert grid.cells and len({c.name for c in grid.cells}) == len(grid.cells)
@@ -51,7 +51,7 @@ def test_every_grid_resolves(name: str, tmp_path: Path) -> None:
 
 def test_component_table_cells_share_training(tmp_path: Path, drt_cache: SceneCache) -> None:
     """Table IV: five rows, four trainings (mean of 48 reuses the full model's checkpoint)."""
-    from drift.experiments.ablate import plan_tasks
+    from drift.experiments.grid.ablate import plan_tasks
     from drift.experiments.runs import train_run_dir
 
     tasks = plan_tasks(load_grid("component_table"), "smoke", [0], [], tmp_path)
@@ -186,7 +186,7 @@ def test_killed_grid_resumes_to_the_same_results(
 
 
 def test_paired_bootstrap() -> None:
-    from drift.experiments.report import paired_bootstrap
+    from drift.experiments.report.tables import paired_bootstrap
 
     rng = np.random.default_rng(1)
     reference = rng.uniform(0, 1, 500)
@@ -203,7 +203,7 @@ def test_paired_bootstrap() -> None:
 
 
 def test_report_lists_missing_cells(tmp_path: Path) -> None:
-    from drift.experiments.report import build_report
+    from drift.experiments.report.build import build_report
 
     experiment = tmp_path / "runs" / "x"
     experiment.mkdir(parents=True)

@@ -23,7 +23,11 @@ import torch
 from drift.cli import bench as bench_cli
 from drift.cli import report as report_cli
 from drift.cli import run
-from drift.experiments import latency_bench as lb
+from drift.experiments.bench.latency import run_latency
+from drift.experiments.bench.protocol import PROTOCOL, QUICK_CALLS, QUICK_WARMUP
+from drift.experiments.bench.spec import LatencySpec
+from drift.experiments.bench.subjects import build_random, inputs, module_fn, scaled_counts
+from drift.experiments.bench.summary import format_latency
 
 ROOT = Path(__file__).resolve().parents[1]
 GPU_SH = ROOT / "bench" / "gpu.sh"
@@ -44,12 +48,12 @@ def _check_stats(row: dict) -> None:
     assert row["median_ms"] > 0
     assert row["p90_ms"] >= row["median_ms"]
     assert row["iqr_ms"] >= 0
-    assert row["calls"] == lb.QUICK_CALLS and row["warmup"] == lb.QUICK_WARMUP
+    assert row["calls"] == QUICK_CALLS and row["warmup"] == QUICK_WARMUP
 
 
 def test_latency_json_is_well_formed(latency_file: Path) -> None:
     data = json.loads(latency_file.read_text())
-    assert data["protocol"] == lb.PROTOCOL == "drift-latency-v2"
+    assert data["protocol"] == PROTOCOL == "drift-latency-v2"
     assert data["complete"] is True
     assert data["quick"] is True and "quick" in data["quick_note"]
     assert data["profile"] == "smoke" and data["batch_size"] == 1 and data["seed"] == 0
@@ -113,11 +117,11 @@ def test_compile_columns_and_compile_failures(tmp_path: Path, monkeypatch) -> No
         return fn
 
     monkeypatch.setattr(torch, "compile", fake_compile)
-    spec = lb.LatencySpec(profile="smoke", device="cpu", ks=[8], quick=True,
+    spec = LatencySpec(profile="smoke", device="cpu", ks=[8], quick=True,
                           compile_modes=["eager", "default"], precisions=["fp32"],
                           generators=["drift", "diffusion"])  # fmt: skip
     out = tmp_path / "compiled.json"
-    data = lb.run_latency(spec, out, log=lambda line: None)
+    data = run_latency(spec, out, log=lambda line: None)
     assert json.loads(out.read_text())["complete"] is True
     compiled = [r for r in data["results"] if r["compile"] == "default"]
     assert len(compiled) == 4  # 2 generators × (module, full)
@@ -131,14 +135,14 @@ def test_compile_columns_and_compile_failures(tmp_path: Path, monkeypatch) -> No
         assert row["reason"] == "RuntimeError: no C++ compiler second line"
     assert len(data["compile"]) == 4
     assert any("failed" in c for c in data["compile"])
-    assert "failed" in lb.format_latency(data)
+    assert "failed" in format_latency(data)
 
 
 def test_budget_marks_skipped_rows(tmp_path: Path) -> None:
-    spec = lb.LatencySpec(profile="smoke", device="cpu", ks=[1], quick=True,
+    spec = LatencySpec(profile="smoke", device="cpu", ks=[1], quick=True,
                           compile_modes=["eager"], precisions=["fp32"],
                           generators=["drift"], budget_s=1e-9)  # fmt: skip
-    data = lb.run_latency(spec, None, log=lambda line: None)
+    data = run_latency(spec, None, log=lambda line: None)
     assert all(r["status"] == "skipped" for r in data["results"] + data["k_sweep"])
     assert "time budget" in data["results"][0]["reason"]
 
@@ -175,11 +179,11 @@ def test_cuda_without_cuda_is_one_line_exit_2(capsys) -> None:  # noqa: ANN001
 
 
 def test_scaled_counts_keep_the_mix() -> None:
-    assert lb.scaled_counts([0.5, 0.9], [32, 16], 48) == ([0.5, 0.9], [32, 16])
-    assert lb.scaled_counts([0.5, 0.9], [32, 16], 96) == ([0.5, 0.9], [64, 32])
-    assert lb.scaled_counts([0.5, 0.9], [32, 16], 1) == ([0.5], [1])
+    assert scaled_counts([0.5, 0.9], [32, 16], 48) == ([0.5, 0.9], [32, 16])
+    assert scaled_counts([0.5, 0.9], [32, 16], 96) == ([0.5, 0.9], [64, 32])
+    assert scaled_counts([0.5, 0.9], [32, 16], 1) == ([0.5], [1])
     for k in (1, 2, 7, 8, 16, 100):
-        assert sum(lb.scaled_counts([0.5, 0.9], [32, 16], k)[1]) == k
+        assert sum(scaled_counts([0.5, 0.9], [32, 16], k)[1]) == k
 
 
 # ---- drift-report --bench ---------------------------------------------------------------------
@@ -214,7 +218,7 @@ def test_report_renders_the_bench_json(latency_file: Path, tmp_path: Path, capsy
 
 
 def test_train_throughput_json(tmp_path: Path) -> None:
-    from drift.experiments.report import bench_throughput_table, load_bench
+    from drift.experiments.report.bench import bench_throughput_table, load_bench
 
     out = tmp_path / "tp.json"
     argv = ["train-throughput", "--profile", "smoke", "--quick", "--batch-size", "4",
@@ -340,8 +344,8 @@ def test_proposals_are_generated_in_one_batched_pass() -> None:
     from drift.config import load_config
 
     spec_cfg = load_config("smoke")
-    subjects = lb.build_random(spec_cfg, ["drift", "diffusion"], torch.device("cpu"), 0)
-    frames = lb.inputs(spec_cfg, torch.device("cpu"), 0)
+    subjects = build_random(spec_cfg, ["drift", "diffusion"], torch.device("cpu"), 0)
+    frames = inputs(spec_cfg, torch.device("cpu"), 0)
     for s in subjects:
         calls = {"n": 0}
         blocks = s.model.generator.blocks if s.generator == "drift" else [s.model.generator.decoder]
@@ -375,12 +379,12 @@ def test_module_forward_has_no_host_sync_on_cuda() -> None:
 
     device = torch.device("cuda")
     cfg = load_config("smoke")
-    subjects = lb.build_random(cfg, list(GENERATORS), device, 0)
-    batch = lb.inputs(cfg, device, 0)
+    subjects = build_random(cfg, list(GENERATORS), device, 0)
+    batch = inputs(cfg, device, 0)
     with torch.inference_mode():
         for s in subjects:
             scene = s.model.scene_tokens(batch["frames"])
-            fn = lb.module_fn(s.model)
+            fn = module_fn(s.model)
             fn(scene, batch["command"], batch["ego"], s.alpha, s.noise)  # warm (lazy init)
             torch.cuda.synchronize()
             torch.cuda.set_sync_debug_mode("error")

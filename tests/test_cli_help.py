@@ -124,7 +124,7 @@ def test_examples_parse_and_name_real_things(prog: str) -> None:
     """An example must work on a fresh clone: it parses, its profile and grid exist, its repo
     files exist, and its --set keys are real config keys with valid values."""
     from drift.config import PROFILES, load_config
-    from drift.experiments.grid import load_grid
+    from drift.experiments.grid.grid import load_grid
 
     parser = PARSERS[prog]
     for line in _examples(parser):

@@ -185,7 +185,7 @@ def test_killed_rescore_does_not_leave_the_old_summary(
 # ---- grids: two drift-ablate processes on one --runs ---------------------------------------------
 TRACE = """
 import os, runpy, sys
-import drift.experiments.ablate as ablate
+import drift.experiments.grid.ablate as ablate
 original = ablate.run_task
 def traced(task, *args, **kwargs):
     with open({log!r}, "a") as handle:

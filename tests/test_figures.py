@@ -12,8 +12,8 @@ import pytest
 from drift.data.cache import SceneCache
 from drift.data.predictions import save_predictions
 from drift.errors import DriftError
-from drift.experiments import figures
-from drift.experiments.figures import curve_figure, pick_scenes, proposals_figure
+from drift.experiments.report import figures
+from drift.experiments.report.figures import curve_figure, pick_scenes, proposals_figure
 
 ALPHA = np.array([0.5] * 32 + [0.9] * 16, dtype=np.float32)
 
@@ -139,3 +139,65 @@ def test_curve_figure_numeric_log2(tmp_path: Path) -> None:
     assert _png_shape(curve_figure(narrow, "K", tmp_path / "n.png", "K", "linear"))[1] > 0
     with pytest.raises(DriftError):
         curve_figure([], "K", tmp_path / "e.png", "K", "empty")
+
+
+def _drawn(monkeypatch: pytest.MonkeyPatch) -> list:
+    """The figures proposals_figure saves (their axes hold what was drawn)."""
+    saved = []
+    save = figures._save
+
+    def keep(fig, out):  # noqa: ANN001, ANN202
+        saved.append(fig)
+        return save(fig, out)
+
+    monkeypatch.setattr(figures, "_save", keep)
+    return saved
+
+
+def test_proposals_figure_draws_plan_expert_and_each_alpha_group(
+    tiny_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """What each panel draws, not only the PNG's size: the final plan where the file puts it
+    (BEV: x right = -y, up = forward), every proposal in its α group's colour, the legend."""
+    from matplotlib.colors import to_rgba
+
+    saved = _drawn(monkeypatch)
+    preds = _predictions(tiny_cache, tmp_path / "pred.npz")
+    tokens = tiny_cache.tokens[:2]
+    proposals_figure(tiny_cache.root, preds, tokens, tmp_path / "fig3.png")
+    with np.load(preds) as data:
+        rows = {str(t): i for i, t in enumerate(data["tokens"])}
+        poses, props = data["poses"], data["proposals"]
+    axes = saved[0].axes
+    for ax, token in zip(axes, tokens, strict=True):
+        lines = {id(line): line for line in ax.get_lines()}.values()
+        plan = poses[rows[token]]
+        plan_lines = [ln for ln in lines if ln.get_label() == "final plan"]
+        assert len(plan_lines) == 1
+        np.testing.assert_allclose(plan_lines[0].get_xdata(), -plan[:, 1], atol=1e-5)
+        np.testing.assert_allclose(plan_lines[0].get_ydata(), plan[:, 0], atol=1e-5)
+        assert to_rgba(plan_lines[0].get_color()) == to_rgba(figures.PLAN_COLOR)
+        for g, (value, count) in enumerate([(0.5, 32), (0.9, 16)]):
+            color = to_rgba(figures.ALPHA_GROUP_COLORS[g])
+            group = [ln for ln in lines if to_rgba(ln.get_color())[:3] == color[:3]
+                     and len(ln.get_xdata()) == 8]  # fmt: skip
+            assert len(group) == count, (value, len(group))
+            chosen = props[rows[token]][ALPHA == value]
+            drawn = np.array(sorted(tuple(ln.get_ydata()) for ln in group))
+            expected = np.array(sorted(tuple(p[:, 0].astype(np.float64)) for p in chosen))
+            np.testing.assert_allclose(drawn, expected, atol=1e-4)
+        assert "proposals" in ax.get_title() and token in ax.get_title()
+    labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
+    assert "final plan" in labels and "proposals α = 0.5 (32)" in labels
+    assert "proposals α = 0.9 (16)" in labels and axes[1].get_legend() is None
+
+
+def test_proposals_figure_plan_only_draws_no_proposals(
+    tiny_cache: SceneCache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    saved = _drawn(monkeypatch)
+    preds = _predictions(tiny_cache, tmp_path / "plan_only.npz", proposals=False)
+    proposals_figure(tiny_cache.root, preds, tiny_cache.tokens[:1], tmp_path / "p.png")
+    ax = saved[0].axes[0]
+    assert "no proposals" in ax.get_title()
+    assert not any(ln.get_label().startswith("proposals") for ln in ax.get_lines())

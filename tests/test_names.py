@@ -70,8 +70,8 @@ def test_dot_names_are_refused_and_nothing_is_written_outside_runs(
 
 def test_experiment_name_is_checked_for_grids_built_in_code(tmp_path: Path) -> None:
     """A Grid made by library code (not load_grid) still cannot name a folder `..`."""
-    from drift.experiments.ablate import experiment_name
-    from drift.experiments.grid import Cell, Grid
+    from drift.experiments.grid.ablate import experiment_name
+    from drift.experiments.grid.grid import Cell, Grid
 
     grid = Grid("..", "t", "ablation", None, "test", (Cell("a", "a"),), tmp_path / "g.yaml")
     with pytest.raises(ConfigError, match="experiment name"):
@@ -80,7 +80,7 @@ def test_experiment_name_is_checked_for_grids_built_in_code(tmp_path: Path) -> N
 
 @pytest.mark.parametrize("name", ["..", "a/../b", "./x", "a/.hidden", "a//b", "/abs"])
 def test_study_names_are_refused(name: str) -> None:
-    from drift.experiments.sweep import check_study_name, parse_space
+    from drift.experiments.sweep.space import check_study_name, parse_space
 
     with pytest.raises(ConfigError):
         check_study_name(name)
@@ -91,7 +91,7 @@ def test_study_names_are_refused(name: str) -> None:
 
 
 def test_study_names_with_parts_are_kept() -> None:
-    from drift.experiments.sweep import check_study_name
+    from drift.experiments.sweep.space import check_study_name
 
     assert check_study_name("group/alpha_mix.v2") == "group/alpha_mix.v2"
 

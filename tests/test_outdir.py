@@ -131,18 +131,18 @@ COMMANDS = {
     "prior-png": ("data", "prior --scenes {scenes} --png {out} --no-progress", "file",
                   "drift.data.prior:ensure_prior"),
     "report": ("report", "--runs {root} --out {out}", "dir",
-               "drift.experiments.report:find_experiments"),
+               "drift.experiments.report.build:find_experiments"),
     "bench": ("bench", "latency --profile smoke --quick --out {out}", "file",
-              "drift.experiments.latency_bench:run_latency"),
+              "drift.experiments.bench.latency:run_latency"),
     "ablate-runs": ("ablate", "--grid {grid} --profile smoke --train-scenes {scenes} "
                     "--test-scenes {scenes} --runs {out} --no-progress", "dir",
-                    "drift.experiments.ablate:run_grid_jobs"),
+                    "drift.experiments.grid.ablate:run_grid_jobs"),
     "ablate-reports": ("ablate", "--grid {grid} --profile smoke --train-scenes {scenes} "
                        "--test-scenes {scenes} --runs {root}/runs --reports {out} --no-progress",
-                       "dir", "drift.experiments.ablate:run_grid_jobs"),
+                       "dir", "drift.experiments.grid.ablate:run_grid_jobs"),
     "sweep": ("sweep", "run --storage journal:{root}/j.journal --study s --trials 1 --runs {out} "
               "--train-scenes {scenes} --val-scenes {scenes} --no-progress", "dir",
-              "drift.experiments.sweep:run_worker"),
+              "drift.experiments.sweep.worker:run_worker"),
 }  # fmt: skip
 
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drift.experiments.report import build_report, build_report_from_data
-from drift.experiments.stats import align_seeds, hierarchical_ci, paired_difference, seed_sd
+from drift.experiments.report.build import build_report, build_report_from_data
+from drift.experiments.report.stats import align_seeds, hierarchical_ci, paired_difference, seed_sd
 from drift.scoring.evaluate import EPDMS_COLUMNS, PDMS_COLUMNS, bootstrap_ci
 
 SCENES = 60
@@ -106,11 +106,13 @@ def test_from_data_cli_and_a_damaged_file(tmp_path: Path) -> None:
 
 def test_robustness_csv_keeps_its_metric_column(tmp_path: Path) -> None:
     """The metadata no longer overwrites a row's own `metric` value (issue 12 G)."""
-    from drift.experiments.report import csv_text, load_experiment, robustness_table
+    from drift.experiments.report.experiment import load_experiment
+    from drift.experiments.report.render import csv_text
+    from drift.experiments.report.tables import robustness_table
 
     experiment = make_experiment(tmp_path / "runs", [0], {"full": 0.0, "other": -0.1})
     loaded = load_experiment(experiment)
-    from drift.experiments.report import metadata
+    from drift.experiments.report.tables import metadata
 
     rows = list(csv.DictReader(io.StringIO(csv_text([robustness_table(loaded)],
                                                     metadata(loaded)))))  # fmt: skip

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from drift.experiments.report import build_bench_report, build_report_from_data
+from drift.experiments.report.bench import build_bench_report
+from drift.experiments.report.build import build_report_from_data
 
 REPORTS = Path(__file__).resolve().parents[1] / "reports"
 TABLES = sorted(REPORTS.glob("*.md"))

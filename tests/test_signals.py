@@ -196,6 +196,6 @@ def test_ablate_cell_processes_stop(scored_cache: Path, tmp_path: Path) -> None:
     args = ["--grid", str(grid), "--profile", "smoke", "--train-scenes", str(scored_cache),
             "--test-scenes", str(scored_cache), "--runs", str(runs), "--reports", str(reports),
             "--jobs", "2", "--no-progress"]  # fmt: skip
-    interrupt(tmp_path, "drift.cli.ablate", args, "drift.experiments.ablate:run_task")
+    interrupt(tmp_path, "drift.cli.ablate", args, "drift.experiments.grid.ablate:run_task")
     assert not list(runs.rglob("summary.json"))
     assert not reports.exists() or not list(reports.iterdir())

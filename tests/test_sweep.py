@@ -25,8 +25,17 @@ from drift.cli.sweep import main
 from drift.data.cache import SceneCache
 from drift.data.predictions import load_predictions
 from drift.errors import DriftError
-from drift.experiments import sweep
 from drift.experiments.runs import Splits
+from drift.experiments.sweep.gate import WORKER_ATTR
+from drift.experiments.sweep.study import (
+    FINISHED,
+    HEARTBEAT_INTERVAL_S,
+    create_study,
+    load_sweep,
+    open_storage,
+    study_dir,
+)
+from drift.experiments.sweep.worker import best_summary_path, run_worker, scene_chunks
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = [
@@ -48,7 +57,7 @@ def env(tmp_path_factory, drt_cache, scored_cache) -> SimpleNamespace:
 
 def _create(env: SimpleNamespace, space: str, journal: str, study: str) -> str:
     storage = f"journal:{env.root / journal}"
-    sweep.create_study(REPO / "sweeps" / space, storage, study, "smoke", 0, TINY)
+    create_study(REPO / "sweeps" / space, storage, study, "smoke", 0, TINY)
     return storage
 
 
@@ -71,7 +80,7 @@ def _popen(cmd: list[str], log: Path) -> subprocess.Popen:
 
 
 def _trials(storage: str, study: str) -> list[optuna.trial.FrozenTrial]:
-    return sweep.load_sweep(storage, study)[0].get_trials()
+    return load_sweep(storage, study)[0].get_trials()
 
 
 def test_two_workers_finish_n_trials_between_them(env):
@@ -81,13 +90,13 @@ def test_two_workers_finish_n_trials_between_them(env):
     for proc, log in zip(procs, logs, strict=True):
         assert proc.wait(timeout=WORKER_TIMEOUT_S) == 0, log.read_text()[-3000:]
     trials = _trials(storage, "two_workers")
-    finished = [t for t in trials if t.state in sweep.FINISHED]
+    finished = [t for t in trials if t.state in FINISHED]
     assert len(finished) == 4, [(t.number, t.state) for t in trials]
     assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.FAIL)]
     params = [tuple(sorted(t.params.items())) for t in finished]
     assert len(set(params)) == 4
     assert finished[0].params == {"alpha_low": 0.5, "alpha_high": 0.9, "count_low": 32}  # enqueued
-    assert len({t.user_attrs[sweep.WORKER_ATTR]["pid"] for t in finished}) == 2  # both worked
+    assert len({t.user_attrs[WORKER_ATTR]["pid"] for t in finished}) == 2  # both worked
     # the base model was trained once, and every trial predicted with it
     shared = env.runs / "_train" / "smoke"  # <data key>/<config hash>/seed_0
     train_runs = [p for p in shared.glob("*/*") if p.is_dir()]
@@ -100,15 +109,15 @@ def test_two_workers_finish_n_trials_between_them(env):
         ]
         assert sum(counts) == 48
     # the last worker out re-scored the best trial on test
-    best = sweep.best_summary_path(env.runs, "two_workers")
+    best = best_summary_path(env.runs, "two_workers")
     summary = json.loads(best.read_text())
-    study = sweep.load_sweep(storage, "two_workers")[0]
+    study = load_sweep(storage, "two_workers")[0]
     assert summary["trial"] == study.best_trial.number
     assert summary["val"]["score"] == pytest.approx(study.best_value)
     assert summary["test"]["pdms"]["scenes"] == 12
     assert (best.parent / "scores" / "test" / "scores_pdms.csv").exists()
     # drift-report puts the best trial's test scores into reports/sweeps.md
-    from drift.experiments.report import build_sweep_report
+    from drift.experiments.report.build import build_sweep_report
 
     written = build_sweep_report(env.runs, env.runs / "reports")
     text = written[0].read_text()
@@ -138,7 +147,7 @@ def test_killed_trial_fails_and_is_retried(env):
 
     # a new worker (here in this process) finds the dead worker's trial and completes the study
     splits = Splits(train=env.train, val=env.val, test=None)
-    counts = sweep.run_worker(storage, "killed", 1, runs, progress=False, splits=splits)
+    counts = run_worker(storage, "killed", 1, runs, progress=False, splits=splits)
     assert counts["complete"] == 1 and counts["running"] == 0
     trials = {t.number: t for t in _trials(storage, "killed")}
     assert trials[victim.number].state == TrialState.FAIL
@@ -146,7 +155,7 @@ def test_killed_trial_fails_and_is_retried(env):
     assert len(retries) == 1
     assert trials[victim.number].params == victim.params  # every param was stored before
     assert retries[0].params == victim.params and retries[0].state == TrialState.COMPLETE
-    assert sum(t.state in sweep.FINISHED for t in trials.values()) == 1
+    assert sum(t.state in FINISHED for t in trials.values()) == 1
     assert not [t for t in trials.values() if t.state == TrialState.RUNNING]
 
 
@@ -154,10 +163,10 @@ def test_objective_reads_val_only(env):
     """An inference trial predicts and scores the val cache; no test split is needed or read."""
     storage = _create(env, "alpha_mix.yaml", "val.journal", "val_only")
     splits = Splits(train=env.train, val=env.val, test=None)
-    counts = sweep.run_worker(storage, "val_only", 1, env.runs, progress=False, splits=splits)
+    counts = run_worker(storage, "val_only", 1, env.runs, progress=False, splits=splits)
     assert counts["complete"] == 1
     trial = _trials(storage, "val_only")[0]
-    trial_dir = sweep.study_dir(env.runs, "val_only") / f"trial_{trial.number}"
+    trial_dir = study_dir(env.runs, "val_only") / f"trial_{trial.number}"
     predictions = load_predictions(trial_dir / "predictions" / "val.npz")
     val = SceneCache(env.val)
     assert [str(t) for t in predictions["tokens"]] == val.tokens
@@ -172,31 +181,29 @@ def test_objective_reads_val_only(env):
     assert [r["token"] for r in rows] == val.tokens
     reported = [trial.intermediate_values[i] for i in range(len(val))]
     assert reported == pytest.approx([float(r["score"]) for r in rows])
-    assert not (sweep.study_dir(env.runs, "val_only") / "best").exists()  # no test split given
+    assert not (study_dir(env.runs, "val_only") / "best").exists()  # no test split given
 
 
 def test_pruner_and_sampler_by_kind(env):
     inference = _create(env, "alpha_mix.yaml", "kinds.journal", "kind_inference")
-    study, spec = sweep.load_sweep(inference, "kind_inference")
+    study, spec = load_sweep(inference, "kind_inference")
     assert isinstance(study.pruner, optuna.pruners.WilcoxonPruner)
     assert study.pruner._p_threshold == pytest.approx(spec.space.pruning["p_threshold"])
     assert isinstance(study.sampler, optuna.samplers.TPESampler)
     assert spec.profile == "smoke" and list(spec.overrides) == TINY  # stored at create
     training = _create(env, "drift_temperature.yaml", "kinds.journal", "kind_training")
-    assert isinstance(
-        sweep.load_sweep(training, "kind_training")[0].pruner, optuna.pruners.NopPruner
-    )
+    assert isinstance(load_sweep(training, "kind_training")[0].pruner, optuna.pruners.NopPruner)
 
 
 def test_chunks_keep_predecessors_and_cover_val(env):
-    chunks = sweep.scene_chunks(env.val, 4, 0)
+    chunks = scene_chunks(env.val, 4, 0)
     cache = SceneCache(env.val)
     assert sorted(t for c in chunks for t in c) == sorted(cache.tokens)
     where = {t: i for i, c in enumerate(chunks) for t in c}
     for scene in cache:
         if scene.predecessor_token in where:
             assert where[scene.predecessor_token] == where[scene.token]
-    assert chunks == sweep.scene_chunks(env.val, 4, 0)  # a fixed order for every trial
+    assert chunks == scene_chunks(env.val, 4, 0)  # a fixed order for every trial
 
 
 BAD_SPACES = {
@@ -239,7 +246,7 @@ def test_bad_space_is_one_line_exit_2(case, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err, err
     if journal.exists():  # nothing was created
-        assert not optuna.get_all_study_summaries(sweep.open_storage(f"journal:{journal}"))
+        assert not optuna.get_all_study_summaries(open_storage(f"journal:{journal}"))
 
 
 def test_bad_override_and_unknown_study_exit_2(tmp_path, capsys):
@@ -262,15 +269,13 @@ def test_bad_override_and_unknown_study_exit_2(tmp_path, capsys):
 
 
 def test_storage_kinds(tmp_path):
-    journal = sweep.open_storage(f"journal:{tmp_path / 'a' / 'j.journal'}")
+    journal = open_storage(f"journal:{tmp_path / 'a' / 'j.journal'}")
     assert isinstance(journal, optuna.storages.JournalStorage)
-    assert isinstance(
-        sweep.open_storage(str(tmp_path / "b.journal")), optuna.storages.JournalStorage
-    )
-    rdb = sweep.open_storage(f"sqlite:///{tmp_path / 'c.db'}")
+    assert isinstance(open_storage(str(tmp_path / "b.journal")), optuna.storages.JournalStorage)
+    rdb = open_storage(f"sqlite:///{tmp_path / 'c.db'}")
     assert isinstance(rdb, optuna.storages.RDBStorage)
-    assert rdb.get_heartbeat_interval() == sweep.HEARTBEAT_INTERVAL_S  # killed trials: heartbeat
+    assert rdb.get_heartbeat_interval() == HEARTBEAT_INTERVAL_S  # killed trials: heartbeat
     with pytest.raises(DriftError, match="unsupported scheme"):
-        sweep.open_storage("redis://localhost")
+        open_storage("redis://localhost")
     with pytest.raises(DriftError, match="no journal file"):
-        sweep.load_sweep(f"journal:{tmp_path / 'none.journal'}", "x")
+        load_sweep(f"journal:{tmp_path / 'none.journal'}", "x")

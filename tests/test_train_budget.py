@@ -64,7 +64,7 @@ def test_latency_cells_load_weights_strictly(tiny_run, drt_cache, tmp_path) -> N
     import shutil
 
     from drift.errors import DriftError
-    from drift.experiments.latency import model_latency
+    from drift.experiments.bench.grid_latency import model_latency
 
     result = model_latency(tiny_run, drt_cache.root, iterations=2)
     assert result["proposals"] == 48 and result["module"]["calls"] == 2

@@ -66,13 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     from drift.data.outdir import OutputLock, check_output
     from drift.data.workers import check_workers
     from drift.errors import ConfigError
-    from drift.experiments.ablate import default_jobs, run_grid_jobs
-    from drift.experiments.grid import load_grid
-    from drift.experiments.report import build_report
+    from drift.experiments.grid.ablate import default_jobs, run_grid_jobs
+    from drift.experiments.grid.grid import load_grid
+    from drift.experiments.report.build import build_report
     from drift.experiments.runs import Splits, resolve_splits
 
     check_workers(args.workers)
-    # --runs is shared on purpose (each cell has its own lock, drift/experiments/ablate.py):
+    # --runs is shared on purpose (each cell has its own lock, drift/experiments/grid/ablate.py):
     # checked here, not locked; the report folder is locked only while the report is written
     check_output(args.runs, "dir", "--runs")
     if not args.no_report:

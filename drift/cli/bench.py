@@ -2,7 +2,7 @@
 
 ``drift-bench latency [--profile P] [--device cpu|cuda] [--k 1,8,16,48,96] [--run DIR]
 [--threads 1] [--out FILE.json] [--quick]`` times the planner at batch 1 under protocol
-drift-latency-v2 (drift/experiments/latency_bench.py): the proposal module and the full model,
+drift-latency-v2 (drift/experiments/bench/latency.py): the proposal module and the full model,
 generators drift, diffusion and none, eager and torch.compile, fp32 and bf16, a K sweep; JSON for
 drift-report --bench.
 
@@ -32,7 +32,7 @@ from drift.data.workers import check_workers
 from drift.errors import DriftError
 
 if TYPE_CHECKING:
-    from drift.experiments.latency_bench import LatencySpec
+    from drift.experiments.bench.spec import LatencySpec
 
 
 GOLDEN = "tests/data/golden/golden_v1.json tests/data/golden/golden_v2.json"
@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
             "drift-bench latency --profile cpu --out runs/bench/latency-cpu.json",
         ],
         description="Time the planner at batch 1 under protocol drift-latency-v2 "
-        "(drift/experiments/latency_bench.py): the proposal module and the full model, "
+        "(drift/experiments/bench/latency.py): the proposal module and the full model, "
         "generators drift, diffusion and none, eager and torch.compile, fp32 and bf16, a K "
         "sweep. The JSON is for drift-report --bench.",
         note="--quick makes few calls (tests, CI): the JSON says so, and they are not protocol "
@@ -152,14 +152,9 @@ _parser = build_parser  # tests/test_bench_latency.py
 def latency_spec(args: argparse.Namespace) -> LatencySpec:
     """The checked LatencySpec of parsed ``drift-bench latency`` arguments (DriftError if bad)."""
     from drift.config import PROFILES
-    from drift.experiments.latency_bench import (
-        COMPILE_MODES,
-        GENERATORS,
-        PRECISIONS,
-        LatencySpec,
-        parse_k,
-        parse_list,
-    )
+    from drift.experiments.bench.protocol import COMPILE_MODES, PRECISIONS
+    from drift.experiments.bench.spec import LatencySpec, parse_k, parse_list
+    from drift.experiments.bench.subjects import GENERATORS
 
     if args.profile not in PROFILES:
         raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
@@ -265,7 +260,8 @@ def _from_scenes(
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "latency":
-        from drift.experiments.latency_bench import format_latency, run_latency
+        from drift.experiments.bench.latency import run_latency
+        from drift.experiments.bench.summary import format_latency
 
         spec = latency_spec(args)
         if args.out:
@@ -279,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "train-throughput":
         from drift.config import PROFILES
         from drift.data.atomic import atomic_write_json
-        from drift.experiments.throughput import format_throughput, train_throughput
+        from drift.experiments.bench.throughput import format_throughput, train_throughput
 
         if args.profile not in PROFILES:
             raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")

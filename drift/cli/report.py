@@ -57,11 +57,10 @@ def _report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from drift.errors import DriftError
-    from drift.experiments.report import (
-        build_bench_report,
+    from drift.experiments.report.bench import build_bench_report, find_bench
+    from drift.experiments.report.build import (
         build_report,
         build_sweep_report,
-        find_bench,
         find_experiments,
         log_wandb,
     )
@@ -71,8 +70,8 @@ def _report(args: argparse.Namespace) -> int:
             raise DriftError(
                 "--from-data rebuilds from data files alone: drop --bench / --experiment"
             )
-        from drift.experiments.report import build_report_from_data
-        from drift.experiments.report_data import find_experiment_data
+        from drift.experiments.report.build import build_report_from_data
+        from drift.experiments.report.report_data import find_experiment_data
 
         files = []
         for item in args.from_data:

@@ -25,7 +25,8 @@ from drift.cli import (
     run,
 )
 
-DEFAULT_STORAGE = "journal:runs/sweeps/optuna.journal"  # = drift.experiments.sweep.DEFAULT_STORAGE
+# = drift.experiments.sweep.study.DEFAULT_STORAGE
+DEFAULT_STORAGE = "journal:runs/sweeps/optuna.journal"
 
 
 def _storage(parser: argparse.ArgumentParser) -> None:
@@ -140,10 +141,10 @@ def _print_best(summary: dict) -> None:
 def _check_outputs(args: argparse.Namespace) -> None:
     """Before any work: the journal and --runs can be written (one line, exit 2, if not).
     Neither is locked here: many workers share a study by design (per-trial locks and the
-    best/ lock, drift/experiments/sweep.py)."""
+    best/ lock, drift/experiments/sweep/)."""
     from drift.data.outdir import check_output
     from drift.data.workers import check_workers
-    from drift.experiments.sweep import journal_path
+    from drift.experiments.sweep.study import journal_path
 
     journal = journal_path(args.storage)
     if journal is not None:
@@ -155,14 +156,15 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from drift.experiments import sweep
+    from drift.experiments.sweep.study import create_study, load_sweep
+    from drift.experiments.sweep.worker import best_on_test, best_summary_path, run_worker
 
     _check_outputs(args)
     if args.command == "create":
-        study = sweep.create_study(
+        study = create_study(
             args.space, args.storage, args.study, args.profile, args.seed, args.overrides
         )
-        space = sweep.load_sweep(args.storage, study.study_name)[1].space
+        space = load_sweep(args.storage, study.study_name)[1].space
         print(
             f"created study {study.study_name} in {args.storage} ({space.kind}, "
             f"{len(space.params)} params, objective val {space.metric}); start workers with: "
@@ -172,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     splits = _splits(args)
     progress = not args.no_progress
     if args.command == "run":
-        counts = sweep.run_worker(
+        counts = run_worker(
             args.storage, args.study, args.trials, args.runs, args.data_dir, progress,
             splits=splits, workers=args.workers, best=not args.no_best,
         )  # fmt: skip
@@ -181,19 +183,19 @@ def main(argv: list[str] | None = None) -> int:
             f"study {args.study}: {done} finished ({counts['complete']} complete, "
             f"{counts['pruned']} pruned), {counts['fail']} failed, {counts['running']} running"
         )
-        path = sweep.best_summary_path(args.runs, args.study)
+        path = best_summary_path(args.runs, args.study)
         if path.exists() and not args.no_best and counts["running"] == 0 and done >= args.trials:
             _print_best(json.loads(path.read_text()))
             print(f"best on test: {path}")
         return 0
-    summary = sweep.best_on_test(
+    summary = best_on_test(
         args.storage, args.study, args.runs, args.data_dir, progress, splits, args.workers
     )
     if args.json:
         print(json.dumps(summary, indent=2, sort_keys=True))
     else:
         _print_best(summary)
-        print(f"best on test: {sweep.best_summary_path(args.runs, args.study)}")
+        print(f"best on test: {best_summary_path(args.runs, args.study)}")
     return 0
 
 

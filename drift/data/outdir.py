@@ -12,7 +12,7 @@ Two rules every command that writes follows (issue 13 items 8 and 11):
 
 The lock is ``flock`` on a small file beside the output, ``.<name>.lock`` in its parent
 directory (inside the output directory itself only when the parent is not writable). flock, as
-the grid's cell locks (drift/experiments/ablate.py, the ``filelock`` package), is dropped by the
+the grid's cell locks (drift/experiments/grid/ablate.py, package ``filelock``), is dropped by the
 kernel when its holder dies, so a killed run never leaves a stale lock; it works across hosts on
 NFS (Linux emulates it with POSIX locks there). The holder writes who it is into the file, and
 removes the file when it is done (a waiter that then finds its lock on a removed file retries).

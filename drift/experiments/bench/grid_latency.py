@@ -1,48 +1,27 @@
-"""Latency of a trained model: the proposal + aggregation module alone and the full forward.
-
-Protocol ``simple-timer-v1`` (ecosystem.md §4, the subset that needs no extra machinery): batch 1
-(one scene of the split, its K proposals inside), ``model.eval()`` + ``torch.inference_mode()``,
-inputs prepared beforehand, 10 warm-up calls excluded, then 100 timed calls with
-``time.perf_counter`` (CUDA synchronized before each clock read), median / p90 / IQR in ms,
-intra-op threads pinned (1 on CPU unless told). The full protocol (``drift-latency-v2``:
-torch.utils.benchmark.Timer, precision and compile columns, K sweep, GPU script) is
-``drift-bench latency`` (drift/experiments/latency_bench.py, bench/gpu.sh); these grid cells keep
-the simple timer so that a grid needs no compile.
+"""Latency of a trained model in a grid cell: the proposal + aggregation module alone and the
+full forward, timed by the one latency protocol (drift/experiments/bench/protocol.py,
+``drift-latency-v2``: batch 1, ``model.eval()`` + ``torch.inference_mode()``, inputs prepared
+beforehand, ≥ 10 warm-up calls excluded, ≥ 100 ``torch.utils.benchmark.Timer`` samples, median /
+p90 / IQR in ms, intra-op threads pinned). The grid cell keeps eager fp32 only, so a grid needs no
+compile; precision and compile columns and the K sweep are ``drift-bench latency``'s.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-PROTOCOL = "simple-timer-v1"
-WARMUP = 10  # ecosystem.md §4: at least 10 warm-up calls, excluded
-ITERATIONS = 100  # ecosystem.md §4: ≥ 100 timed calls
+from drift.experiments.bench.protocol import CALLS, PROTOCOL, WARMUP, measure
+
+ITERATIONS = CALLS  # the protocol's sample count (a test passes fewer)
 
 
 def time_calls(fn: Callable[[], Any], iterations: int = ITERATIONS, warmup: int = WARMUP) -> dict:
-    """Median, p90 and IQR (ms) of ``fn()`` over ``iterations`` calls after ``warmup``."""
-    cuda = torch.cuda.is_available()
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(iterations):
-        if cuda:
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        fn()
-        if cuda:
-            torch.cuda.synchronize()
-        times.append((time.perf_counter() - start) * 1000.0)
-    values = np.asarray(times)
-    q25, q50, q75, q90 = np.percentile(values, [25, 50, 75, 90])
-    return {"median_ms": float(q50), "p90_ms": float(q90), "iqr_ms": float(q75 - q25),
-            "calls": iterations, "warmup": warmup}  # fmt: skip
+    """Median, p90 and IQR (ms) of ``fn()`` by the protocol's clock (protocol.measure)."""
+    return measure(fn, torch.get_num_threads(), iterations, warmup)[0]
 
 
 def model_latency(
@@ -53,7 +32,7 @@ def model_latency(
     iterations: int = ITERATIONS,
 ) -> dict[str, Any]:
     """Time a trained run's planner on the first scene of ``scenes_dir`` (batch 1)."""
-    from drift.experiments.predict import load_trained_planner
+    from drift.model.checkpoint import load_planner as load_trained_planner
     from drift.model.planner import inference_alpha
     from drift.train.data import SceneDataset, collate
     from drift.train.rundir import device_name

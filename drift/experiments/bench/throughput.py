@@ -32,7 +32,7 @@ ROAD_SEGMENTS = 256  # boundary segments per scene: of the order the real caches
 def synthetic_train_batch(cfg: Any, pca: Any, batch_size: int, seed: int) -> dict:
     """A batch with every key the stage's losses read (drift/train/data.py), seeded: frames,
     command, ego, expert poses and latent, prior latents + mask, a road corridor ±5 m."""
-    from drift.experiments.latency_bench import frame_size
+    from drift.experiments.bench.subjects import frame_size
 
     g = torch.Generator().manual_seed(seed)
     height, width = frame_size(cfg)
@@ -109,12 +109,9 @@ def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 3
     written to ``out`` after every attempt, ``complete`` false until the end)."""
     from drift.config import load_config
     from drift.data.atomic import atomic_write_json
-    from drift.experiments.latency_bench import (
-        check_device,
-        hardware,
-        random_init_config,
-        synthetic_pca,
-    )
+    from drift.experiments.bench.protocol import hardware
+    from drift.experiments.bench.spec import check_device
+    from drift.experiments.bench.subjects import random_init_config, synthetic_pca
     from drift.experiments.runs import config_hash
 
     torch_device = check_device(device)
@@ -212,7 +209,7 @@ def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 3
 
 
 def format_throughput(report: dict[str, Any]) -> str:
-    from drift.experiments.latency_bench import hardware_line
+    from drift.experiments.bench.protocol import hardware_line
 
     note = ""
     if report.get("attempts"):

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_json
 from drift.errors import ConfigError, DriftError
-from drift.experiments.grid import Cell, Grid
+from drift.experiments.grid.grid import Cell, Grid
 from drift.experiments.runs import Splits, config_hash, ensure_trained
 
 WAIT_S = 5.0  # a worker whose remaining cells are all held by others polls this often
@@ -161,7 +161,7 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
     summary: dict[str, Any] = {"cell": task.cell.name, "label": task.cell.label,
                                "seed": task.seed, "split": grid.split}  # fmt: skip
     if task.cell.latency:
-        from drift.experiments.latency import model_latency
+        from drift.experiments.bench.grid_latency import model_latency
 
         assert train_dir is not None, "latency cells time a model"
         latency = model_latency(train_dir, scenes, list(task.cell.inference))
@@ -315,7 +315,7 @@ def _worker(args: tuple) -> None:  # pragma: no cover - runs in a spawned proces
     import sys
 
     from drift.errors import DriftError
-    from drift.experiments.grid import load_grid
+    from drift.experiments.grid.grid import load_grid
 
     grid_file, profile, seeds, runs, splits, overrides, threads = args
     import torch

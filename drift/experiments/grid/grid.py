@@ -170,7 +170,7 @@ def load_grid(name_or_path: str | Path) -> Grid:
             raise ConfigError(f"{where} ({name}): an agent cell trains nothing; drop train/from")
         if "agent" in entry and ("inference" in entry or entry.get("latency")):
             # an agent has no model: an inference override would be ignored (never checked) and
-            # a latency cell times a trained model (drift/experiments/ablate.py run_task)
+            # a latency cell times a trained model (drift/experiments/grid/ablate.py run_task)
             raise ConfigError(
                 f"{where} ({name}): an agent cell has no model to set at inference or time; "
                 "drop inference/latency"

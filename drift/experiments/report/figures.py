@@ -5,8 +5,10 @@
 * ``pick_scenes``: a deterministic choice of informative scenes for that figure.
 * ``curve_figure``: PDMS against a swept quantity (α mix, proposal count K) with 95 % intervals.
 
-The unconditional prior sets (paper Fig. 2) are drawn by :func:`drift.data.prior.draw_prior`.
+The unconditional prior sets (paper Fig. 2) are drawn by :func:`drift.data.prior.file.draw_prior`.
 Every figure has a fixed pixel size (no tight bounding box): ``figsize × DPI``.
+About 400 lines: the Fig. 3 panels share one window, one α colouring and one legend, so their
+helpers stay beside the figure they serve rather than in a module of their own.
 """
 
 from __future__ import annotations
@@ -110,10 +112,51 @@ def proposals_figure(
             f"({len(missing)} of {len(tokens)} requested tokens missing)"
         )
     cache = SceneCache(scenes_dir)
+    panels = _gather_panels(cache, predictions, rows_of, tokens, predictions_path)
+    forward, half_width = _window(panels)
+    alphas = [p["alpha"] for p in panels if p["alpha"] is not None]
+    distinct = np.unique(np.concatenate(alphas)) if alphas else np.zeros(0)
+    grouped = len(distinct) <= MAX_ALPHA_GROUPS
+    norm = cmap = None
+    if not grouped:
+        from matplotlib.colors import Normalize
+
+        norm = Normalize(vmin=float(distinct.min()), vmax=float(distinct.max()))
+        cmap = plt.get_cmap(ALPHA_CMAP)
+
+    nrows, cols = _grid(len(panels), ncols)
+    width = cols * PANEL_IN[0] + (0 if grouped else COLORBAR_IN)
+    height = nrows * PANEL_IN[1] + (PANEL_TITLE_IN if title else 0)
+    fig, axes = plt.subplots(
+        nrows, cols, figsize=(width, height), dpi=DPI, squeeze=False, layout="constrained"
+    )
+    for i, (ax, p) in enumerate(zip(axes.flat, panels, strict=False)):
+        draw_bev(ax, cache, p["token"])
+        if p["proposals"] is not None:
+            _draw_proposals(ax, p["proposals"], p["alpha"], distinct if grouped else None,
+                            norm, cmap)  # fmt: skip
+        _draw_plan(ax, p, half_width, forward, legend=i == 0)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.axis("off")
+    if not grouped:
+        from matplotlib.cm import ScalarMappable
+
+        mappable = ScalarMappable(norm=norm, cmap=cmap)
+        bar = fig.colorbar(mappable, ax=axes.ravel().tolist(), shrink=0.8, pad=0.02)
+        bar.set_label("drift intensity α")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    _fill_panels(fig, list(axes.flat)[: len(panels)], half_width, forward)
+    return _save(fig, out_png)
+
+
+def _gather_panels(cache: SceneCache, predictions: dict[str, np.ndarray],
+                   rows_of: dict[str, int], tokens: list[str],
+                   predictions_path: Path) -> list[dict[str, Any]]:  # fmt: skip
+    """Each panel's scene, plan, expert, proposals and α, gathered first: the window and the
+    α colouring are shared by all panels."""
     proposals = predictions.get("proposals")
     has_proposals = proposals is not None and proposals.shape[1] > 0
-
-    # gather the trajectories first: the window and the α colouring are shared by all panels
     panels = []
     for token in tokens:
         row = rows_of[token]
@@ -134,6 +177,12 @@ def proposals_figure(
                 "alpha": alpha,
             }
         )
+    return panels
+
+
+def _window(panels: list[dict[str, Any]]) -> tuple[tuple[float, float], float]:
+    """(forward range, lateral half width) in metres: the minimum window, grown where a
+    trajectory of any panel would leave it."""
     points = [np.zeros((1, 2))]
     for p in panels:
         points += [p["plan"][:, :2], p["expert"][:, :2]]
@@ -146,76 +195,56 @@ def proposals_figure(
         max(FORWARD_M[1], float(xy[:, 0].max()) + MARGIN_M),
     )
     half_width = max(HALF_WIDTH_M, float(np.abs(xy[:, 1]).max()) + MARGIN_M)
+    return forward, half_width
 
-    alphas = [p["alpha"] for p in panels if p["alpha"] is not None]
-    distinct = np.unique(np.concatenate(alphas)) if alphas else np.zeros(0)
-    grouped = len(distinct) <= MAX_ALPHA_GROUPS
-    norm = cmap = None
-    if not grouped:
-        from matplotlib.colors import Normalize
 
-        norm = Normalize(vmin=float(distinct.min()), vmax=float(distinct.max()))
-        cmap = plt.get_cmap(ALPHA_CMAP)
+def _draw_proposals(ax: Any, props: np.ndarray, alpha: np.ndarray | None,
+                    groups: np.ndarray | None, norm: Any, cmap: Any) -> None:  # fmt: skip
+    """The K proposals: grey without α; one colour and legend entry per α of ``groups``; else
+    coloured by the colormap (the figure's colorbar)."""
+    if alpha is None:
+        for traj in props:
+            ax.plot(-traj[:, 1], traj[:, 0], color="#7f7f7f", lw=0.6, alpha=0.7, zorder=9.5)
+        ax.plot([], [], color="#7f7f7f", lw=0.8, label=f"proposals ({len(props)})")
+    elif groups is not None:
+        for g, value in enumerate(groups):
+            chosen = props[np.isclose(alpha, value)]
+            color = ALPHA_GROUP_COLORS[g]
+            for traj in chosen:
+                ax.plot(-traj[:, 1], traj[:, 0], color=color, lw=0.6, alpha=0.75,
+                        zorder=9.5)  # fmt: skip
+            if len(chosen):
+                ax.plot([], [], color=color, lw=0.8,
+                        label=f"proposals α = {value:g} ({len(chosen)})")  # fmt: skip
+    else:
+        for traj, a in zip(props, alpha, strict=True):
+            ax.plot(-traj[:, 1], traj[:, 0], color=cmap(norm(a)), lw=0.6, alpha=0.75,
+                    zorder=9.5)  # fmt: skip
 
-    nrows, cols = _grid(len(panels), ncols)
-    width = cols * PANEL_IN[0] + (0 if grouped else COLORBAR_IN)
-    height = nrows * PANEL_IN[1] + (PANEL_TITLE_IN if title else 0)
-    fig, axes = plt.subplots(
-        nrows, cols, figsize=(width, height), dpi=DPI, squeeze=False, layout="constrained"
+
+def _draw_plan(ax: Any, p: dict[str, Any], half_width: float, forward: tuple[float, float],
+               legend: bool) -> None:  # fmt: skip
+    """The final plan, the window, the panel title; the legend on the first panel only."""
+    props = p["proposals"]
+    plan = p["plan"]
+    ax.plot(-plan[:, 1], plan[:, 0], color=PLAN_COLOR, lw=2.2, marker="o", ms=2.5,
+            zorder=12, label="final plan")  # fmt: skip
+    ax.set_xlim(-half_width, half_width)
+    ax.set_ylim(*forward)
+    error = float(np.linalg.norm(plan[:, :2] - p["expert"][:, :2], axis=1).mean())
+    detail = f"{len(props)} proposals" if props is not None else "no proposals"
+    ax.set_title(
+        f"{p['token']}  {p['scene'].command}\n{detail}, plan–expert ADE {error:.2f} m",
+        fontsize=8,
     )
-    for i, (ax, p) in enumerate(zip(axes.flat, panels, strict=False)):
-        draw_bev(ax, cache, p["token"])
-        props, alpha = p["proposals"], p["alpha"]
-        if props is not None:
-            if alpha is None:
-                for traj in props:
-                    ax.plot(-traj[:, 1], traj[:, 0], color="#7f7f7f", lw=0.6, alpha=0.7, zorder=9.5)
-                ax.plot([], [], color="#7f7f7f", lw=0.8, label=f"proposals ({len(props)})")
-            elif grouped:
-                for g, value in enumerate(distinct):
-                    chosen = props[np.isclose(alpha, value)]
-                    color = ALPHA_GROUP_COLORS[g]
-                    for traj in chosen:
-                        ax.plot(-traj[:, 1], traj[:, 0], color=color, lw=0.6, alpha=0.75,
-                                zorder=9.5)  # fmt: skip
-                    if len(chosen):
-                        ax.plot([], [], color=color, lw=0.8,
-                                label=f"proposals α = {value:g} ({len(chosen)})")  # fmt: skip
-            else:
-                for traj, a in zip(props, alpha, strict=True):
-                    ax.plot(-traj[:, 1], traj[:, 0], color=cmap(norm(a)), lw=0.6, alpha=0.75,
-                            zorder=9.5)  # fmt: skip
-        plan = p["plan"]
-        ax.plot(-plan[:, 1], plan[:, 0], color=PLAN_COLOR, lw=2.2, marker="o", ms=2.5,
-                zorder=12, label="final plan")  # fmt: skip
-        ax.set_xlim(-half_width, half_width)
-        ax.set_ylim(*forward)
-        error = float(np.linalg.norm(plan[:, :2] - p["expert"][:, :2], axis=1).mean())
-        detail = f"{len(props)} proposals" if props is not None else "no proposals"
-        ax.set_title(
-            f"{p['token']}  {p['scene'].command}\n{detail}, plan–expert ADE {error:.2f} m",
-            fontsize=8,
-        )
-        if i == 0:
-            handles, labels = ax.get_legend_handles_labels()
-            rename = {"human 4 s": "expert (human) 4 s"}
-            keep = [(h, rename.get(lab, lab)) for h, lab in zip(handles, labels, strict=True)
-                    if lab != "red lane connector"]  # fmt: skip
-            ax.legend(*zip(*keep, strict=True), loc="lower left", fontsize=6, framealpha=0.85)
-        elif ax.get_legend() is not None:
-            ax.get_legend().remove()
-    for ax in list(axes.flat)[len(panels) :]:
-        ax.axis("off")
-    if not grouped:
-        from matplotlib.cm import ScalarMappable
-
-        mappable = ScalarMappable(norm=norm, cmap=cmap)
-        bar = fig.colorbar(mappable, ax=axes.ravel().tolist(), shrink=0.8, pad=0.02)
-        bar.set_label("drift intensity α")
-    if title:
-        fig.suptitle(title, fontsize=11)
-    _fill_panels(fig, list(axes.flat)[: len(panels)], half_width, forward)
-    return _save(fig, out_png)
+    if legend:
+        handles, labels = ax.get_legend_handles_labels()
+        rename = {"human 4 s": "expert (human) 4 s"}
+        keep = [(h, rename.get(lab, lab)) for h, lab in zip(handles, labels, strict=True)
+                if lab != "red lane connector"]  # fmt: skip
+        ax.legend(*zip(*keep, strict=True), loc="lower left", fontsize=6, framealpha=0.85)
+    elif ax.get_legend() is not None:
+        ax.get_legend().remove()
 
 
 def _fill_panels(

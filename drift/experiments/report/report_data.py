@@ -29,7 +29,7 @@ ENVIRONMENT_KEYS = ("git_sha", "device", "cpu_count")
 
 
 def _score_columns() -> dict[str, tuple[str, ...]]:
-    from drift.experiments.report import V1_COLUMNS, V2_COLUMNS
+    from drift.experiments.report.experiment import V1_COLUMNS, V2_COLUMNS
 
     return {
         "pdms": tuple(c for _, c in V1_COLUMNS) + ("score",),
@@ -114,7 +114,7 @@ def read_experiment_data(path: str | Path) -> dict[str, Any]:
 
 def load_experiment_data(data: dict[str, Any], root: Path) -> tuple[Any, list[str]]:
     """An Experiment (as report.load_experiment gives) and its figure paths, from report data."""
-    from drift.experiments.report import CellRuns, Experiment
+    from drift.experiments.report.experiment import CellRuns, Experiment
 
     tokens = data["tokens"]
     stored = {c["name"]: c["seeds"] for c in data["cells"]}
