@@ -184,3 +184,16 @@ def test_cli_bad_input_exit_2_one_line_no_traceback(args: list[str], tmp_path) -
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "out" / "manifest.json").exists()
+
+
+def test_config_pickles_with_its_assembled_schema() -> None:
+    """The schema class is built from the registries at run time; a config still pickles (spawn
+    workers, ddp_spawn) because drift.config names it (Schema, SchemaLosses)."""
+    import pickle
+
+    cfg = load_config("smoke", ["losses.drift.kernel=laplace"])
+    again = pickle.loads(pickle.dumps(cfg))
+    assert to_yaml(again) == to_yaml(cfg)
+    assert OmegaConf.get_type(again.losses).__qualname__ == "SchemaLosses"
+    with pytest.raises(ConfigError, match=r"^losses.drift.kernel='cosine'; valid: rbf, laplace$"):
+        load_config("smoke", ["losses.drift.kernel=cosine"])
