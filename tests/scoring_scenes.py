@@ -13,7 +13,7 @@ frame by the property tests):
 
 Route lanes 1001 and 1002; an optional INTERSECTION box; the PDM-Closed centerline along y = 0;
 the PDM-Closed reference trajectory: 51 states at 0.1 s at constant speed from the ego pose.
-Agents are given per 10 Hz step as box dicts and go through ``_observation_from_tracks``.
+Agents are given per 10 Hz step as box dicts and go through ``observation_from_tracks``.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from drift.scoring.metric_cache import (
     AGENT_CLASSES,
     RED_LIGHT_PREFIX,
     MetricCache,
-    _observation_from_tracks,
     ego_state_vector,
+    observation_from_tracks,
 )
 
 T0_US = 1_630_000_001_500_000  # the current frame's timestamp (as in the golden files)
@@ -126,7 +126,7 @@ def build_cache(
             )
             for k in range(steps)
         ]
-    observation = _observation_from_tracks(per_step, red)
+    observation = observation_from_tracks(per_step, red)
 
     ids = ["1000", "2000", "1001", "1002", "2001"]
     types = ["ROADBLOCK", "ROADBLOCK", "LANE", "LANE", "LANE"]
@@ -231,7 +231,7 @@ def contact_steps(cache: MetricCache, states: np.ndarray, token: str) -> list[in
 def simulate(cache: MetricCache, poses_local: np.ndarray) -> np.ndarray:
     """(2, 41, 11): [PDM-Closed, agent] simulated as the scorer does (navsim.md §3.1–3.3), built
     from the public simulation functions."""
-    from drift.scoring.simulation import (
+    from drift.scoring.reference.simulation import (
         agent_proposal_states,
         local_to_global_poses,
         reference_proposal_states,

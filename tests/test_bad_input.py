@@ -29,7 +29,7 @@ from drift.data.predictions import load_predictions, save_predictions
 from drift.errors import DriftError
 from drift.scoring.evaluate import evaluate
 from drift.scoring.fast import epdms_batch, score_batch
-from drift.scoring.pdm_score import MAX_POSE_VALUE, epdms, score_v1, score_v2
+from drift.scoring.reference.pdm_score import MAX_POSE_VALUE, epdms, score_v1, score_v2
 from tests.test_scoring_properties import (
     ALLOWED_V1,
     ALLOWED_V2,

@@ -15,7 +15,8 @@ from drift.data.build import build_cache
 from drift.data.cache import SceneCache
 from drift.data.predictions import load_predictions
 from drift.experiments.splits import ANNOTATE_HOOK
-from drift.scoring.evaluate import EPDMS_COLUMNS, PDMS_COLUMNS, bootstrap_ci
+from drift.scoring.evaluate import bootstrap_ci
+from drift.scoring.keys import EPDMS_COLUMNS, PDMS_COLUMNS
 from tests.conftest import tiny_synth_config
 
 CURATION_OFF = {

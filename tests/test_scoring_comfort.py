@@ -14,16 +14,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from drift.scoring.comfort import (
-    EC_OVERLAP_OFFSET,
-    FLAG_NAMES,
-    NUM_HISTORY_STATES,
-    comfort,
-    comfort_flags,
-    extended_comfort,
-    history_comfort,
-    history_states,
-)
 from drift.scoring.constants import (
     ANGULAR_ACCELERATION,
     ANGULAR_VELOCITY,
@@ -38,6 +28,16 @@ from drift.scoring.constants import (
     VY,
     X,
     Y,
+)
+from drift.scoring.reference.comfort import (
+    EC_OVERLAP_OFFSET,
+    FLAG_NAMES,
+    NUM_HISTORY_STATES,
+    comfort,
+    comfort_flags,
+    extended_comfort,
+    history_comfort,
+    history_states,
 )
 
 GOLDEN = Path(__file__).parent / "data" / "golden"
@@ -334,10 +334,10 @@ def test_history_states_sampling() -> None:
 
 def test_local_interpolation_fallback_agrees() -> None:
     """The module's own interpolation (used when simulation.py is absent) gives the same history."""
-    from drift.scoring.comfort import _interpolate_linear
+    from drift.scoring.reference.comfort import interpolate_linear
 
     times, past = past_human(ax=-2.0, heading0=3.1, yaw_rate=0.4)
-    local = _interpolate_linear(times, past, np.arange(times[0], times[-1], 100_000))[:-1]
+    local = interpolate_linear(times, past, np.arange(times[0], times[-1], 100_000))[:-1]
     local[:, [STEERING_RATE, ANGULAR_VELOCITY, ANGULAR_ACCELERATION]] = 0.0
     np.testing.assert_allclose(local, history_states(times, past), rtol=0, atol=1e-12)
 

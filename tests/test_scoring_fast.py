@@ -10,16 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drift.scoring import metrics as M
 from drift.scoring.bench import bench_scorer, results_differ
-from drift.scoring.comfort import comfort, history_comfort, history_states
-from drift.scoring.fast import _ddc, _lane_keeping, epdms_batch, score_batch, score_versions
-from drift.scoring.fast_comfort import comfort_batch
-from drift.scoring.fast_sim import simulate_batch
-from drift.scoring.golden import V1_KEYS, V2_KEYS, CaseCheck, _official, load_golden
+from drift.scoring.fast import epdms_batch, score_batch, score_versions
+from drift.scoring.fast.comfort import comfort_batch
+from drift.scoring.fast.metrics import ddc_batch, lane_keeping_counter
+from drift.scoring.fast.sim import simulate_batch
+from drift.scoring.golden import V1_KEYS, V2_KEYS, CaseCheck, load_golden, official_metrics
 from drift.scoring.metric_cache import from_golden
-from drift.scoring.pdm_score import _simulate, epdms, score_v1, score_v2
-from drift.scoring.simulation import simulate_proposals
+from drift.scoring.reference import metrics as M
+from drift.scoring.reference.comfort import comfort, history_comfort, history_states
+from drift.scoring.reference.pdm_score import epdms, score_v1, score_v2, simulate_trajectory
+from drift.scoring.reference.simulation import simulate_proposals
 
 GOLDEN = Path(__file__).parent / "data" / "golden"
 RANDOM_PAIRS = 220  # per version
@@ -71,7 +72,7 @@ def test_fast_v1_matches_official_on_every_golden_case(v1: dict) -> None:
             scene["name"],
             case["name"],
             dict(result.metrics, score=result.score),
-            _official(case["official"], V1_KEYS),
+            official_metrics(case["official"], V1_KEYS),
             1e-6,
         )
         details = case["details"]["pred"]
@@ -100,7 +101,7 @@ def test_fast_v2_matches_official_on_every_golden_case(v2: dict) -> None:
             result.metrics, pdm_score=result.score, two_frame_extended_comfort=ec, score=final
         )
         check = CaseCheck(
-            scene["name"], case["name"], ours, _official(case["official"], V2_KEYS), 1e-6
+            scene["name"], case["name"], ours, official_metrics(case["official"], V2_KEYS), 1e-6
         )
         if check.mismatches():
             bad[f"{scene['name']}/{case['name']}"] = check.mismatches()
@@ -242,17 +243,17 @@ def test_solve_solver_agrees_on_every_metric(v2: dict) -> None:
 def test_batched_simulation_is_bit_identical(v1: dict) -> None:
     rng = np.random.default_rng(3)
     caches, poses, _ = _cases(v1, "v1")
-    from drift.scoring.fast import _plan
+    from drift.scoring.fast.plan import plan_requests
 
     poses = poses + rng.normal(scale=0.3, size=poses.shape)
-    plan = _plan(caches, poses, "v1", True)
+    plan = plan_requests(caches, poses, "v1", True)
     states = simulate_batch(plan.inputs, plan.initial)
     for u, cache in enumerate(plan.scenes):
         rows = np.flatnonzero(plan.prop_scene == u)
         expected = simulate_proposals(plan.inputs[rows], cache.ego_state)
         assert np.array_equal(states[rows], expected)
     # and the inputs are those of the reference path
-    ref = _simulate(caches[0], poses[0])
+    ref = simulate_trajectory(caches[0], poses[0])
     assert np.array_equal(states[plan.request_prop[0]], ref[1])
 
 
@@ -272,7 +273,7 @@ def test_ddc_windows_match_reference() -> None:
             [np.zeros((P, 1)), np.linalg.norm(np.diff(centres, axis=1), axis=-1)], axis=1
         )
         d = np.where(inside, 0.0, np.where(areas[..., 2], d, 0.0))
-        assert np.array_equal(_ddc(d), expected)
+        assert np.array_equal(ddc_batch(d), expected)
 
 
 def test_lane_keeping_counter_matches_reference_logic() -> None:
@@ -289,7 +290,7 @@ def test_lane_keeping_counter_matches_reference_logic() -> None:
             if counter >= M.LK_HORIZON:
                 expected[p] = 0.0
                 break
-    assert np.array_equal(_lane_keeping(off, skip), expected)
+    assert np.array_equal(lane_keeping_counter(off, skip), expected)
 
 
 def test_comfort_batch_matches_reference_where_certain(v2: dict) -> None:
@@ -297,7 +298,7 @@ def test_comfort_batch_matches_reference_where_certain(v2: dict) -> None:
     caches, poses, _ = _cases(v2, "v2")
     states = np.stack(
         [
-            _simulate(c, p + rng.normal(scale=0.5, size=p.shape))[1]
+            simulate_trajectory(c, p + rng.normal(scale=0.5, size=p.shape))[1]
             for c, p in zip(caches, poses, strict=True)
         ]
     )

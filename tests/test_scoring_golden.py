@@ -12,7 +12,7 @@ import pytest
 
 from drift.scoring.golden import V2_KEYS, check_cases, load_golden
 from drift.scoring.metric_cache import from_golden
-from drift.scoring.pdm_score import score_v2
+from drift.scoring.reference.pdm_score import score_v2
 
 GOLDEN = Path(__file__).parent / "data" / "golden"
 
@@ -57,7 +57,7 @@ def test_v2_without_human_filter_matches_official(v2: dict) -> None:
 
 
 def test_v1_details_collision_and_ttc_indices(v1: dict) -> None:
-    from drift.scoring.pdm_score import score_v1
+    from drift.scoring.reference.pdm_score import score_v1
 
     for scene in v1["scenes"]:
         cache = from_golden(scene, "v1")
@@ -121,7 +121,7 @@ def test_scene_format_path_matches_official(
     official cache or from our own PDM-Closed), reproduces every official sub-score."""
     from drift.scoring.golden import V1_KEYS, golden_map_layers, golden_scene
     from drift.scoring.metric_cache import from_scene
-    from drift.scoring.pdm_score import epdms, score_v1
+    from drift.scoring.reference.pdm_score import epdms, score_v1
 
     data = v1 if version == "v1" else v2
     for scene in data["scenes"]:

@@ -17,19 +17,23 @@ from shapely.geometry import Polygon
 from drift.data.map import LANE, ROADBLOCK, ROADBLOCK_CONNECTOR, Lane, MapLayers, Roadblock
 from drift.scoring.golden import golden_map_layers
 from drift.scoring.metric_cache import from_golden
-from drift.scoring.pdm_closed import (
-    OBSERVATION_SAMPLES,
-    PDMPath,
-    build_forecast,
-    correct_route,
-    dijkstra_lanes,
+from drift.scoring.reference.pdm_closed import (
     golden_detections,
     golden_red_connectors,
     pdm_closed,
-    route_centerline,
-    route_lane_ids_of,
+)
+from drift.scoring.reference.pdm_forecast import (
+    OBSERVATION_SAMPLES,
+    build_forecast,
     scoring_observation,
 )
+from drift.scoring.reference.pdm_path import (
+    PDMPath,
+    dijkstra_lanes,
+    route_centerline,
+    route_lane_ids_of,
+)
+from drift.scoring.reference.route_correction import correct_route
 
 GOLDEN = Path(__file__).parent / "data" / "golden" / "golden_v1.json"
 TOLERANCE = 1e-6
@@ -258,7 +262,7 @@ def test_dijkstra_falls_back_to_the_deepest_cheapest_lane() -> None:
 
 def test_pdm_path_matches_scipy_interp1d_and_clips() -> None:
     layers = _chain_map()
-    from drift.scoring.pdm_closed import baseline_path
+    from drift.scoring.reference.pdm_path import baseline_path
 
     discrete = np.concatenate(
         [baseline_path(layers, k) for k in ("a", "b", "c")]
@@ -371,7 +375,7 @@ def test_v1_ranking_picks_another_proposal_on_two_official_frames(
     0.24 / 0.39; the v2-ranked one gives the official prev-frame EP and pdm_score."""
     from drift.scoring.golden import golden_map_layers
     from drift.scoring.metric_cache import from_scene
-    from drift.scoring.pdm_score import score_v2
+    from drift.scoring.reference.pdm_score import score_v2
 
     scene, official, built = _built(golden_v2, name, prev=True)
     assert np.abs(built.extras["pdm_states"][:, :3] - official).max() > 5.0
@@ -392,7 +396,7 @@ def test_v2_ranking_reusing_v1_equals_the_v2_scorer_alone(golden: dict) -> None:
     """The second ranking reuses v1's ego areas, NC, raw progress and TTC (cut at step 31): every
     v2 metric and score equal to a v2 scoring from scratch, on every golden scene and on a red
     light under the ego."""
-    from drift.scoring.pdm_score import score_proposals_v2
+    from drift.scoring.reference.pdm_score import score_proposals_v2
 
     results = [pdm_closed(*_inputs(s)) for s in golden["scenes"]]
     results.append(pdm_closed(_chain_map(), _ego(10.0, v=8.0), 0, ["A", "B", "C", "D"], [], ["a"]))
@@ -409,7 +413,7 @@ def test_red_light_under_the_ego_gives_the_v2_tie_to_proposal_0() -> None:
     ego is within it) but TLC is 0 for every proposal, so every v2 score is 0 and np.argmax's first
     maximum, proposal 0 (centerline, 0.2 × the speed limit), is the v2 reference; v1 has no TLC and
     picks a faster one. Scored against each, the same agent trajectory gets another EP."""
-    from drift.scoring.pdm_score import score_v2
+    from drift.scoring.reference.pdm_score import score_v2
     from tests.scoring_scenes import build_cache, straight_trajectory
 
     result = pdm_closed(_chain_map(), _ego(10.0, v=8.0), 0, ["A", "B", "C", "D"], [], ["a"])

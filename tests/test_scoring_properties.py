@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from drift.scoring.constants import HEADING, X, Y
 from drift.scoring.metric_cache import MetricCache, Observation, from_golden
-from drift.scoring.pdm_score import epdms, score_v1, score_v2
+from drift.scoring.reference.pdm_score import epdms, score_v1, score_v2
 
 GOLDEN = Path(__file__).parent / "data" / "golden"
 SETTINGS = settings(

@@ -17,10 +17,10 @@ import math
 import numpy as np
 import pytest
 
-from drift.scoring.comfort import comfort_flags, history_states
 from drift.scoring.constants import HEADING, VX, VY, X, Y
 from drift.scoring.metric_cache import interpolate_tracks
-from drift.scoring.pdm_score import Result, epdms, score_v1, score_v2
+from drift.scoring.reference.comfort import comfort_flags, history_states
+from drift.scoring.reference.pdm_score import Result, epdms, score_v1, score_v2
 from tests.scoring_scenes import (
     T0_US,
     X_MAX,
@@ -693,9 +693,10 @@ def test_ttc_track_on_the_heading_line_is_ahead_whatever_the_rounding(version: s
     past 1 (nuPlan's unclipped arccos: NaN, neither ahead nor behind, so TTC ignores it). Clipped
     to [−1, 1] it is 0°, ahead: the t = 0 box projected 0.9 s meets it, TTC 0 at t = 0, on the
     reference path and on the fast path. The ego brakes, so its own box never touches it (NC 1)."""
-    from drift.scoring.fast import _relative_angles, score_batch
-    from drift.scoring.metric_cache import _observation_from_tracks
-    from drift.scoring.metrics import _relative_angle
+    from drift.scoring.fast import score_batch
+    from drift.scoring.fast.metrics import relative_angles
+    from drift.scoring.metric_cache import observation_from_tracks
+    from drift.scoring.reference.metrics import relative_angle
     from tests.test_scoring_properties import transform_cache
 
     d, centroid = _on_line_track()
@@ -704,8 +705,8 @@ def test_ttc_track_on_the_heading_line_is_ahead_whatever_the_rounding(version: s
     with np.errstate(invalid="ignore"):
         v = centroid - ON_LINE_ORIGIN
         assert np.isnan(np.arccos(heading @ (v / np.linalg.norm(v))))  # nuPlan's answer: NaN
-    assert _relative_angle(pose, centroid) == 0.0
-    assert _relative_angles(pose[None], centroid[None])[0] == 0.0
+    assert relative_angle(pose, centroid) == 0.0
+    assert relative_angles(pose[None], centroid[None])[0] == 0.0
 
     cache = transform_cache(build_cache(10.0, version=version), ON_LINE_THETA, ON_LINE_ORIGIN)
     centre = ON_LINE_ORIGIN + d * heading
@@ -715,7 +716,7 @@ def test_ttc_track_on_the_heading_line_is_ahead_whatever_the_rounding(version: s
     steps = len(cache.observation.steps)
     per_step = [[dict(step)] if k == 9 else [] for k in range(steps)]  # seen at 0.9 s only
     red = [([], []) for _ in range(steps)] if version == "v2" else None
-    cache.observation = _observation_from_tracks(per_step, red)
+    cache.observation = observation_from_tracks(per_step, red)
     np.testing.assert_allclose(cache.ego_state[:3], pose, atol=1e-9)
     poses = braking_trajectory(10.0, 6.0)
     reference = score_v1(cache, poses) if version == "v1" else score_v2(cache, poses)

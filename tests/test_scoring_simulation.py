@@ -1,4 +1,4 @@
-"""drift.scoring.simulation against NAVSIM's official arrays (tests/data/golden, oracle README §5).
+"""drift.scoring.reference.simulation against NAVSIM's official arrays (tests/data/golden, oracle README §5).
 
 v1: interpolated proposals (agent + PDM-Closed reference) and their LQR + bicycle simulation.
 v2: the simulator is the same (navsim.md §4.8); its agent simulations are checked for the current frame and
@@ -27,7 +27,7 @@ from drift.scoring.constants import (
     X,
     Y,
 )
-from drift.scoring.simulation import (
+from drift.scoring.reference.simulation import (
     agent_proposal_states,
     ego_state_array,
     ego_states_arrays,

@@ -10,6 +10,15 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
     return np.arctan2(np.sin(angle), np.cos(angle))
 
 
+def principal_value(angle: np.ndarray | float) -> np.ndarray:
+    """Wrap to [-π, π) as (angle + π) mod 2π − π: nuPlan's ``principal_value``, which NAVSIM's
+    interpolation and kinematic bicycle use instead of :func:`wrap_angle` (navsim.md §3.2–3.3).
+
+    The two differ in rounding and at ±π, so each call site keeps the one NAVSIM uses there;
+    these are the only two angle wraps of the code base."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def global_to_local(poses: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """Express global poses in the frame of ``origin``.
 
@@ -62,29 +71,22 @@ def polyline_arc_length(points: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
-def box_corners(boxes: np.ndarray) -> np.ndarray:
-    """Corners (N, 4, 2) of oriented boxes (N, ≥5) given as (x, y, heading, length, width, ...).
+# corner order of every oriented box in the code base: NAVSIM's BBCoordsIndex (nuPlan
+# OrientedBox.all_corners): front-left, rear-left, rear-right, front-right
+CORNER_ORDER = ("front_left", "rear_left", "rear_right", "front_right")
 
-    Order: front-left, front-right, rear-right, rear-left.
+
+def box_corners(boxes: np.ndarray) -> np.ndarray:
+    """Corners (..., 4, 2) of oriented boxes (..., ≥5) given as (x, y, heading, length, width, ...)
+    with (x, y) the box centre, in :data:`CORNER_ORDER` (FL, RL, RR, FR: the front edge is FR–FL).
+
+    corner = centre + cos θ·lon − sin θ·lat, sin θ·lon + cos θ·lat with lon = ±length / 2,
+    lat = ±width / 2: the one arithmetic of the scorer's ego footprint, its observation boxes and
+    PDM-Closed's forecast, so each of them keeps the bits it was checked with.
     """
     boxes = np.asarray(boxes, dtype=np.float64)
-    x, y, h, half_l, half_w = (
-        boxes[:, 0],
-        boxes[:, 1],
-        boxes[:, 2],
-        boxes[:, 3] / 2,
-        boxes[:, 4] / 2,
-    )
-    local = np.stack(
-        [
-            np.stack([half_l, half_w], -1),
-            np.stack([half_l, -half_w], -1),
-            np.stack([-half_l, -half_w], -1),
-            np.stack([-half_l, half_w], -1),
-        ],
-        axis=1,
-    )  # (N, 4, 2)
-    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
-    gx = x[:, None] + c * local[..., 0] - s * local[..., 1]
-    gy = y[:, None] + s * local[..., 0] + c * local[..., 1]
-    return np.stack([gx, gy], axis=-1)
+    x, y, h = boxes[..., 0, None], boxes[..., 1, None], boxes[..., 2, None]
+    lon = (boxes[..., 3] / 2)[..., None] * np.array([1.0, -1.0, -1.0, 1.0])
+    lat = (boxes[..., 4] / 2)[..., None] * np.array([1.0, 1.0, -1.0, -1.0])
+    c, s = np.cos(h), np.sin(h)
+    return np.stack([x + c * lon - s * lat, y + s * lon + c * lat], axis=-1)

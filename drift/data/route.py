@@ -15,7 +15,12 @@ import heapq
 import numpy as np
 from shapely.geometry import LineString, Point, Polygon
 
-from drift.data.geometry import global_to_local, polyline_arc_length, polyline_headings
+from drift.data.geometry import (
+    global_to_local,
+    polyline_arc_length,
+    polyline_headings,
+    wrap_angle,
+)
 from drift.data.map import MapLayers
 
 ROUTE_WINDOW = 30  # navsim.md §3.14 step 4: target is the last roadblock in [current, current + 30)
@@ -98,7 +103,7 @@ def starting_lane(layers: MapLayers, pose: np.ndarray, hint: str, route_lane_ids
         line = candidate.centerline
         k = int(np.argmin(np.linalg.norm(line - pose[:2], axis=1)))
         headings = polyline_headings(line)
-        error = abs(float(np.arctan2(np.sin(headings[k] - pose[2]), np.cos(headings[k] - pose[2]))))
+        error = abs(float(wrap_angle(headings[k] - pose[2])))
         if error < best_error:
             best, best_error = lane_id, error
     return best

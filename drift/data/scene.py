@@ -49,6 +49,10 @@ EGO_FRONT_LENGTH = 4.049  # rear axle → front bumper
 EGO_REAR_LENGTH = 1.127  # rear axle → rear bumper
 EGO_LENGTH = EGO_FRONT_LENGTH + EGO_REAR_LENGTH
 EGO_HEIGHT = 1.777
+EGO_HALF_LENGTH = EGO_LENGTH / 2  # 2.588
+EGO_HALF_WIDTH = EGO_WIDTH / 2  # 1.1485
+REAR_AXLE_TO_CENTER = EGO_HALF_LENGTH - EGO_REAR_LENGTH  # 1.461 m, navsim.md §3.4
+WHEEL_BASE = 3.089  # navsim.md §3.3: nuPlan get_pacifica_parameters
 
 
 def scene_token(source: str, split: str, seed: int, index: int) -> str:

@@ -22,7 +22,7 @@ import numpy as np
 
 from drift.data.workers import worker_pool
 from drift.scoring.metric_cache import MetricCache
-from drift.scoring.pdm_score import Result
+from drift.scoring.reference.pdm_score import Result
 
 VERSIONS = ("v1", "v2")
 EXACT_TOLERANCE = 1e-9  # EP and score; the 0 / 0.5 / 1 metrics and the indices must be equal
@@ -74,7 +74,7 @@ def results_differ(fast: Result, reference: Result) -> list[str]:
 
 
 def _reference(caches: dict[str, Sequence[MetricCache]], poses: np.ndarray, n: int) -> dict:
-    from drift.scoring.pdm_score import score_v1, score_v2
+    from drift.scoring.reference.pdm_score import score_v1, score_v2
 
     out: dict[str, list[Result]] = {v: [] for v in caches}
     for i in range(n):

@@ -2,6 +2,18 @@
 
 from __future__ import annotations
 
+# navsim.md §3.3: nuPlan get_pacifica_parameters, defined once with the scene model
+from drift.data.scene import (  # noqa: F401  (re-exported for the scorer's modules)
+    EGO_FRONT_LENGTH,
+    EGO_HALF_LENGTH,
+    EGO_HALF_WIDTH,
+    EGO_LENGTH,
+    EGO_REAR_LENGTH,
+    EGO_WIDTH,
+    REAR_AXLE_TO_CENTER,
+    WHEEL_BASE,
+)
+
 # navsim.md §3.3: the 11-value state vector (pdm_enums.StateIndex), rear-axle quantities
 (
     X,
@@ -18,15 +30,6 @@ from __future__ import annotations
 ) = range(11)
 STATE_SIZE = 11
 
-# navsim.md §3.3: nuPlan get_pacifica_parameters
-EGO_WIDTH = 2.297
-EGO_HALF_WIDTH = 1.1485
-EGO_FRONT_LENGTH = 4.049
-EGO_REAR_LENGTH = 1.127
-EGO_LENGTH = 5.176
-EGO_HALF_LENGTH = 2.588
-WHEEL_BASE = 3.089
-REAR_AXLE_TO_CENTER = 1.461  # half_length − rear_length
 
 # navsim.md §3.1: proposal sampling, 40 poses at 0.1 s plus t = 0
 NUM_PROPOSAL_STATES = 41

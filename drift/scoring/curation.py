@@ -16,8 +16,8 @@ import numpy as np
 
 from drift.data.map import MapLayers
 from drift.data.scene import CURRENT_FRAME, CURRENT_STATE, TL_RED, Scene
-from drift.scoring.metric_cache import PDM_STATES_KEY, _frame_boxes, ego_state_vector
-from drift.scoring.pdm_closed import pdm_closed
+from drift.scoring.metric_cache import PDM_STATES_KEY, ego_state_vector, frame_boxes
+from drift.scoring.reference.pdm_closed import pdm_closed
 
 
 def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
@@ -38,7 +38,7 @@ def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
         ego,
         scene.timestamp_us,
         scene.route_roadblock_ids,
-        _frame_boxes(scene, CURRENT_FRAME),
+        frame_boxes(scene, CURRENT_FRAME),
         red,
     )
     scene.extras[PDM_STATES_KEY["v1"]] = result.states.astype(np.float64)

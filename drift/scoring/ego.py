@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from drift.data.geometry import box_corners
 from drift.scoring.constants import (
-    EGO_HALF_LENGTH,
-    EGO_HALF_WIDTH,
+    EGO_LENGTH,
+    EGO_WIDTH,
     HEADING,
     REAR_AXLE_TO_CENTER,
     X,
@@ -27,11 +28,17 @@ def ego_centres(states: np.ndarray) -> np.ndarray:
 
 
 def ego_corners(states: np.ndarray) -> np.ndarray:
-    """(..., 4, 2) corners in NAVSIM's order FL, RL, RR, FR (the front bumper is FL–FR)."""
-    c = ego_centres(states)
-    h = states[..., HEADING]
-    u = np.stack([np.cos(h), np.sin(h)], axis=-1)[..., None, :]
-    n = np.stack([-np.sin(h), np.cos(h)], axis=-1)[..., None, :]
-    sign_u = np.array([1.0, -1.0, -1.0, 1.0])[:, None]
-    sign_n = np.array([1.0, 1.0, -1.0, -1.0])[:, None]
-    return c[..., None, :] + EGO_HALF_LENGTH * sign_u * u + EGO_HALF_WIDTH * sign_n * n
+    """(..., 4, 2) footprint corners in :data:`drift.data.geometry.CORNER_ORDER` (FL, RL, RR, FR:
+    the front bumper is FR–FL), NAVSIM's order."""
+    centres = ego_centres(states)
+    shape = centres.shape[:-1] + (1,)
+    boxes = np.concatenate(
+        [
+            centres,
+            states[..., HEADING, None],
+            np.full(shape, EGO_LENGTH),
+            np.full(shape, EGO_WIDTH),
+        ],
+        axis=-1,
+    )
+    return box_corners(boxes)

@@ -19,31 +19,14 @@ from drift.data.atomic import atomic_write_bytes, atomic_write_json, remove_stal
 from drift.data.cache import SceneCache
 from drift.data.workers import check_workers, worker_pool
 from drift.errors import DriftError
+from drift.scoring.keys import EPDMS_COLUMNS, PDMS_COLUMNS
 
-# navsim.md §5.3 [v1] column order, after the unnamed index column
-PDMS_COLUMNS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "comfort",
-    "driving_direction_compliance",
-)
-# navsim.md §5.3 [v2] one-stage column order
-EPDMS_COLUMNS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-    "two_frame_extended_comfort",
-)
 BOOTSTRAP_SAMPLES = 10_000
 BOOTSTRAP_SEED = 0
-PATHS = ("fast", "reference")  # drift/scoring/fast.py batched, pdm_score.py one scene at a time
+PATHS = (
+    "fast",
+    "reference",
+)  # drift/scoring/fast/score.py batched, pdm_score.py one scene at a time
 JOB_SCENES = 100  # at most this many scenes per job (one from_scene + score call per job)
 SCORE_FILES = {"pdms": "scores_pdms.csv", "epdms": "scores_epdms.csv"}  # + summary.json
 
@@ -56,7 +39,7 @@ def _score_tokens(
 ) -> list[dict]:
     """Worker: score (token, poses) pairs of one cache; returns per-token rows (+ v2 states).
 
-    ``path="fast"`` scores the chunk batched (drift/scoring/fast.py), ``"reference"`` one scene at a
+    ``path="fast"`` scores the chunk batched (drift/scoring/fast/score.py), ``"reference"`` one scene at a
     time (pdm_score.py); both give the same answer (tests/test_scoring_fast.py)."""
     from drift.scoring.metric_cache import from_scene
 
@@ -73,7 +56,7 @@ def _score_tokens(
 
         results = score_versions({v: (c, poses) for v, c in caches.items()})
     else:
-        from drift.scoring.pdm_score import score_v1, score_v2
+        from drift.scoring.reference.pdm_score import score_v1, score_v2
 
         score = {"v1": score_v1, "v2": score_v2}
         results = {
@@ -109,8 +92,8 @@ def evaluate(
     """Per-scene results {"pdms": rows, "epdms": rows}, rows in cache order; ``path`` (PATHS)
     scores in this process and in every worker (``workers`` > 1: the scenes split into at least
     ``workers`` jobs of at most JOB_SCENES); each valid row records it as ``scored_by``."""
-    from drift.scoring.comfort import extended_comfort
-    from drift.scoring.pdm_score import EC_WEIGHT, V2_MULTIPLIERS, V2_WEIGHTS
+    from drift.scoring.aggregate import epdms_score
+    from drift.scoring.reference.comfort import extended_comfort
 
     if path not in PATHS:
         raise ValueError(f"unknown scorer path {path!r} (expected one of {', '.join(PATHS)})")
@@ -187,11 +170,7 @@ def evaluate(
                 if previous is None
                 else float(extended_comfort(row["epdms_states"], previous["epdms_states"]))
             )
-            multiplier = float(np.prod([values[k] for k in V2_MULTIPLIERS]))
-            weighted = sum(w * values[k] for k, w in V2_WEIGHTS.items())
-            total = sum(V2_WEIGHTS.values())
-            if not math.isnan(ec):
-                weighted, total = weighted + EC_WEIGHT * ec, total + EC_WEIGHT
+            score = epdms_score(values, ec)
             values["two_frame_extended_comfort"] = ec
             out["epdms"].append(
                 {
@@ -199,7 +178,7 @@ def evaluate(
                     "valid": True,
                     "scored_by": row["scored_by"],
                     **{k: values[k] for k in EPDMS_COLUMNS},
-                    "score": multiplier * weighted / total,
+                    "score": score,
                 }
             )
     return out

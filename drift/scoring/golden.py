@@ -14,32 +14,11 @@ from pathlib import Path
 from drift.data.map import CARPARK_AREA, INTERSECTION, Area, Lane, MapLayers, Roadblock
 from drift.data.scene import Scene
 from drift.errors import DriftError
+from drift.scoring.keys import GOLDEN_V1_KEYS, GOLDEN_V2_KEYS
 from drift.scoring.metric_cache import PDM_STATES_KEY, from_golden
-from drift.scoring.pdm_score import epdms, score_v1, score_v2
+from drift.scoring.reference.pdm_score import epdms, score_v1, score_v2
 
-V1_KEYS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "comfort",
-    "score",
-)
-V2_KEYS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-    "multiplicative_metrics_prod",
-    "pdm_score",
-    "two_frame_extended_comfort",
-    "score",
-)
+V1_KEYS, V2_KEYS = GOLDEN_V1_KEYS, GOLDEN_V2_KEYS  # the compared keys (drift.scoring.keys)
 
 
 @dataclass
@@ -80,7 +59,7 @@ def load_golden(path: str | Path) -> dict:
     return data
 
 
-def _official(values: dict, keys: tuple[str, ...]) -> dict[str, float]:
+def official_metrics(values: dict, keys: tuple[str, ...]) -> dict[str, float]:
     return {
         k: (math.nan if values.get(k) is None else float(values[k])) for k in keys if k in values
     }
@@ -100,7 +79,7 @@ def check_cases(data: dict, metrics: str, tolerance: float = 1e-6) -> list[CaseC
                         scene["name"],
                         case["name"],
                         ours,
-                        _official(case["official"], V1_KEYS),
+                        official_metrics(case["official"], V1_KEYS),
                         tolerance,
                     )
                 )
@@ -121,7 +100,7 @@ def check_cases(data: dict, metrics: str, tolerance: float = 1e-6) -> list[CaseC
                         scene["name"],
                         case["name"],
                         ours,
-                        _official(case["official"], V2_KEYS),
+                        official_metrics(case["official"], V2_KEYS),
                         tolerance,
                     )
                 )

@@ -116,7 +116,7 @@ def _state_from_json(entry: dict) -> np.ndarray:
     )
 
 
-def _observation_from_tracks(
+def observation_from_tracks(
     per_step: list[list[dict]], red_lights: list | None = None
 ) -> Observation:
     """Per 10 Hz step a list of boxes {token, type, is_agent, x, y, heading, length, width, vx, vy}."""
@@ -161,7 +161,7 @@ def from_golden(scene: dict, version: str = "v1", prev: bool = False) -> MetricC
             ([tok for tok, _ in step], [np.asarray(poly) for _, poly in step])
             for step in block["observation_red_lights"]
         ]
-    observation = _observation_from_tracks(block["observation_10hz_tracks"], red)
+    observation = observation_from_tracks(block["observation_10hz_tracks"], red)
     drivable = block["drivable_area_map"]
     pdm = block["pdm_closed_trajectory"]
     past = block.get("past_human_trajectory")
@@ -251,7 +251,7 @@ def centre_of(rear_axle: np.ndarray) -> np.ndarray:
     )
 
 
-def _frame_boxes(scene, frame: int) -> list[dict]:  # noqa: ANN001 (Scene)
+def frame_boxes(scene, frame: int) -> list[dict]:  # noqa: ANN001 (Scene)
     from drift.data.scene import AGENT_TYPES
 
     boxes, velocities, types, tracks = scene.agents_at(frame)
@@ -330,9 +330,9 @@ def from_scene(scene, layers: MapLayers, version: str = "v1") -> MetricCache:  #
 
     reference = _pdm_reference(scene, version)
     n_frames = V1_OBSERVATION_FRAMES if version == "v1" else V2_OBSERVATION_FRAMES
-    frames = [_frame_boxes(scene, CURRENT_FRAME + k) for k in range(n_frames)]
+    frames = [frame_boxes(scene, CURRENT_FRAME + k) for k in range(n_frames)]
     num_steps = 5 * (n_frames - 1) + 1
-    observation = _observation_from_tracks(interpolate_tracks(frames, num_steps))
+    observation = observation_from_tracks(interpolate_tracks(frames, num_steps))
     if version == "v2":
         observation.red_lights = red_light_steps(scene, layers, num_steps)
     ego = ego_state_vector(

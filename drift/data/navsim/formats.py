@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from drift.data.geometry import wrap_angle
+
 # navsim.md §1.2: the keys of one frame of an OpenScene log pickle, exactly
 FRAME_KEYS = (
     "token",
@@ -189,7 +191,7 @@ def local_to_global_boxes(local: np.ndarray, ego_pose: np.ndarray) -> np.ndarray
     c, s = math.cos(h0), math.sin(h0)
     gx = x0 + (c * local[:, 0] - s * local[:, 1])
     gy = y0 + (s * local[:, 0] + c * local[:, 1])
-    heading = np.arctan2(np.sin(local[:, 2] + h0), np.cos(local[:, 2] + h0))
+    heading = wrap_angle(local[:, 2] + h0)
     return np.column_stack([gx, gy, heading])
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drift.data.geometry import wrap_angle
 from drift.data.map import MapLayers
 from drift.data.navsim.formats import (
     ANNOTATION_KEYS,
@@ -56,7 +57,7 @@ def _ego_states(poses: np.ndarray, dynamics: np.ndarray) -> np.ndarray:
         dynamics[:, k] for k in range(4)
     ]
     states = np.column_stack([np.interp(state_t, frame_t, c) for c in columns])
-    states[:, 2] = np.arctan2(np.sin(states[:, 2]), np.cos(states[:, 2]))
+    states[:, 2] = wrap_angle(states[:, 2])
     states[::STEPS_PER_FRAME, :3] = poses  # the frames themselves, exactly
     return states
 
@@ -138,7 +139,7 @@ def _start_lane(layers: MapLayers, pose: np.ndarray, route_lanes: list[str]) -> 
         if polygon.contains(point):
             k = int(np.argmin(np.linalg.norm(lane.centerline - pose[:2], axis=1)))
             error = polyline_headings(lane.centerline)[k] - pose[2]
-            key = (0, abs(float(np.arctan2(np.sin(error), np.cos(error)))))
+            key = (0, abs(float(wrap_angle(error))))
         else:
             key = (1, float(polygon.distance(point)))
         if key < best_key:

@@ -12,48 +12,37 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from drift.errors import DriftError
-from drift.scoring import metrics as M
-from drift.scoring.comfort import comfort, extended_comfort, history_comfort, history_states
+from drift.scoring.aggregate import (
+    ep_v1,
+    ep_v2,
+    epdms_score,
+    multiplicative_prod,
+    v1_score,
+    v2_multiplier,
+    v2_proposal_scores,
+)
+from drift.scoring.aggregate import human_filter as apply_human_filter
 from drift.scoring.constants import HEADING, X, Y
 from drift.scoring.ego import ego_centres, ego_corners
+from drift.scoring.keys import V1_KEYS, V2_FILTERED
 from drift.scoring.metric_cache import MetricCache, Observation
-from drift.scoring.simulation import (
+from drift.scoring.reference import metrics as M
+from drift.scoring.reference.comfort import (
+    comfort,
+    extended_comfort,
+    history_comfort,
+    history_states,
+)
+from drift.scoring.reference.simulation import (
     agent_proposal_states,
     local_to_global_poses,
     reference_proposal_states,
     simulate_proposals,
 )
 
-PROGRESS_THRESHOLD_M = 5.0  # navsim.md §3.11 / §4.3: progress_distance_threshold
 TRAJECTORY_INTERVAL_S = 0.5  # navsim.md §1.4: 8 poses at 0.5 s
-V1_WEIGHTS = {
-    "ego_progress": 5.0,
-    "time_to_collision_within_bound": 5.0,
-    "comfort": 2.0,
-    "driving_direction_compliance": 0.0,
-}  # navsim.md §3.13
-V2_WEIGHTS = {
-    "ego_progress": 5.0,
-    "time_to_collision_within_bound": 5.0,
-    "lane_keeping": 2.0,
-    "history_comfort": 2.0,
-}  # navsim.md §4.1
-EC_WEIGHT = 2.0  # navsim.md §4.1: two_frame_extended_comfort
 V1_TTC_LAST_STEP = 40  # navsim.md §3.10 [v1]
 V2_TTC_LAST_STEP = 31  # navsim.md §3.10 [v2]: 40 − 9
-V1_KEYS = tuple(V1_WEIGHTS) + ("no_at_fault_collisions", "drivable_area_compliance")
-V2_MULTIPLIERS = (
-    "no_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "traffic_light_compliance",
-)
-V2_FILTERED = V2_MULTIPLIERS + (
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "lane_keeping",
-    "history_comfort",
-)
 
 
 @dataclass
@@ -90,7 +79,7 @@ def check_poses(tokens: list[str], poses: np.ndarray) -> None:
         )
 
 
-def _simulate(
+def simulate_trajectory(
     cache: MetricCache, poses_local: np.ndarray, with_reference: bool = True
 ) -> np.ndarray:
     origin = cache.ego_state[[X, Y, HEADING]]
@@ -128,7 +117,7 @@ def score_proposals_v1(cache: MetricCache, states: np.ndarray) -> dict[str, np.n
     (navsim.md §3.6–3.13). PDM-Closed uses it on its 15 proposals, the agent scoring on 2."""
     smap = M.ScoringMap(cache)
     observation = cache.observation
-    trees = M._step_trees(observation)
+    trees = M.step_trees(observation)
     areas = M.ego_areas(smap, states)
     nc, collision_idx = M.no_at_fault_collisions(observation, trees, states, areas)
     dac = M.drivable_area_compliance(areas)
@@ -141,8 +130,7 @@ def score_proposals_v1(cache: MetricCache, states: np.ndarray) -> dict[str, np.n
     # navsim.md §3.11 [v1]: progress masked by NC·DAC (NC = 0.5 halves it), 5 m threshold
     multiplier = nc * dac
     masked = raw * multiplier
-    best = masked.max()
-    ep = masked / best if best > PROGRESS_THRESHOLD_M else np.where(multiplier == 0, 0.0, 1.0)
+    ep = ep_v1(masked, masked.max(), multiplier)
     out = {
         "no_at_fault_collisions": nc,
         "drivable_area_compliance": dac,
@@ -151,8 +139,7 @@ def score_proposals_v1(cache: MetricCache, states: np.ndarray) -> dict[str, np.n
         "time_to_collision_within_bound": ttc,
         "comfort": comfort(states, "v1"),
     }
-    weighted = sum(w * out[k] for k, w in V1_WEIGHTS.items()) / sum(V1_WEIGHTS.values())
-    out["score"] = nc * dac * weighted  # navsim.md §3.13
+    out["score"] = v1_score(out)  # navsim.md §3.13
     out["raw_progress_m"] = raw
     out["collision_time_idx"] = collision_idx
     out["ttc_time_idx"] = ttc_idx
@@ -163,7 +150,7 @@ def score_proposals_v1(cache: MetricCache, states: np.ndarray) -> dict[str, np.n
 def score_v1(cache: MetricCache, poses_local: np.ndarray) -> Result:
     """PDMS of an (8, 3) local trajectory (navsim.md §3.1): proposal 1 of [PDM-Closed, agent]."""
     check_poses([cache.token], np.asarray(poses_local)[None])
-    states = _simulate(cache, poses_local)
+    states = simulate_trajectory(cache, poses_local)
     out = score_proposals_v1(cache, states)
     metrics = {k: float(out[k][1]) for k in V1_KEYS}
     return Result(
@@ -194,7 +181,7 @@ def _v2_shared(
     cache: MetricCache, states: np.ndarray, observation: Observation, smap: M.ScoringMap
 ) -> dict[str, np.ndarray]:
     """What v2 computes as v1 does: ego areas, NC, raw progress, TTC over steps 0…31."""
-    trees = M._step_trees(observation)
+    trees = M.step_trees(observation)
     areas = M.ego_areas(smap, states)
     nc, collision_idx = M.no_at_fault_collisions(observation, trees, states, areas)
     rear_in_box = _rear_in_intersection(smap, states)
@@ -247,11 +234,7 @@ def _v2_metrics(
         "_ttc_idx": shared["ttc_idx"],
     }
     # navsim.md §4.3: EP normalised by the best masked progress, raw value not masked, 5 m
-    multiplier = np.prod([out[k] for k in V2_MULTIPLIERS], axis=0)
-    best = (out["_raw"] * multiplier).max()
-    out["ego_progress"] = (
-        np.clip(out["_raw"] / best, 0, 1) if best > PROGRESS_THRESHOLD_M else np.ones(len(states))
-    )
+    out["ego_progress"] = ep_v2(out["_raw"], (out["_raw"] * v2_multiplier(out)).max())
     return out
 
 
@@ -266,20 +249,8 @@ def score_proposals_v2(
     (denominator 14), no human filter, TTC over steps 0…31, TLC on the observation's red lights.
     ``v1``: :func:`score_proposals_v1` of the same states and cache, to reuse (same result)."""
     values = _v2_metrics(cache, states, cache.observation, with_history=False, v1=v1)
-    multiplier = np.prod([values[k] for k in V2_MULTIPLIERS], axis=0)
-    weighted = sum(w * values[k] for k, w in V2_WEIGHTS.items()) / sum(V2_WEIGHTS.values())
-    values["score"] = multiplier * weighted  # = _v2_score(..., EC NaN) per proposal
+    values["score"] = v2_proposal_scores(values)
     return values
-
-
-def _v2_score(metrics: dict[str, float], ec: float) -> float:
-    """navsim.md §4.1: EPDMS; a NaN EC drops both value and weight (denominator 14)."""
-    multiplier = np.prod([metrics[k] for k in V2_MULTIPLIERS])
-    weighted = sum(w * metrics[k] for k, w in V2_WEIGHTS.items())
-    total = sum(V2_WEIGHTS.values())
-    if not math.isnan(ec):
-        weighted, total = weighted + EC_WEIGHT * ec, total + EC_WEIGHT
-    return float(multiplier * weighted / total)
 
 
 def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = True) -> Result:
@@ -290,18 +261,16 @@ def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = T
     filter rewrites the sub-scores, ``multiplicative_metrics_prod`` and ``weighted_metrics`` (so
     the final score) and skips ``pdm_score`` (``skip_columns``), which nothing recomputes."""
     check_poses([cache.token], np.asarray(poses_local)[None])
-    states = _simulate(cache, poses_local)
+    states = simulate_trajectory(cache, poses_local)
     observation = log_replay(cache.observation, cache.ego_state)
     values = _v2_metrics(cache, states, observation, with_history=True)
     metrics = {k: float(values[k][1]) for k in V2_FILTERED}
-    pdm_score = _v2_score(metrics, math.nan)  # before the filter
+    pdm_score = epdms_score(metrics, math.nan)  # before the filter
     if human_filter and cache.human_trajectory is not None:
         # navsim.md §4.2 (post-fix 359c7f7): the human alone, no history; a human 0 sets the agent's 1
-        human_states = _simulate(cache, cache.human_trajectory, with_reference=False)
+        human_states = simulate_trajectory(cache, cache.human_trajectory, with_reference=False)
         human = _v2_metrics(cache, human_states, observation, with_history=False)
-        for key in V2_FILTERED:
-            if human[key][0] == 0:
-                metrics[key] = 1.0
+        apply_human_filter(metrics, {k: human[k][0] for k in V2_FILTERED})
     result = Result(
         metrics,
         pdm_score,
@@ -310,9 +279,7 @@ def score_v2(cache: MetricCache, poses_local: np.ndarray, human_filter: bool = T
         int(values["_collision_idx"][1]),
         int(values["_ttc_idx"][1]),
     )
-    result.metrics["multiplicative_metrics_prod"] = float(
-        np.prod([metrics[k] for k in V2_MULTIPLIERS])
-    )
+    result.metrics["multiplicative_metrics_prod"] = multiplicative_prod(metrics)
     return result
 
 
@@ -323,4 +290,4 @@ def epdms(result: Result, predecessor: Result | None) -> tuple[float, float]:
         if predecessor is None
         else float(extended_comfort(result.simulated, predecessor.simulated))
     )
-    return ec, _v2_score(result.metrics, ec)
+    return ec, epdms_score(result.metrics, ec)

@@ -12,6 +12,9 @@ the tracker, ``principal_value`` in the bicycle model), so the results agree wit
 (tests/data/golden) to ~1e-12; what is left is LAPACK's SVD inside pinv. Everything is vectorised over the proposal axis P; only the 40-step time loop is in Python.
 
 State arrays have 11 columns (``drift.scoring.constants``: X … ANGULAR_ACCELERATION), rear-axle quantities.
+
+Why over 400 lines: it is one port of one official pipeline (interpolation, least-squares
+profiles, LQR tracker, bicycle model), kept whole so it reads against NAVSIM's files step by step.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from drift.data.geometry import principal_value, wrap_angle
 from drift.scoring.constants import (
     ANGULAR_ACCELERATION,
     ANGULAR_VELOCITY,
@@ -63,20 +67,10 @@ _SAMPLING_TIME_S = _DT_US * 1e-6  # TimePoint.time_s (0.09999999999999999)
 
 # navsim.md §3.2: InterpolatedTrajectory interpolates these EgoState fields linearly; steering rate,
 # angular velocity and angular acceleration are not part of the split state and come back as 0.
-_LINEAR_COLUMNS = np.array([X, Y, VX, VY, AX, AY, STEERING_ANGLE])
-
-
-def _principal_value(angle: np.ndarray) -> np.ndarray:
-    """nuPlan ``principal_value``: wrap to [-π, π) as (angle + π) mod 2π − π."""
-    return (angle - (-np.pi)) % (2 * np.pi) + (-np.pi)
+LINEAR_COLUMNS = np.array([X, Y, VX, VY, AX, AY, STEERING_ANGLE])
 
 
 _accumulate = np.add.accumulate  # np.cumsum without its Python wrapper: a left-to-right running sum
-
-
-def _normalize_angle(angle: np.ndarray) -> np.ndarray:
-    """NAVSIM ``normalize_angle``: wrap via arctan2(sin, cos)."""
-    return np.arctan2(np.sin(angle), np.cos(angle))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -133,13 +127,13 @@ def interpolate_states(
     span = (times[hi] - times[lo]).astype(np.float64)[:, None]
     offset = (samples - times[lo]).astype(np.float64)[:, None]
 
-    linear = states[:, _LINEAR_COLUMNS]
+    linear = states[:, LINEAR_COLUMNS]
     headings = np.unwrap(states[:, HEADING])[:, None]
 
     out = np.zeros((len(samples), STATE_SIZE), dtype=np.float64)
-    out[:, _LINEAR_COLUMNS] = (linear[hi] - linear[lo]) / span * offset + linear[lo]
+    out[:, LINEAR_COLUMNS] = (linear[hi] - linear[lo]) / span * offset + linear[lo]
     heading = (headings[hi] - headings[lo]) / span * offset + headings[lo]
-    out[:, HEADING] = _principal_value(heading[:, 0])
+    out[:, HEADING] = principal_value(heading[:, 0])
     return out
 
 
@@ -302,7 +296,7 @@ def velocity_curvature_profiles(
     ``solve(A, R, y)`` solves the regularised least squares (default: NAVSIM's pinv).
     """
     differences = np.diff(poses, axis=1)
-    heading_displacements = _normalize_angle(differences[..., 2])
+    heading_displacements = wrap_angle(differences[..., 2])
     a, y = _velocity_system(differences[..., :2], poses[:, :-1, 2], dt)
     x = solve(a, _velocity_regularizer(a.shape[2]), y)
     velocity = _profile(x[:, 0], x[:, 1:], dt)
@@ -314,6 +308,71 @@ def velocity_curvature_profiles(
 # ---------------------------------------------------------------------------------------------------------
 # navsim.md §3.3: PDMSimulator = BatchLQRTracker + BatchKinematicBicycleModel
 # ---------------------------------------------------------------------------------------------------------
+
+
+def _look_ahead(
+    velocity_profile: np.ndarray, curvature_profile: np.ndarray, num_states: int, horizon: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step reference look-ahead (BatchLQRTracker._compute_reference_velocity_and_curvature_profile):
+    reference velocities (T-1, P), whether each is moving, and −κ over the horizon (T-1, P, H)."""
+    num_profile = velocity_profile.shape[1]
+    steps = np.arange(num_states - 1)
+    reference_idx = np.minimum(steps + horizon, num_profile - 1)
+    curvature_idx = np.minimum(steps[:, None] + np.arange(horizon)[None], reference_idx[:, None])
+    reference_velocities = np.ascontiguousarray(velocity_profile[:, reference_idx].T)  # (T-1, P)
+    reference_moving = ~(reference_velocities <= STOPPING_VELOCITY)
+    # affine term g_k[1] = ((−v_k)·κ_k)·dt = (v_k·(−κ_k))·dt
+    negative_curvatures = -curvature_profile[:, curvature_idx].transpose(1, 0, 2)  # (T-1, P, H)
+    return reference_velocities, reference_moving, negative_curvatures
+
+
+def _lateral_command(
+    velocities: np.ndarray,
+    negative_curvature: np.ndarray,
+    errors: tuple[np.ndarray, np.ndarray, np.ndarray],
+    terms: np.ndarray,
+    b2_before: np.ndarray,
+    b2_final: float,
+) -> np.ndarray:
+    """The lateral LQR command of one tracker step (navsim.md §3.3), linearised about the
+    horizon's velocities (P, H); ``errors`` = (lateral error, heading error, steering angle);
+    ``terms`` (P, 4, H) is a reused buffer. The 10-step composition is written as running sums."""
+    dt = DT
+    lateral_error, heading_error, steering = errors
+    q_lateral_error, q_heading_error, q_steering = LQR_Q_LATERAL
+    np.multiply(velocities, dt, out=terms[:, 0])
+    np.divide(terms[:, 0], WHEEL_BASE, out=terms[:, 1])
+    np.multiply(terms[:, 1], b2_before, out=terms[:, 2])
+    np.multiply(np.multiply(velocities, negative_curvature), dt, out=terms[:, 3])
+    sums = _accumulate(terms, axis=2)  # A[0,1], A[1,2], B[1], g[1] after each step
+    nested = _accumulate(terms[:, 0:1, 1:] * sums[:, 1:, :-1], axis=2)[:, :, -1]
+    a01, a12, b1, g1 = sums[:, :, -1].T
+    a02, b0, g0 = nested.T
+
+    error_0 = lateral_error + a01 * heading_error + a02 * steering + g0
+    error_1 = wrap_angle(heading_error + a12 * steering + g1)
+    bq_0, bq_1 = b0 * q_lateral_error, b1 * q_heading_error
+    denominator = bq_0 * b0 + bq_1 * b1
+    tail = bq_0 * error_0 + bq_1 * error_1
+    if q_steering:
+        bq_2 = b2_final * q_steering
+        denominator = denominator + bq_2 * b2_final
+        tail = tail + bq_2 * wrap_angle(steering)
+    return (-1 / (denominator + LQR_R_LATERAL)) * tail
+
+
+def _tracker_gains(horizon: int, dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The step-independent tracker terms: the longitudinal gains indexed by "not stopping" and
+    B₂ before each horizon step and after the horizon."""
+    # Longitudinal one-step LQR (A = 1, B = H·dt, g = 0): accel = ((−1/(B·q·B + r))·B·q)·(v − v_ref).
+    b_lon = horizon * dt
+    lqr_inverse = -1 / (b_lon * LQR_Q_LONGITUDINAL * b_lon + LQR_R_LONGITUDINAL)
+    lqr_gain = lqr_inverse * b_lon * LQR_Q_LONGITUDINAL
+    gains = np.array([-STOPPING_PROPORTIONAL_GAIN, lqr_gain])  # indexed by "not stopping"
+    # B₂ before step k (k·dt summed step by step) and after the horizon.
+    b2_running = np.cumsum(np.full(horizon, dt))
+    b2_before = np.concatenate([[0.0], b2_running[:-1]])
+    return gains, b2_before, b2_running[-1]
 
 
 def simulate_proposals(
@@ -345,32 +404,16 @@ def simulate_proposals(
     velocity_profile, curvature_profile = (profiles or velocity_curvature_profiles)(
         references[..., :3], dt
     )
-    num_profile = velocity_profile.shape[1]
-
-    # Per-step reference look-ahead (BatchLQRTracker._compute_reference_velocity_and_curvature_profile).
-    steps = np.arange(num_states - 1)
-    reference_idx = np.minimum(steps + horizon, num_profile - 1)
-    curvature_idx = np.minimum(steps[:, None] + np.arange(horizon)[None], reference_idx[:, None])
-    reference_velocities = np.ascontiguousarray(velocity_profile[:, reference_idx].T)  # (T-1, P)
-    reference_moving = ~(reference_velocities <= STOPPING_VELOCITY)
-    # affine term g_k[1] = ((−v_k)·κ_k)·dt = (v_k·(−κ_k))·dt
-    negative_curvatures = -curvature_profile[:, curvature_idx].transpose(1, 0, 2)  # (T-1, P, H)
+    reference_velocities, reference_moving, negative_curvatures = _look_ahead(
+        velocity_profile, curvature_profile, num_states, horizon
+    )
 
     reference_x = np.ascontiguousarray(references[..., X].T)  # (T, P)
     reference_y = np.ascontiguousarray(references[..., Y].T)
     reference_heading = np.ascontiguousarray(references[..., HEADING].T)
     reference_sin, reference_cos = np.sin(reference_heading), np.cos(reference_heading)
 
-    # Longitudinal one-step LQR (A = 1, B = H·dt, g = 0): accel = ((−1/(B·q·B + r))·B·q)·(v − v_ref).
-    b_lon = horizon * dt
-    lqr_inverse = -1 / (b_lon * LQR_Q_LONGITUDINAL * b_lon + LQR_R_LONGITUDINAL)
-    lqr_gain = lqr_inverse * b_lon * LQR_Q_LONGITUDINAL
-    gains = np.array([-STOPPING_PROPORTIONAL_GAIN, lqr_gain])  # indexed by "not stopping"
-    q_lateral_error, q_heading_error, q_steering = LQR_Q_LATERAL
-    # B₂ before step k (k·dt summed step by step) and after the horizon.
-    b2_running = np.cumsum(np.full(horizon, dt))
-    b2_before = np.concatenate([[0.0], b2_running[:-1]])
-    b2_final = b2_running[-1]
+    gains, b2_before, b2_final = _tracker_gains(horizon, dt)
 
     accel_gain = dt_s / (dt_s + ACCEL_TIME_CONSTANT)
     steering_gain = dt_s / (dt_s + STEERING_ANGLE_TIME_CONSTANT)
@@ -392,7 +435,7 @@ def simulate_proposals(
         # −Δx·sin θ_r + Δy·cos θ_r (the same IEEE result as NAVSIM's (−Δx)·sin + Δy·cos)
         x_error, y_error = x - reference_x[t], y - reference_y[t]
         lateral_error = y_error * reference_cos[t] - x_error * reference_sin[t]
-        heading_error = _normalize_angle(heading - reference_heading[t])
+        heading_error = wrap_angle(heading - reference_heading[t])
 
         # --- stopping P-controller or longitudinal LQR
         reference_velocity = reference_velocities[t]
@@ -401,26 +444,14 @@ def simulate_proposals(
 
         # --- lateral LQR, linearised about v_k = v + Σ_{i<k} accel·dt over the horizon
         _accumulate(ones * (accel_cmd * dt)[:, None], axis=1, out=running[:, 1:])
-        velocities = velocity[:, None] + running
-        np.multiply(velocities, dt, out=terms[:, 0])
-        np.divide(terms[:, 0], WHEEL_BASE, out=terms[:, 1])
-        np.multiply(terms[:, 1], b2_before, out=terms[:, 2])
-        np.multiply(np.multiply(velocities, negative_curvatures[t]), dt, out=terms[:, 3])
-        sums = _accumulate(terms, axis=2)  # A[0,1], A[1,2], B[1], g[1] after each step
-        nested = _accumulate(terms[:, 0:1, 1:] * sums[:, 1:, :-1], axis=2)[:, :, -1]
-        a01, a12, b1, g1 = sums[:, :, -1].T
-        a02, b0, g0 = nested.T
-
-        error_0 = lateral_error + a01 * heading_error + a02 * steering + g0
-        error_1 = _normalize_angle(heading_error + a12 * steering + g1)
-        bq_0, bq_1 = b0 * q_lateral_error, b1 * q_heading_error
-        denominator = bq_0 * b0 + bq_1 * b1
-        tail = bq_0 * error_0 + bq_1 * error_1
-        if q_steering:
-            bq_2 = b2_final * q_steering
-            denominator = denominator + bq_2 * b2_final
-            tail = tail + bq_2 * _normalize_angle(steering)
-        lateral_cmd = (-1 / (denominator + LQR_R_LATERAL)) * tail
+        lateral_cmd = _lateral_command(
+            velocity[:, None] + running,
+            negative_curvatures[t],
+            (lateral_error, heading_error, steering),
+            terms,
+            b2_before,
+            b2_final,
+        )
         steering_rate_cmd = lateral_cmd * moving  # 0 for the stopping controller
 
         # --- kinematic bicycle: first-order command filters
@@ -432,7 +463,7 @@ def simulate_proposals(
         # --- Euler step with the old v, θ and δ
         x = x + velocity * np.cos(heading) * dt_s
         y = y + velocity * np.sin(heading) * dt_s
-        heading = _principal_value(heading + yaw_rate * dt_s)
+        heading = principal_value(heading + yaw_rate * dt_s)
         velocity = velocity + new_accel * dt_s
         steering = np.minimum(
             np.maximum(steering + steering_rate * dt_s, -MAX_STEERING_ANGLE), MAX_STEERING_ANGLE

@@ -81,7 +81,7 @@ def ego_areas(smap: ScoringMap, states: np.ndarray) -> np.ndarray:
     return out
 
 
-def _relative_angle(ego_pose: np.ndarray, point: np.ndarray) -> float:
+def relative_angle(ego_pose: np.ndarray, point: np.ndarray) -> float:
     """arccos of the ego heading vector · the unit vector to the point (nuPlan idm utils).
 
     The dot product is clipped to [−1, 1] (navsim.md §3.7, a deliberate deviation): nuPlan does
@@ -96,7 +96,7 @@ def _relative_angle(ego_pose: np.ndarray, point: np.ndarray) -> float:
         return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def _step_trees(observation: Observation) -> list[tuple[STRtree | None, np.ndarray, list[Polygon]]]:
+def step_trees(observation: Observation) -> list[tuple[STRtree | None, np.ndarray, list[Polygon]]]:
     trees = []
     for ids, corners in observation.steps:
         polys = [Polygon(c) for c in corners]
@@ -132,7 +132,7 @@ def no_at_fault_collisions(
                 ):
                     kind = "stopped_track"
                 elif (
-                    _relative_angle(
+                    relative_angle(
                         states[p, t, [X, Y, HEADING]], np.asarray(polys[hit].centroid.coords[0])
                     )
                     > BEHIND_ANGLE
@@ -211,7 +211,7 @@ def time_to_collision(
                     track = int(ids[hit])
                     if track in ignored:
                         continue
-                    angle = _relative_angle(ego_pose, np.asarray(polys[hit].centroid.coords[0]))
+                    angle = relative_angle(ego_pose, np.asarray(polys[hit].centroid.coords[0]))
                     if angle < AHEAD_ANGLE:
                         violated = True
                     elif (

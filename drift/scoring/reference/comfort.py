@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import savgol_filter
 
+from drift.data.geometry import principal_value
 from drift.scoring.constants import (
     ANGULAR_ACCELERATION,
     ANGULAR_VELOCITY,
@@ -67,12 +68,12 @@ _TWO_PI = 2.0 * np.pi
 
 
 # --- signal helpers ----------------------------------------------------------------------------
-def _time_points(n: int, dt: float) -> np.ndarray:
+def time_points(n: int, dt: float) -> np.ndarray:
     """(n,) time stamps ``arange(n) · dt`` as NAVSIM builds them (navsim.md §3.12, §4.4)."""
     return np.arange(0, n).astype(np.float64) * dt
 
 
-def _mean_delta(time_points_s: np.ndarray) -> float:
+def mean_delta(time_points_s: np.ndarray) -> float:
     """Mean Δt of the time stamps: the ``delta`` NAVSIM passes to derivatives (navsim.md §3.12)."""
     dx = np.diff(time_points_s)
     if not (dx > 0).all():
@@ -170,7 +171,7 @@ def comfort_flags(states: np.ndarray, version: str = "v1", dt: float = DT) -> di
     """
     states = _as_batch(states)
     n_time = states.shape[1]
-    delta = _mean_delta(_time_points(n_time, dt))
+    delta = mean_delta(time_points(n_time, dt))
     ax, ay, acc_window, jerk_window = version_signals(states, version)
 
     lon_acc = _smooth(ax, acc_window, ACC_POLY)
@@ -197,12 +198,7 @@ def comfort(states: np.ndarray, version: str = "v1") -> np.ndarray:
     return np.logical_and.reduce([flags[name] for name in FLAG_NAMES]).astype(np.float64)
 
 
-def _principal_value(angle: np.ndarray) -> np.ndarray:
-    """Wrap to [−π, π) as nuPlan's ``principal_value`` does."""
-    return (angle + np.pi) % _TWO_PI - np.pi
-
-
-def _interpolate_linear(
+def interpolate_linear(
     times_us: np.ndarray, states: np.ndarray, sample_times_us: np.ndarray
 ) -> np.ndarray:
     """nuPlan ``InterpolatedTrajectory`` sampling (navsim.md §3.2): (N,), (N, 11), (M,) -> (M, 11).
@@ -220,7 +216,7 @@ def _interpolate_linear(
     lo = hi - 1
     slope = (y[hi] - y[lo]) / (x[hi] - x[lo])[:, None]
     out = slope * (x_new - x[lo])[:, None] + y[lo]
-    out[:, HEADING] = _principal_value(out[:, HEADING])
+    out[:, HEADING] = principal_value(out[:, HEADING])
     return out
 
 
@@ -236,9 +232,9 @@ def history_states(past_times_us: np.ndarray, past_states: np.ndarray) -> np.nda
     past = np.asarray(past_states, dtype=np.float64)
     sample_times = np.arange(times[0], times[-1], HISTORY_INTERVAL_US, dtype=np.int64)
     try:
-        from drift.scoring.simulation import interpolate_states
+        from drift.scoring.reference.simulation import interpolate_states
     except ImportError:
-        interpolate_states = _interpolate_linear
+        interpolate_states = interpolate_linear
     out = np.asarray(interpolate_states(times, past, sample_times), dtype=np.float64)[:-1].copy()
     out[:, [STEERING_RATE, ANGULAR_VELOCITY, ANGULAR_ACCELERATION]] = 0.0
     return out
@@ -286,7 +282,7 @@ def extended_comfort(current: np.ndarray, previous: np.ndarray) -> float:
     n_overlap = current.shape[0] - EC_OVERLAP_OFFSET
     cur = current[None, :n_overlap]
     prev = previous[None, EC_OVERLAP_OFFSET:]
-    delta = _mean_delta(_time_points(n_overlap, DT))
+    delta = mean_delta(time_points(n_overlap, DT))
     thresholds = (
         EC_ACCEL_THRESHOLD,
         EC_JERK_THRESHOLD,

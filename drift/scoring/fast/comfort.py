@@ -1,6 +1,6 @@
 """Batched comfort (v1 C, v2 HC) for the fast scorer, with a certificate of agreement.
 
-Every Savitzky–Golay filter of :mod:`drift.scoring.comfort` (``scipy.signal.savgol_filter``,
+Every Savitzky–Golay filter of :mod:`drift.scoring.reference.comfort` (``scipy.signal.savgol_filter``,
 mode ``'interp'``) is a fixed linear map of the signal: here it is applied as one matrix product
 for all proposals of the batch, the matrix being ``savgol_filter`` of the identity (cached).
 Both ways agree to ~1e-15 relative, not bit for bit (scipy's edge fits go through LAPACK
@@ -19,7 +19,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
-from drift.scoring.comfort import (
+from drift.scoring.constants import AX, AY, DT, HEADING
+from drift.scoring.reference.comfort import (
     ACC_POLY,
     DECIMALS,
     JERK_INNER_WINDOW,
@@ -35,12 +36,11 @@ from drift.scoring.comfort import (
     YAW_ACCEL_POLY,
     YAW_RATE_POLY,
     YAW_WINDOW,
-    _mean_delta,
-    _time_points,
+    mean_delta,
     phase_unwrap,
+    time_points,
     version_signals,
 )
-from drift.scoring.constants import AX, AY, DT, HEADING
 
 ROUNDING_UNIT = 10.0**-DECIMALS
 # assumed bound on |operator − scipy| of one filtered value: absolute plus relative to the
@@ -85,7 +85,7 @@ def comfort_batch(states: np.ndarray, version: str) -> tuple[np.ndarray, np.ndar
     n_proposals, n_time = states.shape[:2]
     if n_proposals == 0:
         return np.zeros(0), np.zeros(0, dtype=bool)
-    delta = _mean_delta(_time_points(n_time, DT))
+    delta = mean_delta(time_points(n_time, DT))
     ax, ay, acc_window, jerk_window = version_signals(states, version)
     smooth_acc = _operator(n_time, acc_window, ACC_POLY, 0, 1.0)
     smooth_inner = _operator(n_time, JERK_INNER_WINDOW, ACC_POLY, 0, 1.0)
@@ -137,7 +137,7 @@ def extended_comfort_batch(
     Where ``uncertain`` is False the value equals the reference's; the rounded features may
     differ by one 8-decimal unit per sample, which moves an RMS of differences by at most twice
     that, so RMS values that close to a threshold are flagged."""
-    from drift.scoring.comfort import (
+    from drift.scoring.reference.comfort import (
         EC_ACCEL_THRESHOLD,
         EC_JERK_THRESHOLD,
         EC_OVERLAP_OFFSET,
@@ -154,7 +154,7 @@ def extended_comfort_batch(
     if n == 0:
         return np.zeros(0), np.zeros(0, dtype=bool)
     n_overlap = n_time - EC_OVERLAP_OFFSET
-    delta = _mean_delta(_time_points(n_overlap, DT))
+    delta = mean_delta(time_points(n_overlap, DT))
     smooth = _operator(n_overlap, JERK_INNER_WINDOW, ACC_POLY, 0, 1.0)
     jerk_op = _operator(n_overlap, V2_JERK_WINDOW, JERK_POLY, 1, delta)
     rate_op = _operator(n_overlap, YAW_WINDOW, YAW_RATE_POLY, 1, delta)

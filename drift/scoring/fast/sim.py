@@ -1,11 +1,11 @@
 """Batched trajectory simulation for the fast scorer (navsim.md §3.2–3.3).
 
-The same arithmetic as :mod:`drift.scoring.simulation`, operation for operation, but batched
+The same arithmetic as :mod:`drift.scoring.reference.simulation`, operation for operation, but batched
 over proposals that belong to *different* scenes: every proposal carries its own initial ego
 state and its own start time. Elementwise numpy operations give the same IEEE result whatever
 the array length, and the least-squares fits go through the same ``np.linalg.pinv`` of the same
 (40, 40) matrices (one LAPACK call per matrix), so with ``solver="pinv"`` the simulated states
-are bit-for-bit those of :func:`drift.scoring.simulation.simulate_proposals` (checked in
+are bit-for-bit those of :func:`drift.scoring.reference.simulation.simulate_proposals` (checked in
 tests/test_scoring_fast.py).
 
 ``solver="solve"`` replaces the pinv solutions of the two regularised normal equations by a
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drift.data.geometry import principal_value
 from drift.scoring.constants import (
     DT,
     HEADING,
@@ -26,9 +27,8 @@ from drift.scoring.constants import (
     X,
     Y,
 )
-from drift.scoring.simulation import (
-    _LINEAR_COLUMNS,
-    _principal_value,
+from drift.scoring.reference.simulation import (
+    LINEAR_COLUMNS,
     simulate_proposals,
     velocity_curvature_profiles,
 )
@@ -59,13 +59,13 @@ def interpolate_batch(
     rows = np.arange(len(times))[:, None]
     span = (times[rows, hi] - times[rows, lo]).astype(np.float64)[..., None]
     offset = (samples - times[rows, lo]).astype(np.float64)[..., None]
-    linear = states[..., _LINEAR_COLUMNS]
+    linear = states[..., LINEAR_COLUMNS]
     headings = np.unwrap(states[..., HEADING], axis=-1)[..., None]
     out = np.zeros((*samples.shape, STATE_SIZE), dtype=np.float64)
     linear_hi, linear_lo = linear[rows, hi], linear[rows, lo]
-    out[..., _LINEAR_COLUMNS] = (linear_hi - linear_lo) / span * offset + linear_lo
+    out[..., LINEAR_COLUMNS] = (linear_hi - linear_lo) / span * offset + linear_lo
     heading = (headings[rows, hi] - headings[rows, lo]) / span * offset + headings[rows, lo]
-    out[..., HEADING] = _principal_value(heading[..., 0])
+    out[..., HEADING] = principal_value(heading[..., 0])
     return out
 
 
