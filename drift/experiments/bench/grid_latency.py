@@ -32,7 +32,7 @@ def model_latency(
     iterations: int = ITERATIONS,
 ) -> dict[str, Any]:
     """Time a trained run's planner on the first scene of ``scenes_dir`` (batch 1)."""
-    from drift.model.checkpoint import load_planner as load_trained_planner
+    from drift.model.checkpoint import load_planner
     from drift.model.planner import inference_alpha
     from drift.train.data import SceneDataset, collate
     from drift.train.rundir import device_name
@@ -42,7 +42,7 @@ def model_latency(
     try:
         # the run's weights, loaded strictly with its anchors (drift-predict's loader): a
         # latency row times the trained model, never a partly random one
-        cfg, model, pca = load_trained_planner(run_dir, overrides)
+        cfg, model, pca = load_planner(run_dir, list(overrides or ()))
         device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
         model.to(device)
         dataset = SceneDataset(scenes_dir, pca, progress=False)
