@@ -129,7 +129,7 @@ COMMANDS = {
     "export-navsim": ("data", "export-navsim --scenes {scenes} --out {out} --no-progress", "dir",
                       "drift.data.navsim.export:export_navsim"),
     "prior-png": ("data", "prior --scenes {scenes} --png {out} --no-progress", "file",
-                  "drift.data.prior:ensure_prior"),
+                  "drift.data.prior.build:ensure_prior"),
     "report": ("report", "--runs {root} --out {out}", "dir",
                "drift.experiments.report.build:find_experiments"),
     "bench": ("bench", "latency --profile smoke --quick --out {out}", "file",
@@ -210,7 +210,7 @@ def test_prior_into_a_read_only_derived_cache(
     inputs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
 ) -> None:
     """drift-data prior writes the derived-data cache (drift/data/derived.py): checked first."""
-    _no_work(monkeypatch, "drift.data.prior:ensure_prior")
+    _no_work(monkeypatch, "drift.data.prior.build:ensure_prior")
     derived = tmp_path / "derived"
     monkeypatch.setenv("DRIFT_DERIVED_CACHE", str(derived))
     with read_only(derived):
@@ -237,7 +237,7 @@ def test_output_in_use_is_refused_naming_the_holder(
     out = tmp_path / ("out" if kind == "dir" else "out.png")
     held = out
     if command == "prior-png":  # what drift-data prior writes: the prior, in the derived cache
-        from drift.data.prior import prior_path
+        from drift.data.prior.file import prior_path
 
         held = prior_path(inputs["scenes"])
     with OutputLock(held, "drift-other"):

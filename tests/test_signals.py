@@ -157,8 +157,8 @@ def test_prior_workers_stop(
     derived-data cache or anywhere else."""
     monkeypatch.setenv("DRIFT_DERIVED_CACHE", str(tmp_path / "derived"))
     args = ["prior", "--scenes", str(drt_cache.root), "--workers", "2", "--no-progress"]
-    interrupt(tmp_path, "drift.cli.data", args, "drift.data.prior:_select_chunk",
-              sets={"drift.data.prior:CHUNK_SCENES": 12})  # fmt: skip
+    interrupt(tmp_path, "drift.cli.data", args, "drift.data.prior.build:_select_chunk",
+              sets={"drift.data.prior.build:CHUNK_SCENES": 12})  # fmt: skip
     assert not list(tmp_path.rglob("prior.npz"))
     no_temps(tmp_path)
 
