@@ -20,7 +20,7 @@ from drift.model.checkpoint import load_planner
 
 
 def test_load_planner_loads_the_final_weights_strictly_in_eval_mode(tiny_run: Path) -> None:
-    cfg, model, pca = load_planner(tiny_run)
+    cfg, model, pca = load_planner(tiny_run, None)
     assert not model.training
     state = torch.load(tiny_run / "checkpoints" / "model.pt", weights_only=True)
     assert set(model.state_dict()) == set(state)

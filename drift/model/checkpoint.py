@@ -74,13 +74,13 @@ def check_state(
     )
 
 
-def load_planner(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainedPlanner:
+def load_planner(run_dir: str | Path, overrides: Sequence[str] | None = ()) -> TrainedPlanner:
     """(config with the runtime ``overrides``, planner with the run's final weights loaded
     strictly and in eval mode, PCA) of a trained run.
 
     ``overrides`` are runtime settings (``model.aggregator.name=mean``,
     ``model.inference.counts=[16,8]``, …); one that changes the architecture is refused, since
-    the weights would not fit.
+    the weights would not fit. None is no overrides.
     """
     from drift.config import apply_overrides, validate
     from drift.model.anchors import ANCHORS_FILE, load_anchors
@@ -88,7 +88,7 @@ def load_planner(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainedP
     from drift.train.rundir import load_run_config
 
     run_dir = Path(run_dir)
-    cfg = apply_overrides(load_run_config(run_dir), list(overrides))
+    cfg = apply_overrides(load_run_config(run_dir), list(overrides or ()))
     validate(cfg)
     weights_path = run_dir / MODEL_FILE
     if not weights_path.exists():
