@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import fnmatch
 import importlib
+import importlib.metadata
 import pkgutil
 from collections.abc import Callable
 from typing import Any, ClassVar, Protocol
@@ -36,6 +37,16 @@ class Registry:
         package = importlib.import_module(self.package)
         for info in pkgutil.walk_packages(package.__path__, prefix=f"{self.package}."):
             importlib.import_module(info.name)
+        # plug-in packages outside components/: installed distributions that name a module in
+        # the entry point group "drift.<package's last part>" (drift.losses, drift.generators,
+        # ...), imported here by module name; a config or grid file never names a module
+        for entry in importlib.metadata.entry_points(group=self.entry_point_group):
+            importlib.import_module(entry.module)
+
+    @property
+    def entry_point_group(self) -> str:
+        """``drift.losses`` for LOSSES: where an installed plug-in package lists its modules."""
+        return f"drift.{self.package.rsplit('.', 1)[-1]}"
 
     def register(
         self, name: str, config: type | None = None
