@@ -58,6 +58,10 @@ input α is otherwise unused: in training the module's α draws (32 α ~ U[0, 1]
 inference its count K must be the anchor count, else a ValueError (AnchorCountError, also a
 one-line ConfigError) says to set ``model.inference.counts`` summing to it. The default sets
 (32 + 16 = 48) match the default 48 anchors; the constructor checks ``model.alpha_groups``.
+
+Over 400 lines: the anchors, the truncated noise schedule, the denoiser and its loss are one
+method (methods.md §2) and must agree on shapes and schedules; split, each part would only make
+sense beside the others.
 """
 
 from __future__ import annotations

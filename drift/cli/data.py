@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from drift.cli import (
     add_command,
@@ -34,6 +35,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = add_commands(parser)
 
+    _add_build(sub)
+    _add_export_and_prepare(sub)
+    _add_inspection(sub)
+    _add_prior_and_stats(sub)
+    return parser
+
+
+def _add_build(sub: Any) -> None:
+    """drift-data build."""
     build = add_command(
         sub, "build", "build one split of a source into a scene cache",
         f"drift-data build --source synth --profile smoke --split test --scenes 100 --seed 0 "
@@ -84,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
         "under $NAVSIM_DEVKIT_ROOT)",
     )
 
+
+def _add_export_and_prepare(sub: Any) -> None:
+    """drift-data export-navsim and prepare."""
     export = add_command(
         sub, "export-navsim",
         "write a scene cache in NAVSIM's formats: log pickles, GPKG maps, JPEGs, filter",
@@ -125,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_no_progress(prepare)
 
+
+def _add_inspection(sub: Any) -> None:
+    """drift-data info, show and verify."""
     info = add_command(
         sub, "info", "counts, command distribution, speed histogram of a scene cache",
         f"drift-data info {SMOKE_TEST}",
@@ -151,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     verify.add_argument("cache", help="scene cache directory")
 
+
+def _add_prior_and_stats(sub: Any) -> None:
+    """drift-data prior and curation-stats."""
     prior = add_command(
         sub, "prior",
         "unconditional prior: per scene, 32 diverse experts of other scenes (paper §IV-A)",
@@ -194,7 +213,6 @@ def build_parser() -> argparse.ArgumentParser:
         "cache", help="uncurated scene cache with the metric cache (built with "
         "--set data.curation.enabled=false)",
     )  # fmt: skip
-    return parser
 
 
 def _pair(text: str, flag: str) -> tuple[str, str]:

@@ -8,6 +8,10 @@ Layout written under the run directory (ARCHITECTURE.md):
   data.json (the train and val caches: a resume on other data is refused, drift/train/rundir.py).
 A killed run rerun with the same command resumes from the last finished epoch of its stage; Ctrl-C
 or SIGTERM stops it at the next batch with one line (:class:`TrainingInterrupted`).
+
+Over 400 lines: the run's checks (all before the first write), its stages, their resume and the
+interrupt handling are one sequence whose order matters (checks, then writes; a stop only at a
+batch boundary), easier to audit in one file than spread over several.
 """
 
 from __future__ import annotations
