@@ -215,7 +215,9 @@ def _check_resumable(last: Path, label: str) -> None:
     """``last.ckpt`` must load as data (``weights_only``: tensors and plain types, no pickled
     code, docs/security.md) before Lightning resumes from it; else one line naming the fix."""
     try:
-        torch.load(last, weights_only=True, map_location="cpu")
+        # mmap: the pickle is checked without reading the tensors (a paper-size checkpoint with
+        # optimizer state is GBs, and Lightning reads it again right after)
+        torch.load(last, weights_only=True, map_location="cpu", mmap=True)
     except Exception as exc:  # UnpicklingError (code or unknown globals), a damaged zip, ...
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
         raise DriftError(
