@@ -33,7 +33,6 @@ def model_latency(
 ) -> dict[str, Any]:
     """Time a trained run's planner on the first scene of ``scenes_dir`` (batch 1)."""
     from drift.model.checkpoint import load_planner
-    from drift.model.planner import inference_alpha
     from drift.train.data import SceneDataset, collate
     from drift.train.rundir import device_name
 
@@ -47,8 +46,7 @@ def model_latency(
         model.to(device)
         dataset = SceneDataset(scenes_dir, pca, progress=False)
         batch = {k: v.to(device) for k, v in collate([dataset[0]]).items()}
-        inf = cfg.model.inference
-        alpha = inference_alpha(1, list(inf.alphas), list(inf.counts)).to(device)
+        alpha = model.proposal_alpha(1)  # the planner's own (1, K) α row
         out: dict[str, Any] = {
             "protocol": PROTOCOL,
             "device": device_name(),

@@ -78,15 +78,19 @@ def random_init_config(cfg: DictConfig) -> DictConfig:
 
 def generator_config(base: DictConfig, generator: str, k: int | None = None) -> DictConfig:
     """``base`` with ``generator`` in place of its generator (and its α counts scaled to K)."""
+    from drift.registry import GENERATORS
+
     cfg = base.copy()
     cfg.model.generator.name = generator
     if k is not None:
         inf = cfg.model.inference
         alphas, counts = scaled_counts(list(inf.alphas), list(inf.counts), k)
         inf.alphas, inf.counts = alphas, counts
-        if generator == "diffusion":
-            cfg.model.generator.args.setdefault("diffusion", {})
-            cfg.model.generator.args.diffusion.anchors_count = int(k)
+        # a generator whose K is a constructor argument (its count_arg contract, registry.py)
+        count_arg = getattr(GENERATORS.get(generator), "count_arg", None)
+        if count_arg is not None:
+            cfg.model.generator.args.setdefault(generator, {})
+            cfg.model.generator.args[generator][count_arg] = int(k)
     return cfg
 
 
@@ -142,13 +146,6 @@ class Subject:
                 "generator": parameter_count(m.generator), "aggregator": parameter_count(m.aggregator)}  # fmt: skip
 
 
-def alpha_row(cfg: DictConfig, device: torch.device) -> torch.Tensor:
-    from drift.model.planner import inference_alpha
-
-    inf = cfg.model.inference
-    return inference_alpha(1, list(inf.alphas), list(inf.counts)).to(device)
-
-
 def _placeholder_encoder(cfg: DictConfig) -> DictConfig:
     """cfg with a tiny CNN of the planner width in place of the encoder: the planner is built
     around it and then gets the shared encoder (one paper-size ViT built once, not per planner)."""
@@ -187,7 +184,7 @@ def build_random(base: DictConfig, generators: Sequence[str], device: torch.devi
         model.encoder, model.scene_projection = encoder, projection
         model.to(device).eval()
         subject = Subject(name, name, cfg, model, "random-init")
-        subject.alpha = alpha_row(cfg, device)
+        subject.alpha = model.proposal_alpha(1)  # the planner's own proposal set
         subject.noise = fixed_noise(model.generator, subject.k, seed, device)
         subjects.append(subject)
     return subjects
@@ -200,12 +197,12 @@ def load_run(run_dir: str | Path, overrides: Sequence[str], device: torch.device
     from drift.model.checkpoint import load_planner
 
     cfg, model, _ = load_planner(run_dir, list(overrides))
-    if cfg.model.planner != "drift":
+    if not getattr(model, "proposes", False):  # the planner contract's flag (registry.py)
         raise DriftError(f"{run_dir}: planner {cfg.model.planner!r} has no proposal module to time")
     model.to(device).eval()
     name = str(cfg.model.generator.name)
     subject = Subject(name, name, cfg, model, str(run_dir))
-    subject.alpha = alpha_row(cfg, device)
+    subject.alpha = model.proposal_alpha(1)
     subject.noise = fixed_noise(model.generator, subject.k, seed, device)
     return subject
 
