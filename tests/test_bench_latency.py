@@ -29,6 +29,9 @@ from drift.experiments.bench.spec import LatencySpec
 from drift.experiments.bench.subjects import build_random, inputs, module_fn, scaled_counts
 from drift.experiments.bench.summary import format_latency
 
+# pytest-xdist (pyproject.toml): the module on one worker, its latency run once
+pytestmark = pytest.mark.xdist_group("test_bench_latency")
+
 ROOT = Path(__file__).resolve().parents[1]
 GPU_SH = ROOT / "bench" / "gpu.sh"
 GENERATORS = ("drift", "diffusion", "none")

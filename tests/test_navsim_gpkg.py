@@ -20,6 +20,9 @@ from drift.data.navsim.gpkg_writer import write_gpkg
 from drift.data.synth.source import network_index
 from drift.errors import CacheError, DriftError
 
+# pytest-xdist (pyproject.toml): the module on one worker, its GPKG written once
+pytestmark = pytest.mark.xdist_group("test_navsim_gpkg")
+
 
 @pytest.fixture(scope="module")
 def bs3d() -> MapLayers:

@@ -25,6 +25,9 @@ from tests.conftest import CURATION_OFF, tiny_synth_config
 from tests.test_navsim_gpkg import _copy_gpkg
 from tests.test_navsim_submission import NUMPY_123, pickle_globals
 
+# pytest-xdist (pyproject.toml): the module on one worker, build, export, read-back once
+pytestmark = pytest.mark.xdist_group("test_navsim_roundtrip")
+
 pytest.importorskip("pyogrio")
 
 # Agents are stored in the ego frame (navsim.md §1.2) and NAVSIM's reader rotates them back;

@@ -28,6 +28,9 @@ from drift.data.prior.selection import (
 )
 from drift.errors import CacheError
 
+# pytest-xdist (pyproject.toml): the module on one worker, its DRT prior computed once
+pytestmark = pytest.mark.xdist_group("test_prior")
+
 
 def _copy(cache: SceneCache, dest: Path) -> Path:
     """A private copy of a session cache (a test that edits its manifest edits only its own)."""

@@ -37,6 +37,9 @@ from drift.experiments.sweep.study import (
 )
 from drift.experiments.sweep.worker import best_summary_path, run_worker, scene_chunks
 
+# pytest-xdist (pyproject.toml): the module on one worker, the studies share one base model
+pytestmark = pytest.mark.xdist_group("test_sweep")
+
 REPO = Path(__file__).resolve().parents[1]
 TINY = [
     "train.batch_size=8",
