@@ -73,14 +73,26 @@ def test_component_table_cells_share_training(tmp_path: Path, drt_cache: SceneCa
     ],
 )
 def test_bad_grid_is_one_line_exit_2(
-    text: str, message: str, tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+    text: str,
+    message: str,
+    tmp_path: Path,
+    drt_cache: SceneCache,
+    scored_cache: Path,
+    capsys: pytest.CaptureFixture,
 ) -> None:
+    """drift-ablate's main in this process (the exit code and stderr line are the command's;
+    a subprocess would only add its start-up)."""
+    from drift.cli import run
+    from drift.cli.ablate import main
+
     grid = tmp_path / "bad.yaml"
     grid.write_text(text)
-    result = ablate(tmp_path, drt_cache.root, scored_cache, grid=str(grid))
-    assert result.returncode == 2, result.stderr[-2000:]
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0] and "Traceback" not in result.stderr
+    argv = ablate_command(tmp_path, drt_cache.root, scored_cache, grid=str(grid))[3:]
+    code = run(main, argv)
+    stderr = capsys.readouterr().err
+    assert code == 2, stderr[-2000:]
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in stderr
     assert not (tmp_path / "runs").exists()  # nothing written
 
 

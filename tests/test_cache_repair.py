@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -20,9 +18,7 @@ import pytest
 from drift.data.cache import SceneCache
 from drift.data.cache_writer import CacheWriter
 from drift.errors import CacheError
-from tests.conftest import build_tiny
-from tests.test_cache_safety import SMALL
-from tests.test_cache_safety import small as small_cache  # noqa: F401 (a session fixture)
+from tests.conftest import SMALL, build_tiny, in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -180,10 +176,7 @@ def test_verify_checks_manifest_and_markers_against_the_shards(
     problems = _problems(copy)
     assert problems and any(__import__("re").search(expect, p) for p in problems), problems
     if case in ("manifest count", "marker token duplicated"):
-        result = subprocess.run(
-            [sys.executable, "-m", "drift.cli.data", "verify", str(copy)],
-            capture_output=True, text=True, timeout=300, cwd=ROOT,
-        )  # fmt: skip
+        result = in_process("drift.cli.data", "verify", str(copy))  # its main, in this process
         assert result.returncode == 2 and "all files match" not in result.stdout
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr[-2000:]

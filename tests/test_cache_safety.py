@@ -17,7 +17,6 @@ import pickle
 import shlex
 import shutil
 import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
@@ -29,7 +28,7 @@ from drift.data.cache_writer import CacheWriter
 from drift.data.map import LANE, ROADBLOCK, WALKWAY, Area, Lane, MapLayers, Roadblock
 from drift.data.scene import Scene
 from drift.errors import CacheError
-from tests.conftest import build_tiny
+from tests.conftest import in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,24 +89,15 @@ def _one_line(result: subprocess.CompletedProcess) -> str:
 
 
 def drift_data(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "drift.cli.data", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-    )
-
-
-SMALL = {"count": 10, "shard_size": 5}  # two shards of five scenes
+    """drift-data ARGS through its main in this process (tests/conftest.py in_process)."""
+    return in_process("drift.cli.data", *args)
 
 
 @pytest.fixture(scope="session")
-def small(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """10 scenes of bs3d in two shards of 5 (shared with tests/test_cache_repair.py)."""
-    out = tmp_path_factory.mktemp("safety") / "test"
-    build_tiny(out, **SMALL)
-    return out
+def small(small_cache: Path) -> Path:
+    """10 scenes of bs3d in two shards of 5 (tests/conftest.py, shared with
+    tests/test_cache_repair.py)."""
+    return small_cache
 
 
 @pytest.fixture

@@ -1,12 +1,20 @@
-"""End-to-end: the drift-data console script on a small real build."""
+"""End-to-end: the drift-data console script on a small real build.
+
+Each command runs through drift-data's main in this process (exit code, stdout and stderr as
+the console script gives them; tests/test_faults.py and tests/test_signals.py run drift-data as
+a process, kill it and check what it leaves). The build keeps --workers 2: a real pool."""
 
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.conftest import in_process
+
+# pytest-xdist (pyproject.toml): the module on one worker, its build is made once
+pytestmark = pytest.mark.xdist_group("test_cli")
 
 SMALL = [
     "--profile", "smoke",
@@ -18,9 +26,7 @@ SMALL = [
 
 
 def drift_data(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "drift.cli.data", *args], capture_output=True, text=True, timeout=600
-    )
+    return in_process("drift.cli.data", *args)
 
 
 @pytest.fixture(scope="module")

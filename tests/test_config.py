@@ -2,14 +2,13 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import subprocess
-import sys
 
 import pytest
 from omegaconf import OmegaConf
 
 from drift.config import PROFILES, load_config, to_yaml
 from drift.errors import ConfigError
+from tests.conftest import in_process
 
 
 @pytest.mark.parametrize("profile", sorted(PROFILES))
@@ -176,9 +175,7 @@ def test_cli_bad_input_exit_2_one_line_no_traceback(args: list[str], tmp_path) -
         a.replace("OUT", str(tmp_path / "out")).replace("MISSING", str(tmp_path / "none"))
         for a in args
     ]
-    result = subprocess.run(
-        [sys.executable, "-m", "drift.cli.data", *args], capture_output=True, text=True
-    )
+    result = in_process("drift.cli.data", *args)  # drift-data's main in this process
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr

@@ -30,6 +30,10 @@ import pytest
 
 from drift.data.cache import SceneCache
 from drift.experiments.predict import predict_agent
+from tests.conftest import in_process
+
+# pytest-xdist (pyproject.toml): the module on one worker, its reference eval once
+pytestmark = pytest.mark.xdist_group("test_faults")
 
 ROOT = Path(__file__).resolve().parents[1]
 # the CLI request that equals conftest.build_tiny(out): tiny_cache's content hash
@@ -65,7 +69,7 @@ def one_line_error(stderr: str) -> str:
 
 def assert_same_cache(out: Path, expected: SceneCache, stdout: str) -> None:
     assert f"content hash {expected.content_hash}" in stdout, stdout
-    verify = cli("drift.cli.data", "verify", str(out))
+    verify = in_process("drift.cli.data", "verify", str(out))
     assert verify.returncode == 0 and "all files match" in verify.stdout, verify.stderr
     assert not temps(out)
 
@@ -86,7 +90,7 @@ def test_kill_mid_shard_write_then_rerun_gives_the_same_cache(
     assert len(left) == 1 and left[0].name.startswith(".shard_00001.images.npy.tmp-"), left
     assert not (out / "manifest.json").exists()
     kept = (shards / "shard_00000.json").stat().st_mtime_ns
-    rerun = cli("drift.cli.data", *BUILD, "--out", str(out))
+    rerun = in_process("drift.cli.data", *BUILD, "--out", str(out))
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert_same_cache(out, tiny_cache, rerun.stdout)
     assert (shards / "shard_00000.json").stat().st_mtime_ns == kept  # not rebuilt
@@ -104,7 +108,7 @@ def test_disk_full_during_a_shard_write(tmp_path: Path, tiny_cache: SceneCache) 
     names = sorted(p.name for p in (out / "shards").iterdir())
     assert names == ["shard_00000.images.npy", "shard_00000.json", "shard_00000.scenes.npz"]
     assert not temps(out) and not (out / "manifest.json").exists()
-    rerun = cli("drift.cli.data", *BUILD, "--out", str(out))
+    rerun = in_process("drift.cli.data", *BUILD, "--out", str(out))
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert_same_cache(out, tiny_cache, rerun.stdout)
 
@@ -122,7 +126,9 @@ def scored(scored_cache: Path, tmp_path_factory: pytest.TempPathFactory) -> dict
         paths[agent] = root / f"{agent}.npz"
         predict_agent(agent, scored_cache, paths[agent], progress=False)
     reference = root / "reference"
-    done = cli("drift.cli.eval", *_eval_args(scored_cache, paths["constant_velocity"], reference))
+    done = in_process(
+        "drift.cli.eval", *_eval_args(scored_cache, paths["constant_velocity"], reference)
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     return {"root": root, "predictions": paths, "reference": reference}
 
@@ -150,7 +156,7 @@ def test_killed_eval_leaves_no_partial_output_and_reruns_identically(
     for name in OUTPUTS:  # what did reach a final path is complete
         if (out / name).exists():
             assert (out / name).read_bytes() == (scored["reference"] / name).read_bytes(), name
-    rerun = cli("drift.cli.eval", *args)
+    rerun = in_process("drift.cli.eval", *args)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     for name in OUTPUTS:
         assert (out / name).read_bytes() == (scored["reference"] / name).read_bytes(), name
@@ -165,7 +171,7 @@ def test_killed_rescore_does_not_leave_the_old_summary(
     run (summary.json is the 'done' marker that drift-report and the grids read)."""
     out = tmp_path / "scores"
     human = _eval_args(scored_cache, scored["predictions"]["human"], out)
-    assert cli("drift.cli.eval", *human).returncode == 0
+    assert in_process("drift.cli.eval", *human).returncode == 0
     old = {name: (out / name).read_bytes() for name in OUTPUTS}
     args = _eval_args(scored_cache, scored["predictions"]["constant_velocity"], out)
     killed = faulty("kill", "scores_epdms.csv", "drift.cli.eval", *args)
@@ -176,7 +182,7 @@ def test_killed_rescore_does_not_leave_the_old_summary(
         == (scored["reference"] / "scores_pdms.csv").read_bytes()
         != old["scores_pdms.csv"]
     )
-    rerun = cli("drift.cli.eval", *args)
+    rerun = in_process("drift.cli.eval", *args)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     for name in OUTPUTS:
         assert (out / name).read_bytes() == (scored["reference"] / name).read_bytes(), name

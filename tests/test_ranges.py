@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,6 +13,7 @@ from omegaconf import DictConfig
 from drift.config import apply_overrides, load_config, schema, validate
 from drift.errors import ConfigError
 from drift.ranges import Interval, NumericField, numeric_fields
+from tests.conftest import in_process  # a command's main in this process
 
 # the failures issue 13 found: a traceback later, or accepted silently (stage 2 never ends)
 ISSUE_13 = [
@@ -165,10 +164,9 @@ def test_drift_train_out_of_range_exits_2_writes_nothing(override: str, tmp_path
     scenes = tmp_path / "scenes"
     scenes.mkdir()
     out = tmp_path / "run"
-    result = subprocess.run(
-        [sys.executable, "-m", "drift.cli.train", "--profile", "smoke", "--scenes", str(scenes),
-         "--out", str(out), "--no-progress", "--set", override],
-        capture_output=True, text=True, timeout=120,
+    result = in_process(
+        "drift.cli.train", "--profile", "smoke", "--scenes", str(scenes), "--out", str(out),
+        "--no-progress", "--set", override,
     )  # fmt: skip
     assert result.returncode == 2, result.stderr[-2000:]
     lines = result.stderr.strip().splitlines()
@@ -179,10 +177,9 @@ def test_drift_train_out_of_range_exits_2_writes_nothing(override: str, tmp_path
 
 def test_drift_data_build_shard_size_0_exits_2_writes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    result = subprocess.run(
-        [sys.executable, "-m", "drift.cli.data", "build", "--split", "test", "--scenes", "5",
-         "--out", str(out), "--set", "data.synth.shard_size=0"],
-        capture_output=True, text=True, timeout=120,
+    result = in_process(
+        "drift.cli.data", "build", "--split", "test", "--scenes", "5", "--out", str(out),
+        "--set", "data.synth.shard_size=0",
     )  # fmt: skip
     assert result.returncode == 2, result.stderr[-2000:]
     lines = result.stderr.strip().splitlines()

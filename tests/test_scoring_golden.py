@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +11,7 @@ import pytest
 from drift.scoring.golden import V2_KEYS, check_cases, load_golden
 from drift.scoring.metric_cache import from_golden
 from drift.scoring.reference.pdm_score import score_v2
+from tests.conftest import in_process  # drift-eval golden's main in this process
 
 GOLDEN = Path(__file__).parent / "data" / "golden"
 
@@ -75,11 +74,7 @@ def test_v1_details_collision_and_ttc_indices(v1: dict) -> None:
 
 @pytest.mark.parametrize("name", ["golden_v1.json", "golden_v2.json"])
 def test_drift_eval_golden_command(name: str) -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "drift.cli.eval", "golden", "--cases", str(GOLDEN / name)],
-        capture_output=True,
-        text=True,
-    )
+    result = in_process("drift.cli.eval", "golden", "--cases", str(GOLDEN / name))
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr
     assert "59/59 cases agree" in result.stdout
 
@@ -89,11 +84,7 @@ def test_drift_eval_golden_exits_nonzero_on_a_mismatch(tmp_path: Path, v1: dict)
     doctored["scenes"][0]["cases"][0]["official"]["ego_progress"] += 0.01
     path = tmp_path / "doctored.json"
     path.write_text(json.dumps(doctored))
-    result = subprocess.run(
-        [sys.executable, "-m", "drift.cli.eval", "golden", "--cases", str(path)],
-        capture_output=True,
-        text=True,
-    )
+    result = in_process("drift.cli.eval", "golden", "--cases", str(path))
     assert result.returncode == 1
     assert "FAIL straight_free" in result.stdout and "ego_progress" in result.stdout
 
@@ -101,11 +92,7 @@ def test_drift_eval_golden_exits_nonzero_on_a_mismatch(tmp_path: Path, v1: dict)
 def test_drift_eval_golden_bad_file_exit_2(tmp_path: Path) -> None:
     path = tmp_path / "x.json"
     path.write_text("{not json")
-    result = subprocess.run(
-        [sys.executable, "-m", "drift.cli.eval", "golden", "--cases", str(path)],
-        capture_output=True,
-        text=True,
-    )
+    result = in_process("drift.cli.eval", "golden", "--cases", str(path))
     assert (
         result.returncode == 2 and result.stderr.startswith("error: ") and "x.json" in result.stderr
     )
