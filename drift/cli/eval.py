@@ -35,9 +35,9 @@ def build_golden_parser() -> argparse.ArgumentParser:
 
 
 def golden(argv: list[str]) -> int:
+    args = build_golden_parser().parse_args(argv)
     from drift.scoring.golden import check_cases, format_report, load_golden
 
-    args = build_golden_parser().parse_args(argv)
     data = load_golden(args.cases)
     metrics = args.metrics or ("epdms" if data["format"].startswith("navsim-epdms") else "pdms")
     checks = check_cases(data, metrics, args.tolerance)
@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "golden":
         return golden(argv[1:])
+    args = build_parser().parse_args(argv)  # --help and bad flags before any import below
     from drift.data.cache import SceneCache
     from drift.data.navsim.submission import load_any_predictions
     from drift.data.outdir import output
@@ -102,7 +103,6 @@ def main(argv: list[str] | None = None) -> int:
     from drift.errors import DriftError
     from drift.scoring.evaluate import evaluate, write_scores
 
-    args = build_parser().parse_args(argv)
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     if not metrics or set(metrics) - {"pdms", "epdms"}:
         raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")

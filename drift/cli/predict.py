@@ -68,6 +68,12 @@ def main(argv: list[str] | None = None) -> int:
 
 def _predict(args: argparse.Namespace) -> None:
     if args.checkpoint:
+        from drift.data.cache import SceneCache
+        from drift.train.rundir import load_run_config
+
+        # a bad run directory or scene cache is one line before torch is imported (seconds)
+        load_run_config(args.checkpoint)
+        SceneCache(args.scenes)
         from drift.experiments.predict import predict_checkpoint
 
         n = predict_checkpoint(

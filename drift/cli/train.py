@@ -68,6 +68,12 @@ def main(argv: list[str] | None = None) -> int:
     from drift.data.workers import check_workers
 
     check_workers(args.workers)
+    if args.scenes is not None:
+        from drift.train.rundir import data_record
+
+        # a missing or broken scene cache is one line before the config, which imports torch
+        # (its components are validated against their classes: seconds on 2 cores; issue 15)
+        data_record(args.scenes, args.val_scenes)
     cfg = load_config(args.profile, args.overrides)
     # checked and locked before any data is built: one training per run directory
     with output(args.out, "dir", "drift-train", args.wait):
@@ -84,6 +90,11 @@ def _train(args: argparse.Namespace, cfg: DictConfig) -> int:
         train_split = cfg.data.splits[0].split
         scenes = paths[train_split]
         val = val or paths.get("val")
+    from drift.train.rundir import check_run_dir, data_record
+
+    # the scene caches and the run directory checked before Lightning is imported (~13 s on
+    # 2 cores): a missing cache or another run's --out is one line at once (issue 15)
+    check_run_dir(args.out, cfg, data_record(scenes, val))
     from drift.train.run import TrainingInterrupted, train
 
     try:

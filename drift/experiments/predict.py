@@ -1,16 +1,22 @@
-"""Run a registered agent or a trained checkpoint over a scene cache; write the predictions file."""
+"""Run a registered agent or a trained checkpoint over a scene cache; write the predictions file.
+
+torch is imported by the checkpoint path only: an agent's predictions never load it (issue 15).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from drift.data.cache import SceneCache
 from drift.data.predictions import save_predictions
 from drift.registry import AGENTS
+
+if TYPE_CHECKING:
+    import torch
 
 
 def predict_agent(
@@ -32,6 +38,8 @@ def predict_agent(
 def scene_noise(token: str, seed: int, shape: tuple[int, ...]) -> torch.Tensor:
     """Noise of one scene from (seed, token) only: a scene's proposals do not depend on the
     batch it is predicted in, and ``--seed`` changes every scene's draw (paper Table III)."""
+    import torch
+
     generator = torch.Generator().manual_seed((int(token[:15], 16) * 1_000_003 + seed) % 2**63)
     return torch.randn(shape, generator=generator)
 
@@ -49,6 +57,8 @@ def predict_checkpoint(
     ``overrides`` change inference only (``model.aggregator.name=mean``,
     ``model.inference.counts=[16,8]``, …); the weights are those of the run.
     """
+    import torch
+
     from drift.model.checkpoint import load_planner
     from drift.train.data import SceneDataset, collate
 

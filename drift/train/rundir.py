@@ -16,7 +16,6 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-import torch
 from omegaconf import DictConfig, OmegaConf
 
 from drift.data.atomic import atomic_write_bytes, atomic_write_json
@@ -56,12 +55,16 @@ def cpu_model() -> str:
 
 
 def device_name() -> str:
+    import torch  # here, not at the top: reading a run directory needs no torch (issue 15)
+
     if torch.cuda.is_available():
         return torch.cuda.get_device_name(0)
     return cpu_model()
 
 
 def environment() -> dict:
+    import torch
+
     versions = {}
     for name in PACKAGES:
         try:
