@@ -14,6 +14,9 @@ the scenes of a scene cache with the reference PDM scorer and with the fast one 
 prints scenes per second of each (1 and ``--workers`` processes) and their ratio, with the
 machine. ``--golden FILE [FILE]`` takes the cases of golden files instead (their own
 trajectories; a v1 and a v2 file are paired case by case).
+
+``drift-bench startup [--repeats 5]`` starts every console script in fresh processes with
+--help and with a first cheap call and prints the median seconds of each, with the machine.
 """
 
 from __future__ import annotations
@@ -24,14 +27,14 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from drift.cli import add_command, add_commands, add_profile, add_set, make_parser, run
 from drift.data.outdir import check_output
 from drift.data.workers import check_workers
 from drift.errors import DriftError
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from drift.experiments.bench.spec import LatencySpec
 
 
@@ -143,6 +146,25 @@ def build_parser() -> argparse.ArgumentParser:
     add_set(throughput, "the profile (the timed model)", "train.batch_size=32")
     throughput.add_argument("--quick", action="store_true", help="2 steps after 1 warm-up (tests)")
     throughput.add_argument("--out", default=None, help="write the JSON report here")
+
+    startup = add_command(
+        sub, "startup", "how soon each command answers: --help and a first call, fresh processes",
+        [
+            "drift-bench startup",
+            "drift-bench startup --repeats 3 --commands drift-predict,drift-eval",
+        ],
+        description="Start every console script in fresh subprocesses, as a user does: once "
+        "with --help (target 1 s) and once with a first cheap call, a mistake it must refuse "
+        "in one line before any work (target 2 s); print the median seconds of each, the "
+        "targets and the machine (drift/experiments/bench/startup.py). Exit 1 when a call "
+        "exits otherwise than expected.",
+    )  # fmt: skip
+    startup.add_argument("--repeats", type=int, default=5, help="timed starts of each call")
+    startup.add_argument("--commands", default=None,
+                         help="comma list of console scripts (default: all of them)")  # fmt: skip
+    startup.add_argument("--scenes", default=None,
+                         help="a scene cache: drift-data's first call is a real drift-data info")  # fmt: skip
+    startup.add_argument("--json", dest="json_out", default=None, help="also write the report here")
     return parser
 
 
@@ -152,12 +174,13 @@ _parser = build_parser  # tests/test_bench_latency.py
 def latency_spec(args: argparse.Namespace) -> LatencySpec:
     """The checked LatencySpec of parsed ``drift-bench latency`` arguments (DriftError if bad)."""
     from drift.config import PROFILES
+
+    if args.profile not in PROFILES:  # before torch is imported (below): one line at once
+        raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
     from drift.experiments.bench.protocol import COMPILE_MODES, PRECISIONS
     from drift.experiments.bench.spec import LatencySpec, parse_k, parse_list
     from drift.experiments.bench.subjects import GENERATORS
 
-    if args.profile not in PROFILES:
-        raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
     compile_modes = (
         None if args.compile_modes is None
         else parse_list(args.compile_modes, COMPILE_MODES, "--compile")
@@ -190,6 +213,8 @@ def _versions(text: str) -> tuple[str, ...]:
 def _from_golden(
     paths: list[str], limit: int | None, versions: tuple[str, ...]
 ) -> tuple[dict, np.ndarray]:
+    import numpy as np
+
     from drift.scoring.golden import load_golden
     from drift.scoring.metric_cache import from_golden
 
@@ -224,6 +249,8 @@ def _from_golden(
 def _from_scenes(
     path: str, limit: int | None, agent_name: str, versions: tuple[str, ...], add_pdm: bool
 ) -> tuple[dict, np.ndarray]:
+    import numpy as np
+
     from drift.data.cache import SceneCache
     from drift.registry import AGENTS
     from drift.scoring.metric_cache import from_scene
@@ -260,13 +287,13 @@ def _from_scenes(
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "latency":
-        from drift.experiments.bench.latency import run_latency
-        from drift.experiments.bench.summary import format_latency
-
-        spec = latency_spec(args)
+        spec = latency_spec(args)  # a bad --profile is one line before torch is imported
         if args.out:
             check_output(args.out, "file")
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        from drift.experiments.bench.latency import run_latency
+        from drift.experiments.bench.summary import format_latency
+
         report = run_latency(spec, args.out)
         print(format_latency(report))
         if args.out:
@@ -275,12 +302,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "train-throughput":
         from drift.config import PROFILES
         from drift.data.atomic import atomic_write_json
-        from drift.experiments.bench.throughput import format_throughput, train_throughput
 
         if args.profile not in PROFILES:
             raise DriftError(f"--profile {args.profile!r}: valid are {', '.join(sorted(PROFILES))}")
         if args.out:
             check_output(args.out, "file")
+        from drift.experiments.bench.throughput import format_throughput, train_throughput
+
         steps, warmup = (2, 1) if args.quick else (args.steps, args.warmup)
         report = train_throughput(
             profile=args.profile, device=args.device, steps=steps, warmup=warmup,
@@ -294,6 +322,10 @@ def main(argv: list[str] | None = None) -> int:
             atomic_write_json(args.out, report)
             print(f"wrote {args.out}")
         return 0
+    if args.command == "startup":
+        from drift.experiments.bench.startup import startup_command
+
+        return startup_command(args.repeats, args.scenes, args.commands, args.json_out)
     if args.command == "scorer":
         from drift.scoring.bench import bench_scorer, format_report
 
