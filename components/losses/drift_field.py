@@ -10,6 +10,7 @@ Shapes: x (B, K, d) generated latents of B scenes; positives (B, P, d) with a ma
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -78,11 +79,13 @@ def log_affinity(logits: torch.Tensor, column_mask: torch.Tensor, cfg: FieldConf
     if cfg.normalization == "geometric":  # methods.md §1.2 step 3 and §1.3 step 5
         log_rc = torch.log_softmax(logits, dim=-1) + torch.log_softmax(logits, dim=-2)
         return _masked(0.5 * log_rc.clamp_min(math.log(AFFINITY_FLOOR)), column_mask)
+    padded = ~column_mask[:, None, :]
     for _ in range(cfg.sinkhorn_iters):  # methods.md §1.8: alternating row and column steps
-        logits = logits - torch.logsumexp(logits, dim=-1, keepdim=True)
-        logits = logits - torch.logsumexp(logits, dim=-2, keepdim=True)
+        # in place on the masked copy: the same numbers as logits - lse, without a new tensor
+        logits.sub_(torch.logsumexp(logits, dim=-1, keepdim=True))
+        logits.sub_(torch.logsumexp(logits, dim=-2, keepdim=True))
         # padded columns would be made uniform by the column step: keep them out
-        logits = _masked(logits, column_mask)
+        logits.masked_fill_(padded, MASKED_LOGIT)
     return logits
 
 
@@ -113,26 +116,60 @@ def field_at_temperature(
     positive_mask: torch.Tensor,
     distance_x: torch.Tensor,
     distance_pos: torch.Tensor,
-    temperature: float,
+    temperature: float | Sequence[float],
     cfg: FieldConfig,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(attraction, repulsion), each (B, K, d); the field is attraction − repulsion.
+    """(attraction, repulsion), each (B, K, d); the field is attraction − repulsion. Given a
+    sequence of T temperatures, each is (T, B, K, d): one field per τ, stacked in front.
 
     x and positives are in normalized coordinates; distances are the matching mean-1 distances
     (B, K, K) and (B, K, P). With the paper's weighting (§III-C) the attraction is the
     displacement to the affinity-weighted positive centroid and the repulsion the displacement to
     the negative centroid; "official" cross-weights them as Drifting Models' Algorithm 2.
+
+    Several temperatures share one Sinkhorn pass over (T·B, K, K + P): every row and column
+    step reduces within one scene's matrix, so the numbers are bit for bit those of one call
+    per τ (tests/test_drift_field_batched.py), in a third of the kernel launches at 3 τ.
     """
     k = x.shape[1]
+    energy = kernel_energy(distance_x, distance_pos, cfg)
+    column_mask = columns(positive_mask, k)
+    if isinstance(temperature, (int, float)):
+        log_a = log_affinity(-energy / temperature, column_mask, cfg)
+        return centroid_field(x, positives, log_a, column_mask, cfg)
+    logits = torch.cat([-energy / tau for tau in temperature])  # (T·B, K, K + P)
+    log_a = log_affinity(logits, column_mask.repeat(len(temperature), 1), cfg)
+    fields = [centroid_field(x, positives, part, column_mask, cfg) for part in
+              log_a.split(x.shape[0])]  # fmt: skip
+    return torch.stack([a for a, _ in fields]), torch.stack([r for _, r in fields])
+
+
+def kernel_energy(
+    distance_x: torch.Tensor, distance_pos: torch.Tensor, cfg: FieldConfig
+) -> torch.Tensor:
+    """(B, K, K + P) the kernel's energy over [negatives | positives], before the division by
+    τ: d² (rbf) or d (laplace), the x–x diagonal self-masked (methods.md §1.3)."""
+    k = distance_x.shape[1]
     distances = torch.cat([distance_x, distance_pos], dim=-1)  # (B, K, K + P)
     if cfg.self_mask:
-        eye = torch.eye(k, dtype=torch.bool, device=x.device)
+        eye = torch.eye(k, dtype=torch.bool, device=distances.device)
         diagonal = torch.zeros_like(distances)
         diagonal[..., :k] = eye * SELF_MASK_DISTANCE
         distances = distances + diagonal
-    logits = -(distances.square() if cfg.kernel == "rbf" else distances) / temperature
-    column_mask = torch.cat([torch.ones_like(positive_mask[:, :1]).expand(-1, k), positive_mask], 1)
-    w_neg, w_pos = centroid_weights(log_affinity(logits, column_mask, cfg), column_mask, k, cfg)
+    return distances.square() if cfg.kernel == "rbf" else distances
+
+
+def columns(positive_mask: torch.Tensor, k: int) -> torch.Tensor:
+    """(B, K + P) the column mask over [negatives | positives]: every negative is real."""
+    return torch.cat([torch.ones_like(positive_mask[:, :1]).expand(-1, k), positive_mask], 1)
+
+
+def centroid_field(
+    x: torch.Tensor, positives: torch.Tensor, log_a: torch.Tensor, column_mask: torch.Tensor,
+    cfg: FieldConfig,
+) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """(attraction, repulsion), each (B, K, d), from log A (B, K, K + P)."""
+    w_neg, w_pos = centroid_weights(log_a, column_mask, x.shape[1], cfg)
     attraction = w_pos @ positives - w_pos.sum(-1, keepdim=True) * x
     repulsion = w_neg @ x - w_neg.sum(-1, keepdim=True) * x
     return attraction, repulsion
@@ -164,12 +201,12 @@ def multi_temperature_field(
     distance_x = pairwise_distance(x, x) / scale
     distance_pos = pairwise_distance(x, positives) / scale
     has_positive = positive_mask.any(-1)[:, None, None].to(x.dtype)
+    attractions, repulsions = field_at_temperature(
+        xn, pn, positive_mask, distance_x, distance_pos, tuple(temperatures), cfg
+    )
     total = torch.zeros_like(xn)
     raw: list[torch.Tensor] = []
-    for tau in temperatures:
-        attraction, repulsion = field_at_temperature(
-            xn, pn, positive_mask, distance_x, distance_pos, tau, cfg
-        )
+    for attraction, repulsion in zip(attractions, repulsions, strict=True):
         v = (attraction - repulsion) * has_positive
         raw.append(v.square().mean())
         total = total + unit_rms(v)
