@@ -79,16 +79,24 @@ def main(argv: list[str] | None = None) -> int:
         check_output(args.reports, "dir", "--reports")
     grid = load_grid(args.grid)
     seeds = parse_seeds(args.seeds)
-    cfg = load_config(args.profile, args.overrides)
     explicit = {s: getattr(args, f"{s}_scenes") for s in ("train", "val", "test")}
+    splits = None
     if explicit["train"] or explicit["test"]:
         if not explicit["train"] or not explicit[grid.split]:
             raise ConfigError(
                 f"--train-scenes and --{grid.split}-scenes go together (grid {grid.name} scores "
                 f"on {grid.split}); or pass none to use the profile's splits"
             )
+        from drift.data.cache import SceneCache
+
+        # a missing cache is one line here, before the config (it imports torch) and the grid
+        # workers, not one failure per worker a minute later (issue 15)
+        for path in explicit.values():
+            if path:
+                SceneCache(path)
         splits = Splits(*(Path(p) if p else None for p in explicit.values()))
-    else:
+    cfg = load_config(args.profile, args.overrides)
+    if splits is None:
         needed = ("train", grid.split)  # the grid's scoring split; val only when it scores val
         splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress, needed)
     jobs = default_jobs() if args.jobs is None else args.jobs

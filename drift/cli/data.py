@@ -251,9 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         from omegaconf import OmegaConf
 
         from drift.config import load_config
-        from drift.data.build import build_cache
         from drift.errors import DriftError
-        from drift.experiments.splits import annotation_hook
 
         overrides = [f"data.source={args.source}", *_navsim_overrides(args), *args.overrides]
         cfg = load_config(args.profile, overrides)
@@ -265,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.scenes is None and cfg.data.source != "navsim":
             raise DriftError(f"--scenes is required for source {cfg.data.source}")
         source_config = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+        from drift.data.build import build_cache  # the builder and the scorer (the metric
+        from drift.experiments.splits import annotation_hook  # cache) after the checks above
+
         annotate, annotate_config = annotation_hook(cfg, args.split)
         with output(args.out, "dir", "drift-data build", args.wait):
             manifest = build_cache(
