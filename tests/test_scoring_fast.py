@@ -227,6 +227,54 @@ def test_score_versions_shares_the_simulation_and_agrees(v1: dict, v2: dict) -> 
     _assert_same(out["v2"], score_batch(c2, poses, "v2"))
 
 
+PHASE_PAIRS = 240  # v1 + v2 requests of the both-versions identity check
+
+HUMAN_FAILABLE = (  # the v2 metrics the human filter can rewrite from a human's 0
+    "no_at_fault_collisions",
+    "drivable_area_compliance",
+    "driving_direction_compliance",
+    "traffic_light_compliance",
+    "time_to_collision_within_bound",
+    "lane_keeping",
+)
+
+
+def test_fast_equals_reference_both_versions_human_phase(v1: dict, v2: dict) -> None:
+    """score_versions on v1 + v2 at once (one map pass, the drivable test of the proposals both
+    versions share run once, the v2 human simulated and scored only where an agent fails a metric
+    the human could fail) against the reference, bit for bit, on random and near-human
+    trajectories; both branches of the human phase are taken, and PDM-Closed, the agent and the
+    human meet in every combination of shared and private caches."""
+    rng = np.random.default_rng(15)
+    s1 = [from_golden(s, "v1") for s in v1["scenes"]]
+    s2 = [from_golden(s, "v2") for s in v2["scenes"]]
+    pick = rng.integers(len(s2), size=PHASE_PAIRS)
+    poses = []
+    for u in pick:
+        if rng.random() < 0.5:  # near the human: the agent mostly passes what the human passes
+            noise = rng.normal(scale=rng.choice([0.0, 0.02, 0.3]), size=(8, 3)) * [1, 1, 0.05]
+            poses.append(s2[u].human_trajectory + noise)
+        else:
+            poses.append(random_trajectory(rng))
+    poses = np.stack(poses).astype(np.float32).astype(np.float64)
+    c1, c2 = [s1[u] for u in pick], [s2[u] for u in pick]
+    c1[:30] = [copy.deepcopy(c) for c in c1[:30]]  # private copies: no map crop shared
+    c2[:30] = [copy.deepcopy(c) for c in c2[:30]]
+    for i in range(30, 90):  # a human that fails metrics too, so that the filter rewrites them
+        c2[i] = copy.copy(c2[i])
+        c2[i].human_trajectory = random_trajectory(rng)
+    out = score_versions({"v1": (c1, poses), "v2": (c2, poses)}, chunk=97)
+    ref1 = [score_v1(c, p) for c, p in zip(c1, poses, strict=True)]
+    ref2 = [score_v2(c, p) for c, p in zip(c2, poses, strict=True)]
+    _assert_same(out["v1"], ref1)
+    _assert_same(out["v2"], ref2)
+    unfiltered = [score_v2(c, p, False) for c, p in zip(c2, poses, strict=True)]
+    passes = [all(r.metrics[k] == 1.0 for k in HUMAN_FAILABLE) for r in unfiltered]
+    assert 0 < sum(passes) < len(passes)  # scenes without and with the human's phase
+    # the filter changed something somewhere (the human phase is not idle)
+    assert any(a.metrics != b.metrics for a, b in zip(ref2, unfiltered, strict=True))
+
+
 def test_solve_solver_agrees_on_every_metric(v2: dict) -> None:
     rng = np.random.default_rng(7)
     scenes = [from_golden(s, "v2") for s in v2["scenes"]]

@@ -306,6 +306,37 @@ def build_maps(scenes: list[MetricCache]) -> Maps:
     )
 
 
+def map_key(cache: MetricCache) -> tuple:
+    """What :func:`build_maps` reads of a cache, by identity of its polygon arrays: caches built
+    from one map crop (the v1 and v2 caches of a scene, the windows of one ego run) hold the same
+    array objects, and equal keys give equal map rows (the objects are alive while a call runs)."""
+    return (
+        tuple(map(id, cache.map_polygons)),
+        tuple(cache.map_types),
+        tuple(cache.map_ids),
+        tuple(cache.route_lane_ids),
+    )
+
+
+def shared_maps(groups: Sequence[Sequence[MetricCache]]) -> tuple[Maps, list[np.ndarray]]:
+    """One :class:`Maps` over the distinct map crops of several scene lists (e.g. the v1 and v2
+    plans of one call) and, per list, the (U,) row of each scene in it: pass ``rows[pscene]``
+    where a kernel takes the scene of each proposal. Every GEOS polygon is built (and prepared)
+    once for all of them."""
+    index: dict[tuple, int] = {}
+    distinct: list[MetricCache] = []
+    rows = []
+    for scenes in groups:
+        row = np.empty(len(scenes), dtype=np.int64)
+        for u, cache in enumerate(scenes):
+            j = index.setdefault(map_key(cache), len(distinct))
+            if j == len(distinct):
+                distinct.append(cache)
+            row[u] = j
+        rows.append(row)
+    return build_maps(distinct), rows
+
+
 def contained(
     maps: Maps, group_scene: np.ndarray, points: np.ndarray, cls: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

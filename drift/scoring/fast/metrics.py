@@ -143,15 +143,15 @@ def ego_areas(
     pscene: np.ndarray,
     v2: bool,
     hit_pt: np.ndarray,
+    non_drivable: np.ndarray | None = None,
 ) -> Areas:
     """Ego areas only where a metric reads them: drivable-area corners and route-lane centres at
     every step, MULTIPLE_LANES and the rear axle in an intersection only at the flat (p·T + t)
-    indices ``hit_pt`` of NC / TTC hits."""
+    indices ``hit_pt`` of NC / TTC hits. non_drivable: :func:`non_drivable_steps` of these
+    proposals when already known."""
     P, T = states.shape[:2]
-    g, st, k, _ = contained(maps, pscene, corners, K_DRIVABLE)
-    corner_ok = np.zeros((P, T, 4), dtype=bool)
-    corner_ok[g, st, k] = True
-    non_drivable = corner_ok.sum(axis=-1) < 4  # (P, T)
+    if non_drivable is None:
+        non_drivable = non_drivable_steps(maps, pscene, corners)
     onc_props = np.flatnonzero((role == AGENT) if not v2 else np.ones(P, dtype=bool))
     g, st, _, _ = contained(maps, pscene[onc_props], centres[onc_props][:, :, None], K_ROUTE)
     on_route = np.zeros((len(onc_props), T), dtype=bool)
@@ -176,6 +176,16 @@ def ego_areas(
         g, _, _, _ = contained(maps, pscene[hp], states[hp, ht][:, None, None, :2], K_INTERSECTION)
         rear_pt[hp[g], ht[g]] = True
     return Areas(non_drivable, onc_props, oncoming, centre_in_box, ml_pt, rear_pt)
+
+
+def non_drivable_steps(maps: Maps, pscene: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """(P, T) whether a corner of the ego polygon (P, T, 4, 2) is outside every drivable polygon
+    of its scene's map (navsim.md §3.6, §3.8); pscene (P,): the map row of each proposal."""
+    P, T = corners.shape[:2]
+    g, st, k, _ = contained(maps, pscene, corners, K_DRIVABLE)
+    corner_ok = np.zeros((P, T, 4), dtype=bool)
+    corner_ok[g, st, k] = True
+    return corner_ok.sum(axis=-1) < 4
 
 
 # ---- nuPlan relative angle ----------------------------------------------------------------------

@@ -127,21 +127,70 @@ def _reference_inputs(scenes: list[MetricCache], t0: np.ndarray) -> np.ndarray:
     )
 
 
-def simulate_plans(plans: Sequence[Plan], solver: str) -> list[np.ndarray]:
-    """Simulate every proposal of every plan, identical inputs once -> per plan (P, 41, 11)."""
+def subplan(plan: Plan, props: np.ndarray, keep_scenes: bool = False) -> tuple[Plan, np.ndarray]:
+    """The plan restricted to proposals ``props`` (sorted plan indices) and the scenes they belong
+    to (every scene of the plan, in order, with ``keep_scenes``) -> (that plan, the (U',) plan
+    scene index of each of its scenes). Requests whose agent is left out are dropped; a left-out
+    PDM-Closed or human reads −1."""
+    props = np.asarray(props, dtype=np.int64)
+    remap = np.full(len(plan.prop_scene), -1, dtype=np.int64)
+    remap[props] = np.arange(len(props))
+    used = np.arange(len(plan.scenes)) if keep_scenes else np.unique(plan.prop_scene[props])
+    scene_remap = np.full(len(plan.scenes), -1, dtype=np.int64)
+    scene_remap[used] = np.arange(len(used))
+    requests = remap[plan.request_prop]
+    humans = plan.human_prop[used]
+    part = Plan(
+        plan.version,
+        [plan.scenes[u] for u in used],
+        scene_remap[plan.prop_scene[props]],
+        plan.prop_role[props],
+        requests[requests >= 0],
+        remap[plan.ref_prop[used]],
+        np.where(humans >= 0, remap[np.maximum(humans, 0)], -1),
+        plan.inputs[props],
+        plan.initial[props],
+    )
+    return part, used
+
+
+def simulate_plans(
+    plans: Sequence[Plan], solver: str, memo: dict[bytes, np.ndarray] | None = None
+) -> list[np.ndarray]:
+    """Simulate every proposal of every plan, identical inputs once -> per plan (P, 41, 11).
+
+    memo: simulator input key -> simulated states, read and extended (one call's proposals
+    simulated in an earlier phase of the same call are not simulated again)."""
     keys: dict[bytes, int] = {}
     unique: list[int] = []
     where: list[np.ndarray] = []
     all_inputs = np.concatenate([p.inputs for p in plans])
     all_initial = np.concatenate([p.initial for p in plans])
     slot = np.empty(len(all_inputs), dtype=np.int64)
+    names: list[bytes] = []
+    known: list[tuple[int, np.ndarray]] = []
     for i in range(len(all_inputs)):
         key = all_inputs[i, :, :3].tobytes() + all_initial[i].tobytes()
         j = keys.setdefault(key, len(unique))
         if j == len(unique):
             unique.append(i)
+            names.append(key)
+            if memo is not None and key in memo:
+                known.append((j, memo[key]))
         slot[i] = j
-    simulated = simulate_batch(all_inputs[unique], all_initial[unique], solver)[slot]
+    todo = np.ones(len(unique), dtype=bool)
+    todo[[j for j, _ in known]] = False
+    shape = (len(unique), *all_inputs.shape[1:])
+    distinct = np.empty(shape, dtype=np.float64)
+    if todo.any():
+        rows = np.asarray(unique)[todo]
+        distinct[todo] = simulate_batch(all_inputs[rows], all_initial[rows], solver)
+    for j, states in known:
+        distinct[j] = states
+    if memo is not None:
+        for j in np.flatnonzero(todo):
+            memo[names[j]] = distinct[j]
+    simulated = distinct[slot]
     offset = 0
     for p in plans:
         where.append(simulated[offset : offset + len(p.inputs)])

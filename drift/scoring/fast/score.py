@@ -6,6 +6,14 @@
 
 - one simulation for every proposal of every scene (:mod:`drift.scoring.fast.sim`; PDM-Closed and
   the human filter are simulated once per distinct cache, identical inputs once per call);
+- the v2 human filter in two phases: PDM-Closed and the agents first, then the human only of the
+  scenes where an agent fails a metric the human could fail (navsim.md §4.2: the filter turns a
+  metric the human fails into 1, and a 1 stays 1), so most scenes of a good agent never
+  simulate or score their human;
+- one map pass per call (:func:`~drift.scoring.fast.geom.shared_maps`): the map crops of the v1
+  and v2 caches of a scene, and of the windows of one ego run, are the same arrays and are
+  indexed and turned into GEOS polygons once; the drivable-area test of a proposal the v1 and v2
+  plans share (the agent, most PDM-Closed references) runs once;
 - geometry as batched shapely 2 predicates (:mod:`drift.scoring.fast.geom`): axis-aligned box
   filters in numpy (per track and proposal, then per step; per map polygon and proposal, then
   per step and point) find every candidate of the whole batch, and one vectorised GEOS call per
@@ -29,12 +37,17 @@ leaves the states within ~1e-12 of the reference (no metric changed in the tests
 1 metrics are equal, EP and the scores equal to the last bit in every test; the design only
 relies on that for comfort and the nuPlan relative angle, where values within 1e-9 of a bound are
 recomputed the reference's way (both clip its dot product to [−1, 1], navsim.md §3.7).
+
+Over 400 lines because the metric pass, the two aggregations and the phases of one call share the
+per-proposal columns and read in the reference's order; split, each would pass them across
+modules.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 import shapely
@@ -48,10 +61,19 @@ from drift.scoring.aggregate import (
     v1_score,
     v2_multiplier,
 )
-from drift.scoring.constants import VX, VY
+from drift.scoring.constants import NUM_PROPOSAL_STATES, VX, VY
 from drift.scoring.ego import ego_centres, ego_corners
 from drift.scoring.fast.comfort import extended_comfort_batch
-from drift.scoring.fast.geom import boxes, build_maps, centerlines, csr, observation_boxes
+from drift.scoring.fast.geom import (
+    Boxes,
+    Maps,
+    boxes,
+    build_maps,
+    centerlines,
+    csr,
+    observation_boxes,
+    shared_maps,
+)
 from drift.scoring.fast.metrics import (
     Fallback,
     comfort_v1_batch,
@@ -60,14 +82,15 @@ from drift.scoring.fast.metrics import (
     history_comfort_batch,
     lane_keeping_batch,
     nc_candidates,
+    non_drivable_steps,
     resolve_nc,
     resolve_ttc,
     traffic_lights,
     ttc_candidates,
 )
-from drift.scoring.fast.plan import REF, Plan, plan_requests, simulate_plans
+from drift.scoring.fast.plan import HUMAN, REF, Plan, plan_requests, simulate_plans, subplan
 from drift.scoring.keys import V1_KEYS, V2_FILTERED
-from drift.scoring.metric_cache import MetricCache
+from drift.scoring.metric_cache import MetricCache, Observation
 from drift.scoring.reference.comfort import extended_comfort
 from drift.scoring.reference.pdm_score import (
     V1_TTC_LAST_STEP,
@@ -79,19 +102,76 @@ from drift.scoring.reference.pdm_score import (
 DEFAULT_CHUNK = 256  # requests per internal batch (bounds memory; larger gains little)
 
 
+@dataclass
+class Columns:
+    """The metrics of one plan: per proposal (P,) unless noted."""
+
+    nc: np.ndarray
+    dac: np.ndarray
+    ddc: np.ndarray
+    ttc: np.ndarray
+    raw: np.ndarray  # progress along the centerline, m
+    collision_idx: np.ndarray
+    ttc_idx: np.ndarray
+    comfort: np.ndarray  # (R,) per request: v1 comfort, v2 history comfort
+    tlc: np.ndarray | None = None  # v2
+    lk: np.ndarray | None = None  # v2
+
+
 def evaluate_plan(plan: Plan, states: np.ndarray) -> list[Result]:
     """Every metric of every proposal of the plan from its simulated states (P, 41, 11), then
     the shared aggregation (:mod:`drift.scoring.aggregate`) per request."""
+    return _aggregate(plan, plan_columns(plan, states), states)
+
+
+@dataclass
+class SceneData:
+    """What the metrics read of a plan's scenes, whatever its proposals: observation boxes,
+    centerlines and the map pass (shared by the phases that score the same scenes)."""
+
+    observations: list[Observation]
+    obs: Boxes
+    lines: np.ndarray
+    maps: Maps
+    map_rows: np.ndarray  # (U,) row of each scene in maps
+
+
+def scene_data(
+    scenes: list[MetricCache],
+    version: str,
+    maps: Maps | None = None,
+    map_rows: np.ndarray | None = None,
+) -> SceneData:
+    """:class:`SceneData` of a plan's scenes; maps / map_rows: a
+    :func:`~drift.scoring.fast.geom.shared_maps` pass and the row of each scene in it (default:
+    the scenes' own)."""
+    if maps is None or map_rows is None:
+        maps, map_rows = build_maps(scenes), np.arange(len(scenes))
+    observations = [c.observation for c in scenes]
+    ego = np.stack([c.ego_state for c in scenes])
+    obs = observation_boxes(observations, ego, version == "v2")
+    return SceneData(observations, obs, centerlines(scenes), maps, map_rows)
+
+
+def plan_columns(
+    plan: Plan,
+    states: np.ndarray,
+    data: SceneData | None = None,
+    non_drivable: np.ndarray | None = None,
+) -> Columns:
+    """Every metric of every proposal of the plan (navsim.md §3.6–3.12, §4.1); data: its scenes'
+    :func:`scene_data` (default: computed here); non_drivable (P, T): the proposals'
+    :func:`~drift.scoring.fast.metrics.non_drivable_steps` when already known."""
     v2 = plan.version == "v2"
     scenes = plan.scenes
     P, T = states.shape[:2]
     role, pscene = plan.prop_role, plan.prop_scene
+    data = scene_data(scenes, plan.version) if data is None else data
+    maps, map_rows, observations, obs = data.maps, data.map_rows, data.observations, data.obs
     corners = ego_corners(states)  # (P, T, 4, 2)
     centres = ego_centres(states)  # (P, T, 2)
     ego_box = boxes(corners)  # (P, T, 4)
     speed = np.hypot(states[..., VX], states[..., VY])  # (P, T)
-    observations = [c.observation for c in scenes]
-    obs = observation_boxes(observations, np.stack([c.ego_state for c in scenes]), v2)
     _, scene_start, scene_count = csr(pscene, len(scenes))  # proposals are grouped by scene
     nc_p, nc_t, nc_b = nc_candidates(obs, corners, ego_box, pscene)
     last = V2_TTC_LAST_STEP if v2 else V1_TTC_LAST_STEP
@@ -99,7 +179,9 @@ def evaluate_plan(plan: Plan, states: np.ndarray) -> list[Result]:
         obs, states, speed, corners, ego_box, role, pscene, last
     )
     hit_pt = np.unique(np.concatenate([nc_p * T + nc_t, tt_p * T + tt_t]))
-    areas = ego_areas(build_maps(scenes), states, corners, centres, role, pscene, v2, hit_pt)
+    areas = ego_areas(
+        maps, states, corners, centres, role, map_rows[pscene], v2, hit_pt, non_drivable
+    )
     non_drivable, ml_pt = areas.non_drivable, areas.multiple_lanes
 
     # ---- NC (navsim.md §3.7)
@@ -121,17 +203,15 @@ def evaluate_plan(plan: Plan, states: np.ndarray) -> list[Result]:
     ddc = np.full(P, np.nan)
     ddc[areas.onc_props] = ddc_batch(d[areas.onc_props])
     # ---- progress (navsim.md §3.11)
-    lines = centerlines(scenes)
+    lines = data.lines
     start_end = shapely.points(centres[:, [0, -1]].reshape(-1, 2))
     projected = shapely.line_locate_point(np.repeat(lines[pscene], 2), start_end).reshape(P, 2)
     raw = np.maximum(0.0, projected[:, 1] - projected[:, 0])
 
     agents = plan.request_prop
     if not v2:
-        comfort_values = comfort_v1_batch(plan, states, agents)
-        return _aggregate_v1(
-            plan, nc, dac, ddc, ttc, raw, comfort_values, collision_idx, ttc_idx, states
-        )
+        comfort_values = comfort_v1_batch(plan, states, agents) if len(agents) else np.ones(0)
+        return Columns(nc, dac, ddc, ttc, raw, collision_idx, ttc_idx, comfort_values)
     # ---- TLC (navsim.md §4.1)
     tlc = traffic_lights(observations, ego_box, corners, scene_start, scene_count, T)
     # ---- LK (navsim.md §4.1): agents and human
@@ -140,23 +220,17 @@ def evaluate_plan(plan: Plan, states: np.ndarray) -> list[Result]:
     lk[lk_props] = lane_keeping_batch(
         lines, pscene[lk_props], centres[lk_props], areas.centre_in_box[lk_props]
     )
-    hc = history_comfort_batch(plan, states, agents)
-    return _aggregate_v2(plan, nc, dac, ddc, tlc, ttc, lk, raw, hc, collision_idx, ttc_idx, states)
+    hc = history_comfort_batch(plan, states, agents) if len(agents) else np.ones(0)
+    return Columns(nc, dac, ddc, ttc, raw, collision_idx, ttc_idx, hc, tlc, lk)
 
 
 # ---- aggregation (navsim.md §3.13, §4.1–4.3) ---------------------------------------------------------
-def _aggregate_v1(
-    plan: Plan,
-    nc: np.ndarray,
-    dac: np.ndarray,
-    ddc: np.ndarray,
-    ttc: np.ndarray,
-    raw: np.ndarray,
-    comfort_values: np.ndarray,
-    collision_idx: np.ndarray,
-    ttc_idx: np.ndarray,
-    states: np.ndarray,
-) -> list[Result]:
+def _aggregate(plan: Plan, c: Columns, states: np.ndarray) -> list[Result]:
+    return (_aggregate_v2 if plan.version == "v2" else _aggregate_v1)(plan, c, states)
+
+
+def _aggregate_v1(plan: Plan, c: Columns, states: np.ndarray) -> list[Result]:
+    nc, dac, raw = c.nc, c.dac, c.raw
     a = plan.request_prop
     ref = plan.ref_prop[plan.prop_scene[a]]
     multiplier_a, multiplier_r = nc[a] * dac[a], nc[ref] * dac[ref]
@@ -165,10 +239,10 @@ def _aggregate_v1(
     columns = {
         "no_at_fault_collisions": nc[a],
         "drivable_area_compliance": dac[a],
-        "driving_direction_compliance": ddc[a],
+        "driving_direction_compliance": c.ddc[a],
         "ego_progress": ep,
-        "time_to_collision_within_bound": ttc[a],
-        "comfort": comfort_values,
+        "time_to_collision_within_bound": c.ttc[a],
+        "comfort": c.comfort,
     }
     score = v1_score(columns)
     results = []
@@ -179,35 +253,26 @@ def _aggregate_v1(
                 float(score[r]),
                 states[p].copy(),
                 float(raw[p]),
-                int(collision_idx[p]),
-                int(ttc_idx[p]),
+                int(c.collision_idx[p]),
+                int(c.ttc_idx[p]),
             )
         )
     return results
 
 
-def _aggregate_v2(
-    plan: Plan,
-    nc: np.ndarray,
-    dac: np.ndarray,
-    ddc: np.ndarray,
-    tlc: np.ndarray,
-    ttc: np.ndarray,
-    lk: np.ndarray,
-    raw: np.ndarray,
-    hc: np.ndarray,
-    collision_idx: np.ndarray,
-    ttc_idx: np.ndarray,
-    states: np.ndarray,
-) -> list[Result]:
-    multiplier = v2_multiplier(
-        {
-            "no_at_fault_collisions": nc,
-            "drivable_area_compliance": dac,
-            "driving_direction_compliance": ddc,
-            "traffic_light_compliance": tlc,
-        }
-    )
+def _aggregate_v2(plan: Plan, c: Columns, states: np.ndarray) -> list[Result]:
+    if c.tlc is None or c.lk is None:
+        raise ValueError("v2 aggregation needs the TLC and LK columns")
+    raw = c.raw
+    per_proposal = {
+        "no_at_fault_collisions": c.nc,
+        "drivable_area_compliance": c.dac,
+        "driving_direction_compliance": c.ddc,
+        "traffic_light_compliance": c.tlc,
+        "time_to_collision_within_bound": c.ttc,
+        "lane_keeping": c.lk,
+    }
+    multiplier = v2_multiplier(per_proposal)
 
     def ep_of(props: np.ndarray, best: np.ndarray) -> np.ndarray:
         return ep_v2(raw[props], best)
@@ -215,29 +280,18 @@ def _aggregate_v2(
     a = plan.request_prop
     ref = plan.ref_prop[plan.prop_scene[a]]
     best = np.maximum(raw[ref] * multiplier[ref], raw[a] * multiplier[a])
-    columns = {
-        "no_at_fault_collisions": nc[a],
-        "drivable_area_compliance": dac[a],
-        "driving_direction_compliance": ddc[a],
-        "traffic_light_compliance": tlc[a],
-        "ego_progress": ep_of(a, best),
-        "time_to_collision_within_bound": ttc[a],
-        "lane_keeping": lk[a],
-        "history_comfort": hc,
-    }
+    columns = {k: v[a] for k, v in per_proposal.items()}
+    columns.update({"ego_progress": ep_of(a, best), "history_comfort": c.comfort})
     human = plan.human_prop[plan.prop_scene[a]]
     has_human = human >= 0
     h = np.where(has_human, human, 0)
-    human_columns = {
-        "no_at_fault_collisions": nc[h],
-        "drivable_area_compliance": dac[h],
-        "driving_direction_compliance": ddc[h],
-        "traffic_light_compliance": tlc[h],
-        "ego_progress": ep_of(h, raw[h] * multiplier[h]),
-        "time_to_collision_within_bound": ttc[h],
-        "lane_keeping": lk[h],
-        "history_comfort": np.ones(len(a)),  # the human is scored without history
-    }
+    human_columns = {k: v[h] for k, v in per_proposal.items()}
+    human_columns.update(
+        {
+            "ego_progress": ep_of(h, raw[h] * multiplier[h]),
+            "history_comfort": np.ones(len(a)),  # the human is scored without history
+        }
+    )
     results = []
     for r, p in enumerate(a):
         metrics = {k: float(columns[k][r]) for k in V2_FILTERED}
@@ -249,8 +303,8 @@ def _aggregate_v2(
             pdm_score,
             states[p].copy(),
             float(raw[p]),
-            int(collision_idx[p]),
-            int(ttc_idx[p]),
+            int(c.collision_idx[p]),
+            int(c.ttc_idx[p]),
         )
         result.metrics["multiplicative_metrics_prod"] = multiplicative_prod(metrics)
         results.append(result)
@@ -325,14 +379,95 @@ def _score_chunk(
     requests: dict[str, tuple[list[MetricCache], np.ndarray]], human_filter: bool, solver: str
 ) -> dict[str, list[Result]]:
     plans = [plan_requests(c, p, v, human_filter) for v, (c, p) in requests.items()]
-    states = simulate_plans(plans, solver)
+    maps, map_rows = shared_maps([p.scenes for p in plans])
+    data = [scene_data(p.scenes, p.version, maps, r) for p, r in zip(plans, map_rows, strict=True)]
+    # phase 1: PDM-Closed and the agents of every plan; the humans only where they can matter
+    mains = [subplan(p, np.flatnonzero(p.prop_role != HUMAN))[0] for p in plans]
+    memo: dict[bytes, np.ndarray] = {}
+    states = simulate_plans(mains, solver, memo)
+    drivable = _shared_drivable(mains, states, data)
     out = {}
-    for plan, sim, (version, (caches, poses)) in zip(plans, states, requests.items(), strict=True):
+    for plan, main, sim, shared, outside, (version, (caches, poses)) in zip(
+        plans, mains, states, data, drivable, requests.items(), strict=True
+    ):
         try:
-            out[version] = evaluate_plan(plan, sim)
+            columns = plan_columns(main, sim, shared, outside)
+            if len(main.prop_role) != len(plan.prop_role):
+                plan, columns, sim = _with_humans(plan, main, columns, sim, shared, solver, memo)
+            out[version] = _aggregate(plan, columns, sim)
         except Fallback:  # not expected from NAVSIM data; the reference path is exact
             out[version] = _reference(caches, poses, version, human_filter)
     return out
+
+
+def _shared_drivable(
+    plans: Sequence[Plan], states: Sequence[np.ndarray], data: Sequence[SceneData]
+) -> list[np.ndarray]:
+    """Per plan (P, T) non-drivable steps, each distinct (simulator input, map crop) once: the
+    agent (and most PDM-Closed references) of a v1 plan is the v2 plan's (the key is
+    :func:`~drift.scoring.fast.plan.simulate_plans`'s: equal keys, equal states)."""
+    index: dict[tuple[bytes, int], int] = {}
+    first: list[tuple[int, int]] = []
+    owners = []
+    for i, (plan, shared) in enumerate(zip(plans, data, strict=True)):
+        rows = shared.map_rows[plan.prop_scene]
+        own = np.empty(len(rows), dtype=np.int64)
+        for p in range(len(rows)):
+            key = (plan.inputs[p, :, :3].tobytes() + plan.initial[p].tobytes(), int(rows[p]))
+            j = index.setdefault(key, len(first))
+            if j == len(first):
+                first.append((i, p))
+            own[p] = j
+        owners.append(own)
+    if not first:
+        return [np.zeros((0, NUM_PROPOSAL_STATES), dtype=bool) for _ in plans]
+    distinct = np.stack([states[i][p] for i, p in first])
+    rows = np.array([data[i].map_rows[plans[i].prop_scene[p]] for i, p in first])
+    outside = non_drivable_steps(data[0].maps, rows, ego_corners(distinct))
+    return [outside[own] for own in owners]
+
+
+def _with_humans(
+    plan: Plan,
+    main: Plan,
+    columns: Columns,
+    states: np.ndarray,
+    data: SceneData,
+    solver: str,
+    memo: dict[bytes, np.ndarray],
+) -> tuple[Plan, Columns, np.ndarray]:
+    """The v2 human filter's second phase: simulate and score the human of a scene only where an
+    agent of it fails a metric the human can fail (the filter sets a metric the human fails to 1,
+    navsim.md §4.2: a 1 stays 1). The human's EP is never 0 (its best is its own masked progress,
+    at most its raw progress) and its HC is 1, so neither is looked at. -> the plan with the
+    unscored humans dropped, its columns and states (P, …) in the plan's indexing."""
+    a = main.request_prop
+    fails = np.zeros(len(a), dtype=bool)
+    for values in (columns.nc, columns.dac, columns.ddc, columns.tlc, columns.ttc, columns.lk):
+        fails |= values[a] != 1.0
+    need = np.zeros(len(plan.scenes), dtype=bool)
+    need[main.prop_scene[a][fails]] = True  # main keeps every scene, in order
+    need &= plan.human_prop >= 0
+    kept = np.flatnonzero(plan.prop_role != HUMAN)
+    humans = plan.human_prop[need]
+    P = len(plan.prop_role)
+    full_states = np.zeros((P, *states.shape[1:]))
+    full_states[kept] = states
+    merged = {}
+    for name in ("nc", "dac", "ddc", "ttc", "raw", "collision_idx", "ttc_idx", "tlc", "lk"):
+        values = getattr(columns, name)
+        fill = -1 if values.dtype.kind == "i" else np.nan
+        merged[name] = np.full(P, fill, dtype=values.dtype)
+        merged[name][kept] = values
+    if len(humans):
+        part, _ = subplan(plan, humans, keep_scenes=True)
+        sim = simulate_plans([part], solver, memo)[0]
+        human = plan_columns(part, sim, data)
+        full_states[humans] = sim
+        for name in merged:
+            merged[name][humans] = getattr(human, name)
+    plan = replace(plan, human_prop=np.where(need, plan.human_prop, -1))
+    return plan, Columns(**merged, comfort=columns.comfort), full_states
 
 
 def epdms_batch(
