@@ -79,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="time (and check) the slow reference path on this many scenes",
     )
     scorer.add_argument("--chunk", type=int, default=64, help="scenes per fast-path call")
+    scorer.add_argument("--repeat-to", type=int, default=None, metavar="N", help="time N scenes: "
+                        "the scenes repeated in order (12146: navtest's size)")  # fmt: skip
     scorer.add_argument(
         "--solver",
         choices=("pinv", "solve"),
@@ -350,6 +352,7 @@ def main(argv: list[str] | None = None) -> int:
             reference_limit=args.reference_limit,
             chunk=args.chunk,
             solver=args.solver,
+            repeat_to=args.repeat_to,
         )
         print(format_report(report))
         if args.json_out:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from drift.data.workers import worker_pool
+from drift.errors import ConfigError
 from drift.scoring.metric_cache import MetricCache
 from drift.scoring.reference.pdm_score import Result
 
@@ -136,6 +137,7 @@ def bench_scorer(
     reference_limit: int | None = 50,
     chunk: int = 64,
     solver: str = "pinv",
+    repeat_to: int | None = None,
 ) -> dict[str, Any]:
     """Time the reference and the fast path on the same scenes.
 
@@ -145,6 +147,10 @@ def bench_scorer(
     (1 = in this process); reference_limit: the reference is timed (once, it is slow) on the first
     min(N, reference_limit) scenes, which are also checked for agreement; chunk: scenes per
     ``score_versions`` call. Rates count a scene as scored once all its versions are.
+    repeat_to: time a set of this many scenes made of the given ones repeated in order (a
+    navtest-size set, 12,146 scenes, from a smaller cache); every chunk then holds distinct
+    scenes (chunk <= the number of distinct scenes, checked), so nothing one repeat computed is
+    reused by another: no state is kept between ``score_versions`` calls.
     """
     caches = {v: list(caches[v]) for v in VERSIONS if v in caches}
     if not caches:
@@ -153,11 +159,22 @@ def bench_scorer(
     n = len(poses)
     if any(len(items) != n for items in caches.values()):
         raise ValueError("every version needs one cache per trajectory")
+    distinct = n
+    if repeat_to is not None:
+        if repeat_to < n or chunk > n:
+            raise ConfigError(
+                f"--repeat-to {repeat_to}: needs at least the {n} scenes given and --chunk at "
+                f"most {n} (got {chunk}), so that every chunk holds distinct scenes"
+            )
+        order = np.arange(repeat_to) % n
+        caches = {v: [items[i] for i in order] for v, items in caches.items()}
+        poses, n = poses[order], repeat_to
     n_ref = n if reference_limit is None else min(n, reference_limit)
     report: dict[str, Any] = {
         "machine": machine(),
         "versions": list(caches),
         "scenes": n,
+        "distinct_scenes": distinct,
         "solver": solver,
         "chunk": chunk,
         "repeats": repeats,
@@ -249,6 +266,17 @@ def format_report(report: dict[str, Any]) -> str:
         f"scenes: {report['scenes']} scored with {' + '.join(report['versions'])}; "
         f"solver {report['solver']}, chunk {report['chunk']}, best of {report['repeats']}",
     ]
+    distinct = report.get("distinct_scenes", report["scenes"])
+    if distinct != report["scenes"]:
+        lines.append(
+            f"(a synthetic set: the cache's {distinct} scenes repeated in order to "
+            f"{report['scenes']}; each chunk holds distinct scenes)"
+        )
+    for run in report["fast"].values():
+        lines.append(
+            f"fast path  {run['workers']:2d} process(es): {run['seconds']:8.2f} s wall for all "
+            f"{report['scenes']} scenes, {run['cpu_seconds']:.2f} CPU-s"
+        )
     ref = report["reference"]
     lines.append(
         f"reference path  1 process : {ref['scenes_per_s']:8.1f} scenes/s "
