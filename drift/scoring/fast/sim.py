@@ -81,7 +81,8 @@ def local_to_global_batch(poses_local: np.ndarray, origins: np.ndarray) -> np.nd
         return m
 
     relative = matrices(np.asarray(poses_local, dtype=np.float64))
-    absolute = np.stack([matrices(o[None])[0] @ r for o, r in zip(origins, relative, strict=True)])
+    # (N, 1, 3, 3) @ (N, K, 3, 3): the same 3×3 products, matrix by matrix, as one call
+    absolute = matrices(np.asarray(origins, dtype=np.float64))[:, None] @ relative
     return np.stack(
         [
             absolute[..., 0, 2],
