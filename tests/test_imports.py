@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from drift.experiments.bench.startup import CASES
+from drift.experiments.bench.startup import CASES, prepare_scratch
 
 REPO = Path(__file__).resolve().parents[1]
 PARSE_HEAVY = ("torch", "lightning", "pytorch_lightning", "transformers", "optuna", "matplotlib")
@@ -70,8 +70,11 @@ def test_every_console_script_has_a_startup_case() -> None:
 LIGHT = [c for c in CASES if c.before_torch]
 
 
-@pytest.mark.parametrize("case", LIGHT, ids=[" ".join(c.call[:2]) for c in LIGHT])
+@pytest.mark.parametrize(
+    "case", LIGHT, ids=[" ".join([c.command, *c.call[:2]]).replace("{tmp}/", "") for c in LIGHT]
+)
 def test_a_first_mistake_is_refused_before_heavy_imports(case, tmp_path: Path) -> None:
+    prepare_scratch(tmp_path)
     argv = [a.format(tmp=tmp_path) for a in case.call]
     code = (
         "import importlib, sys\n"

@@ -149,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
     throughput.add_argument("--quick", action="store_true", help="2 steps after 1 warm-up (tests)")
     throughput.add_argument("--out", default=None, help="write the JSON report here")
 
+    _add_startup(sub)
+    return parser
+
+
+def _add_startup(sub: argparse._SubParsersAction) -> None:
+    """drift-bench startup."""
     startup = add_command(
         sub, "startup", "how soon each command answers: --help and a first call, fresh processes",
         [
@@ -167,7 +173,6 @@ def build_parser() -> argparse.ArgumentParser:
     startup.add_argument("--scenes", default=None,
                          help="a scene cache: drift-data's first call is a real drift-data info")  # fmt: skip
     startup.add_argument("--json", dest="json_out", default=None, help="also write the report here")
-    return parser
 
 
 _parser = build_parser  # tests/test_bench_latency.py

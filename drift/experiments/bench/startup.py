@@ -28,6 +28,7 @@ from typing import Any
 HELP_TARGET_S = 1.0  # issue 15 goal 5: --help within 1 s
 CALL_TARGET_S = 2.0  # issue 15 goal 5: every command answers within 2 s
 MISSING = "{tmp}/missing"  # a path that does not exist: each command refuses it in one line
+GRID = "name: startup\ncells:\n  - {name: full}\n"  # {tmp}/grid.yaml: a valid one-cell grid
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,9 @@ CASES = (
          ("--scenes", MISSING, "--predictions", "{tmp}/p.npz", "--out", "{tmp}/eval"), 2),
     Case("drift-ablate", "drift.cli.ablate",
          ("--grid", "{tmp}/missing.yaml", "--runs", "{tmp}/runs", "--reports", "{tmp}/rep"), 2),
+    Case("drift-ablate", "drift.cli.ablate",
+         ("--grid", "{tmp}/grid.yaml", "--profile", "smoke", "--train-scenes", MISSING,
+          "--test-scenes", MISSING, "--runs", "{tmp}/runs", "--no-report"), 2, help=False),
     Case("drift-sweep", "drift.cli.sweep",
          ("best", "--study", "missing", "--storage", "journal:{tmp}/missing.journal",
           "--runs", "{tmp}/runs"), 2),
@@ -90,6 +94,11 @@ def cases(scenes: str | None = None, commands: list[str] | None = None) -> list[
             for c in chosen
         ]
     return chosen
+
+
+def prepare_scratch(tmp: str | Path) -> None:
+    """What the calls read from ``{tmp}``: a valid grid (so drift-ablate gets to its caches)."""
+    (Path(tmp) / "grid.yaml").write_text(GRID)
 
 
 def launcher(case: Case) -> list[str]:
@@ -127,6 +136,7 @@ def run_startup(
     rows = []
     load_before = os.getloadavg() if hasattr(os, "getloadavg") else None
     with tempfile.TemporaryDirectory(prefix="drift-startup-") as tmp:
+        prepare_scratch(tmp)
         for case in cases(scenes, commands):
             base = launcher(case)
             call = [*base, *(a.format(tmp=tmp) for a in case.call)]
