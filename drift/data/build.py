@@ -18,6 +18,7 @@ from tqdm import tqdm
 from drift.data.atomic import atomic_write_json, remove_stale_temps
 from drift.data.cache import SceneCache
 from drift.data.cache_writer import CacheWriter
+from drift.data.stages import add, stage, take
 from drift.data.workers import worker_pool
 from drift.errors import DriftError
 from drift.registry import SOURCES
@@ -37,8 +38,10 @@ def _run_job(
     out: str,
     annotate: Hook | None = None,
     annotate_config: dict | None = None,
-) -> int:
-    """Worker: build one shard and write it (each worker writes its own files atomically)."""
+) -> tuple[int, dict[str, float]]:
+    """Worker: build one shard and write it (each worker writes its own files atomically);
+    returns its scene count and the seconds this process spent per stage (drift.data.stages)."""
+    take()  # what this process timed before (another build in the same process) is not ours
     source = SOURCES.create(source_name)
     keep = None
     if annotate is not None:
@@ -48,12 +51,13 @@ def _run_job(
             return hook(scene, layers, annotate_config or {})
 
     scenes, images, stats = source.build_shard(job, keep)
-    writer = CacheWriter(out)
-    for name in sorted({s.map_name for s in scenes}):  # sources that find their maps per shard
-        if not writer.map_done(name):
-            writer.write_map(source.map_layers(name))
-    writer.write_shard(job.index, scenes, images, stats)
-    return len(scenes)
+    with stage("write"):
+        writer = CacheWriter(out)
+        for name in sorted({s.map_name for s in scenes}):  # sources that find maps per shard
+            if not writer.map_done(name):
+                writer.write_map(source.map_layers(name))
+        writer.write_shard(job.index, scenes, images, stats)
+    return len(scenes), take()
 
 
 def build_cache(
@@ -68,13 +72,18 @@ def build_cache(
     progress: bool = True,
     annotate: Hook | None = None,
     annotate_config: dict[str, Any] | None = None,
+    timings: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     """Build (or resume, or confirm) the cache at ``out``; returns its manifest.
 
     ``annotate`` is a hook ``f(scene, layers, annotate_config) -> keep`` run on every cut scene
     (metric-cache fields, curation): a module-level function, so it pickles to spawn workers.
     drift/experiments/splits.py passes the scorer's; this module names no scorer.
+    ``timings``, when given, receives the seconds per stage (drift.data.stages) summed over
+    this process and the workers (drift-bench build prints their shares).
     """
+    take()  # this process's stages count from here
+    timings = {} if timings is None else timings
     source = SOURCES.create(source_name)
     open_count = getattr(source, "open_count", False)  # navsim: the scene filter decides
     if count < 1 and not open_count:
@@ -117,7 +126,8 @@ def build_cache(
             (out / "manifest.json").unlink()  # an interrupted repair reads as interrupted
     elif out.exists() and any(out.iterdir()):
         raise DriftError(f"{out}: exists and is not a scene cache build; choose an empty --out")
-    jobs = source.plan(split, count, seed, image_width, source_config)
+    with stage("setup"):
+        jobs = source.plan(split, count, seed, image_width, source_config)
     atomic_write_json(request_path, request)
     writer = CacheWriter(out)
     for folder in (out, out / "shards", out / "maps"):  # what a killed build was writing
@@ -125,7 +135,10 @@ def build_cache(
     networks = {n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}
     for name in sorted(n for n in networks if n is not None):
         if not writer.map_done(name):
-            writer.write_map(source.map_layers(name))
+            with stage("setup"):
+                layers = source.map_layers(name)
+            with stage("write"):
+                writer.write_map(layers)
     # a shard is redone when it fails verification, or when a map its scenes use does (sources
     # that find their maps per shard rewrite them only from the shard)
     pending = [
@@ -144,10 +157,15 @@ def build_cache(
     )
     try:
         if workers == 1 or len(pending) <= 1:
+            add(timings, take())
             for job in pending:
-                bar.update(_run_job(source_name, job, str(out), annotate, annotate_config))
+                built, seconds = _run_job(source_name, job, str(out), annotate, annotate_config)
+                bar.update(built)
+                add(timings, seconds)
         else:
-            _run_pool(source_name, pending, str(out), workers, bar, annotate, annotate_config)
+            _run_pool(
+                source_name, pending, str(out), workers, bar, annotate, annotate_config, timings
+            )
     finally:
         bar.close()
     header = {
@@ -162,13 +180,15 @@ def build_cache(
             "annotate_config",
         )
     }
-    manifest = writer.finalize(header, len(jobs))
+    with stage("write"):
+        manifest = writer.finalize(header, len(jobs))
     if hasattr(source, "after_build"):
         built = set(SceneCache(out).tokens)
         failed = {p["token"] for p in writer.problems(len(jobs)) if p.get("token")}
         extra = source.after_build(split, source_config, built, failed)
         if extra:
             manifest = writer.finalize(header, len(jobs), extra)
+    add(timings, take())
     return manifest
 
 
@@ -188,6 +208,7 @@ def _run_pool(
     bar: tqdm,
     annotate: Hook | None,
     annotate_config: dict | None,
+    timings: dict[str, float],
 ) -> None:
     """The pending shards in a spawn pool (libsumo runs one simulation per process and must not
     inherit a forked one) that stops on Ctrl-C and SIGTERM (drift/data/workers.py): finished
@@ -200,7 +221,9 @@ def _run_pool(
         while futures:
             finished, futures = wait(futures, return_when=FIRST_COMPLETED)
             for future in finished:
-                bar.update(future.result())
+                built, seconds = future.result()
+                bar.update(built)
+                add(timings, seconds)
 
 
 def _diff(previous: dict | None, request: dict) -> str:

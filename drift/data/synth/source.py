@@ -12,6 +12,7 @@ import numpy as np
 
 from drift.data.map import MapLayers
 from drift.data.scene import CURRENT_FRAME, NUM_HISTORY_FRAMES, NUM_PAST_STATES, Scene, scene_token
+from drift.data.stages import stage
 from drift.data.synth.camera import CameraModel, render_front_camera
 from drift.data.synth.demand import DemandConfig
 from drift.data.synth.regions import SPLITS, Regions, build_regions
@@ -246,22 +247,25 @@ def build_shard(
     # pass 2 (new seeds) fills it with whatever the simulations offer
     for balanced in (True, False):
         for network in (job.network, *job.fallbacks):
-            ix = network_index(network)
-            regions = network_regions(
-                network, synth["region_cell_m"], tuple(synth["split_fractions"])
-            )
-            edges = region_edges(network, job.split, synth)
+            with stage("setup"):
+                ix = network_index(network)
+                regions = network_regions(
+                    network, synth["region_cell_m"], tuple(synth["split_fractions"])
+                )
+                edges = region_edges(network, job.split, synth)
+                walk = [  # walkers start and end on sidewalks inside the split's region
+                    e
+                    for e in ix.pedestrian_edges
+                    if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
+                ]
+                first_lane = {
+                    e: ix.layers.lanes[
+                        ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]
+                    ].name
+                    for e in ix.roadblock_of_edge
+                }
             if not edges:
                 continue
-            walk = [  # walkers start and end on sidewalks inside the split's region
-                e
-                for e in ix.pedestrian_edges
-                if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
-            ]
-            first_lane = {
-                e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
-                for e in ix.roadblock_of_edge
-            }
             demand = DemandConfig(
                 duration_s=synth["sim_duration_s"],
                 trips_per_km_hour=synth["trips_per_km_hour"],
@@ -273,28 +277,35 @@ def build_shard(
                 sim_seed = _seed_of(
                     job.demand_seed, network, attempt if balanced else MAX_SIMULATIONS + attempt
                 )
-                log = simulate(
-                    network,
-                    sim_seed,
-                    edges,
-                    ix.passenger_edges,
-                    walk,
-                    ix.edge_length,
-                    first_lane,
-                    demand,
-                    synth["warmup_s"],
-                )
+                with stage("simulate"):
+                    log = simulate(
+                        network,
+                        sim_seed,
+                        edges,
+                        ix.passenger_edges,
+                        walk,
+                        ix.edge_length,
+                        first_lane,
+                        demand,
+                        synth["warmup_s"],
+                    )
                 stats["simulations"] += 1
-                cutter = SceneCutter(
-                    log, ix, regions.lanes, job.split, synth["warmup_s"], synth["allow_turnarounds"]
-                )
                 log_name = f"synth-{network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
                 wanted = -(-(job.count - len(scenes)) // run_length)
                 # with curation some scenes are dropped: take spare runs, used only while scenes are missing
                 spare = 2 if keep is not None else 1
-                runs = _select(
-                    cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {}
-                )
+                with stage("select"):
+                    cutter = SceneCutter(
+                        log,
+                        ix,
+                        regions.lanes,
+                        job.split,
+                        synth["warmup_s"],
+                        synth["allow_turnarounds"],
+                    )
+                    runs = _select(
+                        cutter, cutter.candidates(run_length), rng, spare * wanted, synth, {}
+                    )
                 for cand in runs:
                     predecessor = ""
                     for offset in range(run_length):
@@ -302,9 +313,10 @@ def build_shard(
                             break
                         index = job.first_index + len(scenes)
                         token = scene_token("synth", job.split, job.seed, index)
-                        scene, extra = cutter.cut(
-                            cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
-                        )
+                        with stage("cut"):
+                            scene, extra = cutter.cut(
+                                cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
+                            )
                         stats["candidates"] += 1
                         if (
                             keep is not None
@@ -315,10 +327,14 @@ def build_shard(
                             # command balance among the kept scenes: curation drops more turns
                             predecessor = ""
                             continue
-                        if keep is not None and not keep(scene, ix.layers):
-                            predecessor = ""  # the next scene of the run loses its predecessor
-                            continue
-                        images.append(_render(cutter, scene, extra["patch"], camera))
+                        if keep is not None:
+                            with stage("curate"):
+                                kept = keep(scene, ix.layers)
+                            if not kept:
+                                predecessor = ""  # the next scene of the run loses its predecessor
+                                continue
+                        with stage("render"):
+                            images.append(_render(cutter, scene, extra["patch"], camera))
                         scenes.append(scene)
                         straight_kept += scene.command == "straight"
                         predecessor = token
