@@ -15,8 +15,15 @@ prints scenes per second of each (1 and ``--workers`` processes) and their ratio
 machine. ``--golden FILE [FILE]`` takes the cases of golden files instead (their own
 trajectories; a v1 and a v2 file are paired case by case).
 
+``drift-bench metric-cache --scenes DIR [--limit N] [--versions v1,v2]`` computes PDM-Closed
+and the metric cache of the scenes with our fast path and the reference one in one run and prints
+ms per scene, scenes per second, their ratio, NAVSIM's figure and the machine.
+
 ``drift-bench startup [--repeats 5]`` starts every console script in fresh processes with
 --help and with a first cheap call and prints the median seconds of each, with the machine.
+
+Why over 400 lines: one argument parser and one short dispatch per benchmark subcommand; each
+benchmark's library lives elsewhere (drift/scoring/bench*.py, drift/experiments/bench/).
 """
 
 from __future__ import annotations
@@ -93,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="run PDM-Closed for scenes cached without it (slow; not timed)",
     )
     scorer.add_argument("--json", dest="json_out", default=None, help="also write the report here")
+
+    _add_metric_cache(sub)
 
     # no `choices=`: a bad value is a one-line DriftError (exit 2), checked by the library
     latency = add_command(
@@ -173,6 +182,30 @@ def _add_startup(sub: argparse._SubParsersAction) -> None:
     startup.add_argument("--scenes", default=None,
                          help="a scene cache: drift-data's first call is a real drift-data info")  # fmt: skip
     startup.add_argument("--json", dest="json_out", default=None, help="also write the report here")
+
+
+def _add_metric_cache(sub: argparse._SubParsersAction) -> None:
+    """drift-bench metric-cache (drift/scoring/bench_metric_cache.py)."""
+    metric_cache = add_command(
+        sub, "metric-cache", "PDM-Closed and the metric cache: ours vs the reference, ms/scene",
+        "drift-bench metric-cache --scenes data/synth/smoke-test --limit 30",
+        description="Compute the build-time metric cache (PDM-Closed with both references, the "
+        "v1 / v2 scorer's metric cache) of a scene cache's scenes with our fast PDM-Closed and "
+        "with the reference one, in one run on the same scenes; print ms per scene, scenes per "
+        "second, the ratios to the reference and to NAVSIM's figure, and the machine "
+        "(drift/scoring/bench_metric_cache.py). Exit 1 when the two disagree.",
+    )  # fmt: skip
+    metric_cache.add_argument("--scenes", required=True, help="scene cache directory")
+    metric_cache.add_argument("--limit", type=int, default=None, help="at most this many scenes")
+    metric_cache.add_argument("--versions", default="v1,v2", help="v1, v2 or v1,v2")
+    metric_cache.add_argument(
+        "--curation",
+        action="store_true",
+        help="also time the build's curation hook on the scenes as candidates (use an uncurated "
+        "cache): the profile's data.curation with pdm_closed fast and reference",
+    )
+    metric_cache.add_argument("--json", dest="json_out", default=None,
+                              help="also write the report here")  # fmt: skip
 
 
 _parser = build_parser  # tests/test_bench_latency.py
@@ -256,14 +289,14 @@ def _from_golden(
 def _from_scenes(
     path: str, limit: int | None, agent_name: str, versions: tuple[str, ...], add_pdm: bool
 ) -> tuple[dict, np.ndarray]:
-    if not Path(path).exists():  # before the scorer's imports (scipy: seconds on 2 cores)
-        raise DriftError(f"{path}: no such scene cache")
     import numpy as np
 
     from drift.data.cache import SceneCache
     from drift.registry import AGENTS
     from drift.scoring.metric_cache import from_scene
 
+    if not Path(path).exists():
+        raise DriftError(f"{path}: no such scene cache")
     cache = SceneCache(path)
     agent = AGENTS.create(agent_name)
     tokens = cache.tokens[:limit] if limit is not None else cache.tokens
@@ -333,7 +366,34 @@ def main(argv: list[str] | None = None) -> int:
         from drift.experiments.bench.startup import startup_command
 
         return startup_command(args.repeats, args.scenes, args.commands, args.json_out)
+    if args.command == "metric-cache":
+        from drift.scoring.bench_metric_cache import format_metric_cache, run_metric_cache_bench
+
+        versions = _versions(args.versions)
+        if args.limit is not None and args.limit < 1:
+            raise DriftError("--limit must be at least 1")
+        if args.json_out:
+            check_output(args.json_out, "file", "--json")
+        report = run_metric_cache_bench(args.scenes, args.limit, versions)
+        print(format_metric_cache(report))
+        if args.curation:
+            from omegaconf import OmegaConf
+
+            from drift.config import load_config
+            from drift.scoring.bench_metric_cache import format_curation, run_curation_bench
+
+            curation = OmegaConf.to_container(load_config().data.curation, resolve=True)
+            report["curation"] = run_curation_bench(args.scenes, curation, args.limit)
+            print(format_curation(report["curation"]))
+        if args.json_out:
+            from drift.data.atomic import atomic_write_json
+
+            atomic_write_json(args.json_out, report)
+            print(f"wrote {args.json_out}")
+        return 1 if report["disagree"] or report.get("curation", {}).get("differ") else 0
     if args.command == "scorer":
+        from drift.scoring.bench import bench_scorer, format_report
+
         versions = _versions(args.versions)
         if args.limit is not None and args.limit < 1:
             raise DriftError("--limit must be at least 1")
@@ -346,8 +406,6 @@ def main(argv: list[str] | None = None) -> int:
             caches, poses = _from_scenes(
                 args.scenes, args.limit, args.agent, versions, args.add_pdm_closed
             )
-        from drift.scoring.bench import bench_scorer, format_report
-
         workers = sorted({1, args.workers})
         report = bench_scorer(
             caches,

@@ -15,6 +15,7 @@ from drift.ranges import (
     NONNEG_COUNT,
     POSITIVE,
     SEED,
+    one_of,
     ranged,
 )
 
@@ -78,6 +79,9 @@ class CurationConfig:
     # curation-stats`, 400 uncurated val scenes): 0.8 keeps 21 % with CV PDMS 0.21 and human
     # 0.91 on the kept, near navtest's CV 20.6 and human 94.8 (NAVSIM paper, Table 1)
     cv_max_pdms: float = ranged(0.8, FRACTION)
+    # PDM-Closed at build time: "fast" (drift/scoring/fast/pdm_closed.py, batched) or
+    # "reference" (the readable one); the same fields and kept scenes
+    pdm_closed: str = one_of("fast", ("fast", "reference"))
     # the splits the metric cache and curation apply to: evaluation splits, like navtest. A
     # training split only needs the expert, the map and the images (NAVSIM trains on navtrain
     # without PDM-Closed), and skipping them makes the cpu train build ~15× faster

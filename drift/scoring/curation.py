@@ -6,6 +6,14 @@ human fails it (an at-fault collision, leaving the drivable area or a TTC violat
 artifact, not a driving problem) or when it is near-trivial (the constant-velocity agent already
 reaches ``cv_max_pdms``), in the spirit of navtest's challenging-scene selection. Thresholds are
 chosen on the val split (``drift-data curation-stats``), never on test, and recorded in the manifest.
+
+``data.curation.pdm_closed`` picks the implementation of PDM-Closed: ``fast`` (default,
+:func:`drift.scoring.fast.pdm_closed.pdm_closed_fast`) or ``reference`` (the readable
+:func:`drift.scoring.reference.pdm_closed.pdm_closed`); both give the same fields and keep the
+same scenes (tests/test_pdm_closed_fast.py). The human's failures are not checked before
+PDM-Closed: on the test split they are 10 % of the candidates (the constant-velocity filter,
+which needs PDM-Closed's progress, drops most), and scoring the human apart cost more than the
+PDM-Closed runs it saved (issue 15 note).
 """
 
 from __future__ import annotations
@@ -16,14 +24,37 @@ import numpy as np
 
 from drift.data.map import MapLayers
 from drift.data.scene import CURRENT_FRAME, CURRENT_STATE, TL_RED, Scene
+from drift.errors import ConfigError
+from drift.scoring.fast.pdm_closed import pdm_closed_fast
 from drift.scoring.metric_cache import PDM_STATES_KEY, ego_state_vector, frame_boxes
-from drift.scoring.reference.pdm_closed import pdm_closed
+from drift.scoring.reference.pdm_closed import PDMClosedResult, pdm_closed
+
+# data.curation.pdm_closed: the implementation of PDM-Closed at build time (same results)
+PDM_CLOSED = {"fast": pdm_closed_fast, "reference": pdm_closed}
 
 
-def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
+def implementation(curation: dict[str, Any]) -> str:
+    """``curation["pdm_closed"]`` (default ``fast``), checked."""
+    name = str(curation.get("pdm_closed", "fast"))
+    if name not in PDM_CLOSED:
+        raise ConfigError(
+            f"data.curation.pdm_closed={name!r}: expected one of {', '.join(PDM_CLOSED)}"
+        )
+    return name
+
+
+def add_pdm_closed(scene: Scene, layers: MapLayers, pdm_closed_impl: str = "fast") -> None:
     """Run PDM-Closed on the scene (navsim.md §3.14) and store its fields in ``scene.extras``:
     the reference ranked by the v1 scorer (``pdm_states``, PDMS) and by the v2 scorer
-    (``pdm_states_v2``, EPDMS; navsim.md §4.1), from one simulation of the 15 proposals."""
+    (``pdm_states_v2``, EPDMS; navsim.md §4.1), from one simulation of the 15 proposals.
+    ``pdm_closed_impl``: ``fast`` or ``reference`` (:data:`PDM_CLOSED`; the same fields)."""
+    result = PDM_CLOSED[pdm_closed_impl](layers, *pdm_closed_inputs(scene))
+    store_pdm_closed(scene, result)
+
+
+def pdm_closed_inputs(scene: Scene) -> tuple:
+    """The scene's PDM-Closed arguments after ``layers``: (11,) ego state, time, route roadblock
+    ids, the current boxes and the red on-route lane connectors."""
     ego = ego_state_vector(
         scene.ego_pose, scene.ego_velocity[CURRENT_FRAME], scene.ego_acceleration[CURRENT_FRAME]
     )
@@ -33,14 +64,17 @@ def add_pdm_closed(scene: Scene, layers: MapLayers) -> None:
         for cid, state in zip(scene.tl_connector_ids, scene.tl_state[CURRENT_STATE], strict=True)
         if state == TL_RED and cid in route
     ]
-    result = pdm_closed(
-        layers,
+    return (
         ego,
         scene.timestamp_us,
         scene.route_roadblock_ids,
         frame_boxes(scene, CURRENT_FRAME),
         red,
     )
+
+
+def store_pdm_closed(scene: Scene, result: PDMClosedResult) -> None:
+    """PDM-Closed's metric-cache fields in ``scene.extras``."""
     scene.extras[PDM_STATES_KEY["v1"]] = result.states.astype(np.float64)
     scene.extras[PDM_STATES_KEY["v2"]] = result.states_v2.astype(np.float64)
     scene.extras["pdm_centerline"] = result.centerline.astype(np.float64)
@@ -68,14 +102,15 @@ def reference_scores(scene: Scene, layers: MapLayers) -> dict[str, float]:
 
 
 def annotate(scene: Scene, layers: MapLayers, curation: dict[str, Any]) -> bool:
-    """Add the metric-cache fields; return whether the scene is kept."""
-    add_pdm_closed(scene, layers)
+    """Add the metric-cache fields (PDM-Closed: ``curation["pdm_closed"]``, fast by default);
+    return whether the scene is kept."""
+    add_pdm_closed(scene, layers, implementation(curation))
     if not curation.get("enabled", False):
         return True
     scores = reference_scores(scene, layers)
     scene.extras["curation_scores"] = scores
-    human_fails = min(scores["human_nc"], scores["human_dac"], scores["human_ttc"]) < 1.0
-    if curation.get("drop_human_failures", True) and human_fails:
+    failed = min(scores["human_nc"], scores["human_dac"], scores["human_ttc"]) < 1.0
+    if curation.get("drop_human_failures", True) and failed:
         return False
     return scores["cv_pdms"] < float(curation.get("cv_max_pdms", 1.01))
 

@@ -122,7 +122,7 @@ def observation_from_tracks(
     """Per 10 Hz step a list of boxes {token, type, is_agent, x, y, heading, length, width, vx, vy}."""
     index: dict[str, int] = {}
     tokens, types, is_agent, first_heading, first_speed = [], [], [], [], []
-    steps = []
+    step_ids, rows = [], []
     for boxes in per_step:
         ids = []
         for box in boxes:
@@ -135,12 +135,15 @@ def observation_from_tracks(
                 vx, vy = box.get("vx") or 0.0, box.get("vy") or 0.0
                 first_speed.append(float(np.hypot(vx, vy)) if box["is_agent"] else 0.0)
             ids.append(index[box["token"]])
-        arr = np.array(
-            [[b["x"], b["y"], b["heading"], b["length"], b["width"]] for b in boxes]
-        ).reshape(-1, 5)
-        steps.append(
-            (np.asarray(ids, dtype=np.int64), box_corners(arr) if len(arr) else np.zeros((0, 4, 2)))
-        )
+        rows.extend([b["x"], b["y"], b["heading"], b["length"], b["width"]] for b in boxes)
+        step_ids.append(np.asarray(ids, dtype=np.int64))
+    # the corners of every step in one call (box_corners is elementwise: the same values)
+    corners = box_corners(np.array(rows, dtype=np.float64).reshape(-1, 5))
+    ends = np.cumsum([len(ids) for ids in step_ids])
+    steps = [
+        (ids, corners[end - len(ids) : end] if len(ids) else np.zeros((0, 4, 2)))
+        for ids, end in zip(step_ids, ends, strict=True)
+    ]
     return Observation(
         tokens,
         types,
