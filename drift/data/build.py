@@ -214,6 +214,11 @@ def _run_pool(
     inherit a forked one) that stops on Ctrl-C and SIGTERM (drift/data/workers.py): finished
     shards are kept, a shard in progress is lost, never half-written (its files are atomic and
     the next run removes its temp files)."""
+    # longest first (Graham's LPT rule, 1969): a costly shard started last would leave the other
+    # workers idle at the end; the order changes no result (each shard is its own seeded job)
+    cost = getattr(SOURCES.create(source_name), "job_cost", None)
+    if cost is not None:
+        jobs = sorted(jobs, key=lambda job: -cost(job))  # stable: plan order among equals
     with worker_pool(min(workers, len(jobs))) as pool:
         futures = {
             pool.submit(_run_job, source_name, job, out, annotate, annotate_config) for job in jobs

@@ -29,6 +29,12 @@ class SynthSource:
 
         return build_shard(job, keep)
 
+    def job_cost(self, job: Any) -> float:
+        """A shard's relative cost, to start the costly ones first (drift/data/build.py)."""
+        from drift.data.synth.source import job_cost
+
+        return job_cost(job)
+
     def map_layers(self, name: str) -> MapLayers:
         from drift.data.synth.source import network_index
 

@@ -110,6 +110,18 @@ def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> li
     return jobs
 
 
+def job_cost(job: ShardJob) -> float:
+    """A shard's relative cost for the build's scheduling: its simulation dominates, and that
+    grows with the traffic, drawn per road km of the split's region and hour (demand.py), times
+    the simulated seconds."""
+    synth = job.synth
+    km = sum(
+        network_index(job.network).edge_length[e]
+        for e in region_edges(job.network, job.split, synth)
+    )
+    return km * (synth["warmup_s"] + synth["sim_duration_s"])
+
+
 def allocate(
     km: list[float], count: int, shard_size: int, rank: list[int]
 ) -> list[tuple[int, int]]:
