@@ -16,7 +16,7 @@ from drift.data.stages import stage
 from drift.data.synth.camera import CameraModel, render_front_camera
 from drift.data.synth.demand import DemandConfig
 from drift.data.synth.regions import SPLITS, Regions, build_regions
-from drift.data.synth.scenes import FRAME_STEPS, SceneCutter
+from drift.data.synth.scenes import FRAME_STEPS, TIMESTAMP_BASE_US, SceneCutter
 from drift.data.synth.simulate import simulate
 from drift.data.synth.sumo_map import NetworkIndex, build_network_index
 from drift.errors import DriftError
@@ -320,6 +320,7 @@ def build_shard(
                     )
                 for cand in runs:
                     predecessor = ""
+                    frames: dict = {}  # the run's rendered frames, shared where inputs agree
                     for offset in range(run_length):
                         if len(scenes) >= job.count:
                             break
@@ -346,7 +347,7 @@ def build_shard(
                                 predecessor = ""  # the next scene of the run loses its predecessor
                                 continue
                         with stage("render"):
-                            images.append(_render(cutter, scene, extra["patch"], camera))
+                            images.append(_render(cutter, scene, extra["patch"], camera, frames))
                         scenes.append(scene)
                         straight_kept += scene.command == "straight"
                         predecessor = token
@@ -362,15 +363,34 @@ def build_shard(
     )
 
 
-def _render(cutter: SceneCutter, scene: Scene, patch: MapLayers, camera: CameraModel) -> np.ndarray:
-    """(4, H, W, 3) uint8 front-camera frames of the history, each from that frame's ego pose."""
-    frames = []
+def _render(
+    cutter: SceneCutter,
+    scene: Scene,
+    patch: MapLayers,
+    camera: CameraModel,
+    frames: dict | None = None,
+) -> np.ndarray:
+    """(4, H, W, 3) uint8 front-camera frames of the history, each from that frame's ego pose.
+
+    ``frames`` holds the frames already rendered for other scenes of the same ego run: the
+    scenes of a run overlap by 3 of 4 history frames, and a frame is taken from there when all
+    its inputs are the same (the instant, so the ego pose, agents and signal states; and the map
+    patch, which is centred on each scene's current pose: the same objects, in the same order).
+    Frames of scenes whose patches differ are rendered anew (they can differ in pixels)."""
+    key = (tuple(patch.lanes), tuple(patch.roadblocks), tuple(patch.areas))
+    step = (scene.timestamp_us - TIMESTAMP_BASE_US) // 100_000  # the current step (scenes.cut)
+    out = []
     for f in range(NUM_HISTORY_FRAMES):
+        instant = (int(step) + (f - CURRENT_FRAME) * FRAME_STEPS, key)
+        if frames is not None and instant in frames:
+            out.append(frames[instant])
+            continue
         boxes, _, types, tracks = scene.agents_at(f)
         ids = np.array([int(scene.agent_tokens[t][:8], 16) for t in tracks], dtype=np.int64)
         state_index = NUM_PAST_STATES + (f - CURRENT_FRAME) * FRAME_STEPS
         signals = cutter.signal_heads(scene.tl_connector_ids, scene.tl_state[state_index])
-        frames.append(
-            render_front_camera(camera, scene.ego_poses[f], patch, boxes, types, ids, signals)
-        )
-    return np.stack(frames)
+        frame = render_front_camera(camera, scene.ego_poses[f], patch, boxes, types, ids, signals)
+        if frames is not None:
+            frames[instant] = frame
+        out.append(frame)
+    return np.stack(out)
