@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import tempfile
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,9 +43,9 @@ class SimLog:
     teleported: set[str]
 
 
-def _yaw(angle_deg: float) -> float:
+def _yaw(angle_deg: np.ndarray) -> np.ndarray:
     """SUMO angle: degrees clockwise from north → yaw CCW from +x (sumo.md pitfalls)."""
-    return float(np.pi / 2 - np.radians(angle_deg))
+    return np.pi / 2 - np.radians(angle_deg)
 
 
 def simulate(
@@ -89,9 +91,13 @@ def simulate(
                 "--threads", "1",
             ]
         )  # fmt: skip
+        collect = gc.isenabled()  # the loop makes no reference cycles: no collector passes
+        gc.disable()  # over its millions of short-lived result objects
         try:
             return _record(libsumo, tc, network, int(round(end / STEP_LENGTH)))
         finally:
+            if collect:
+                gc.enable()
             libsumo.close()
 
 
@@ -138,7 +144,7 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
     names, kinds, vtypes, dims, routes = [], [], [], [], []
     lane_index: dict[str, int] = {}
     lane_names: list[str] = []
-    steps, agents, states, lanes = [], [], [], []
+    steps, agents, lanes = array("i"), array("i"), array("i")
     step_start = [0]
     tl_ids = list(libsumo.trafficlight.getIDList())
     tl_states: list[list[str]] = []
@@ -163,6 +169,9 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
             routes.append([])
             vtypes.append("pedestrian")
 
+    # one (n, 6) block per step and int32 columns (array module), turned into arrays once:
+    # a Python tuple per row held a 420 s simulation's millions of rows at ~10× their size
+    blocks: list[np.ndarray] = []
     for step in range(n_steps):
         libsumo.simulationStep()
         for vid in libsumo.simulation.getDepartedIDList():
@@ -172,34 +181,38 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
             libsumo.person.subscribe(pid, person_vars)
             add_agent(pid, KIND_PEDESTRIAN)
         teleported.update(libsumo.simulation.getStartingTeleportIDList())
-        for vid, values in libsumo.vehicle.getAllSubscriptionResults().items():
-            lane = values[tc.VAR_LANE_ID]
-            code = lane_index.get(lane)
-            if code is None:
-                code = lane_index[lane] = len(lane_names)
-                lane_names.append(lane)
-            x, y = values[tc.VAR_POSITION]
-            steps.append(step)
-            agents.append(agent_index[vid])
-            states.append(
-                (
-                    x,
-                    y,
-                    _yaw(values[tc.VAR_ANGLE]),
-                    values[tc.VAR_SPEED],
-                    values[tc.VAR_SPEED_LAT],
-                    values[tc.VAR_ACCELERATION],
-                )
-            )
-            lanes.append(code)
-        for pid, values in libsumo.person.getAllSubscriptionResults().items():
-            x, y = values[tc.VAR_POSITION]
-            steps.append(step)
-            agents.append(agent_index[pid])
-            states.append((x, y, _yaw(values[tc.VAR_ANGLE]), values[tc.VAR_SPEED], 0.0, 0.0))
-            lanes.append(-1)
+        vehicles = libsumo.vehicle.getAllSubscriptionResults()
+        persons = libsumo.person.getAllSubscriptionResults()
+        vvals, pvals = list(vehicles.values()), list(persons.values())
+        nv, n = len(vvals), len(vvals) + len(pvals)
+        agents.extend([agent_index[vid] for vid in vehicles])
+        agents.extend([agent_index[pid] for pid in persons])
+        codes = [lane_index.get(values[tc.VAR_LANE_ID]) for values in vvals]
+        if None in codes:  # lanes seen for the first time get codes in order of appearance
+            for i, values in enumerate(vvals):
+                lane = values[tc.VAR_LANE_ID]
+                code = lane_index.get(lane)
+                if code is None:
+                    code = lane_index[lane] = len(lane_names)
+                    lane_names.append(lane)
+                codes[i] = code
+        lanes.extend(codes)
+        lanes.extend([-1] * len(pvals))
+        block = np.zeros((n, 6), dtype=np.float64)  # x, y, SUMO angle (yaw below), speed, …
+        if n:
+            block[:, :2] = [v[tc.VAR_POSITION] for v in vvals] + [v[tc.VAR_POSITION] for v in pvals]
+            block[:, 2] = [v[tc.VAR_ANGLE] for v in vvals] + [v[tc.VAR_ANGLE] for v in pvals]
+            block[:, 3] = [v[tc.VAR_SPEED] for v in vvals] + [v[tc.VAR_SPEED] for v in pvals]
+        if nv:  # pedestrians keep lateral speed and acceleration 0
+            block[:nv, 4] = [v[tc.VAR_SPEED_LAT] for v in vvals]
+            block[:nv, 5] = [v[tc.VAR_ACCELERATION] for v in vvals]
+        blocks.append(block)
+        steps.extend([step] * n)
         step_start.append(len(steps))
         tl_states.append([libsumo.trafficlight.getRedYellowGreenState(t) for t in tl_ids])
+    states = np.concatenate(blocks) if blocks else np.zeros((0, 6), dtype=np.float64)
+    del blocks
+    states[:, 2] = _yaw(states[:, 2])
 
     return SimLog(
         network=network,
@@ -208,10 +221,10 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
         agent_vtype=vtypes,
         agent_dims=np.asarray(dims, dtype=np.float64).reshape(-1, 3),
         agent_route=routes,
-        row_step=np.asarray(steps, dtype=np.int32),
-        row_agent=np.asarray(agents, dtype=np.int32),
-        row_state=np.asarray(states, dtype=np.float64).reshape(-1, 6),
-        row_lane=np.asarray(lanes, dtype=np.int32),
+        row_step=np.frombuffer(steps, dtype=np.int32).copy(),
+        row_agent=np.frombuffer(agents, dtype=np.int32).copy(),
+        row_state=states,
+        row_lane=np.frombuffer(lanes, dtype=np.int32).copy(),
         lane_names=lane_names,
         step_start=np.asarray(step_start, dtype=np.int64),
         tl_ids=tl_ids,
