@@ -289,14 +289,14 @@ def _from_golden(
 def _from_scenes(
     path: str, limit: int | None, agent_name: str, versions: tuple[str, ...], add_pdm: bool
 ) -> tuple[dict, np.ndarray]:
+    if not Path(path).exists():  # before the scorer's imports (scipy: seconds on 2 cores)
+        raise DriftError(f"{path}: no such scene cache")
     import numpy as np
 
     from drift.data.cache import SceneCache
     from drift.registry import AGENTS
     from drift.scoring.metric_cache import from_scene
 
-    if not Path(path).exists():
-        raise DriftError(f"{path}: no such scene cache")
     cache = SceneCache(path)
     agent = AGENTS.create(agent_name)
     tokens = cache.tokens[:limit] if limit is not None else cache.tokens
@@ -392,8 +392,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {args.json_out}")
         return 1 if report["disagree"] or report.get("curation", {}).get("differ") else 0
     if args.command == "scorer":
-        from drift.scoring.bench import bench_scorer, format_report
-
         versions = _versions(args.versions)
         if args.limit is not None and args.limit < 1:
             raise DriftError("--limit must be at least 1")
@@ -406,6 +404,8 @@ def main(argv: list[str] | None = None) -> int:
             caches, poses = _from_scenes(
                 args.scenes, args.limit, args.agent, versions, args.add_pdm_closed
             )
+        from drift.scoring.bench import bench_scorer, format_report
+
         workers = sorted({1, args.workers})
         report = bench_scorer(
             caches,
