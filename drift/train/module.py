@@ -149,9 +149,14 @@ class PlannerModule(L.LightningModule):
     # ---- optimization ------------------------------------------------------------------------
     def configure_optimizers(self) -> dict:
         params = [p for p in self.model.parameters() if p.requires_grad]
+        # paper §IV-B: AdamW with cosine annealing per stage. foreach: one batched update of all
+        # tensors (CUDA's default already); on CPU the same numbers as the per-tensor loop, bit
+        # for bit (issue 15: 14.2 → 12.0 ms per cpu-profile step; fused=True would be 3.2 ms but
+        # rounds differently)
         optimizer = torch.optim.AdamW(
-            params, lr=float(self.cfg.train.lr), weight_decay=float(self.cfg.train.weight_decay)
-        )  # paper §IV-B: AdamW with cosine annealing per stage
+            params, lr=float(self.cfg.train.lr), weight_decay=float(self.cfg.train.weight_decay),
+            foreach=True,
+        )  # fmt: skip
         # the run sets total_steps from the sharded loader (Lightning's estimate counts the
         # unsharded one under ddp_spawn, which would stretch the cosine over too many steps)
         total = self.total_steps or max(int(self.trainer.estimated_stepping_batches), 1)
