@@ -7,8 +7,9 @@ shapes built once and moved to the device beforehand (data loading is not timed)
 what Lightning runs per batch: ``training_step`` (the module's own loss code, logging calls
 included, without a Trainer), backward, gradient clipping at ``train.grad_clip``, AdamW step,
 scheduler step, ``zero_grad``; optionally under bf16 autocast. After ``warmup`` steps (excluded),
-each of ``steps`` steps is timed with ``time.perf_counter`` after a CUDA synchronize. Out of
-memory at a batch size halves it (down to 1) and says so.
+each of ``steps`` steps is timed with ``time.perf_counter`` after a CUDA synchronize, and with
+``time.process_time`` (this process's CPU seconds: on a shared CPU machine the figure other jobs
+do not inflate). Out of memory at a batch size halves it (down to 1) and says so.
 """
 
 from __future__ import annotations
@@ -77,11 +78,11 @@ def _steps(module: Any, batch: dict, steps: int, warmup: int, device: torch.devi
     params = [p for p in module.model.parameters() if p.requires_grad]
     optimizers = module.configure_optimizers()
     optimizer, scheduler = optimizers["optimizer"], optimizers["lr_scheduler"]["scheduler"]
-    times = []
+    times, cpu_times = [], []
     for index in range(warmup + steps):
         if device.type == "cuda":
             torch.cuda.synchronize(device)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         if precision == "bf16":
             with torch.autocast(device.type, dtype=torch.bfloat16):
                 loss = module.training_step(batch, index)
@@ -97,7 +98,8 @@ def _steps(module: Any, batch: dict, steps: int, warmup: int, device: torch.devi
             torch.cuda.synchronize(device)
         if index >= warmup:
             times.append(time.perf_counter() - start)
-    return times
+            cpu_times.append(time.process_time() - cpu_start)
+    return times, cpu_times
 
 
 def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 30,
@@ -168,8 +170,8 @@ def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 3
             try:
                 with warnings.catch_warnings():  # no Trainer: self.log is a no-op that warns
                     warnings.filterwarnings("ignore", message=".*self.log.*")
-                    times = _steps(module, batch, steps, warmup, torch_device, precision,
-                                   float(cfg.train.grad_clip))  # fmt: skip
+                    times, cpu_times = _steps(module, batch, steps, warmup, torch_device,
+                                              precision, float(cfg.train.grad_clip))  # fmt: skip
             except torch.cuda.OutOfMemoryError as exc:
                 report["attempts"].append({"batch_size": size, "error": str(exc).split("\n")[0]})
                 save()
@@ -193,6 +195,9 @@ def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 3
             "step_mean_s": float(values.mean()),
             "steps_per_s": 1.0 / median,
             "samples_per_s": size / median,
+            # CPU seconds of this process per step (all its threads): on a shared machine the
+            # wall time counts other jobs' turns too; this does not
+            "step_cpu_median_s": float(np.median(cpu_times)),
         })  # fmt: skip
         if torch_device.type == "cuda":
             report["peak_memory_gib"] = round(
@@ -219,4 +224,5 @@ def format_throughput(report: dict[str, Any]) -> str:
             f"{report['steps_per_s']:.2f} steps/s ({report['samples_per_s']:.1f} samples/s; "
             f"step median {1e3 * report['step_median_s']:.1f} ms, p90 "
             f"{1e3 * report['step_p90_s']:.1f} ms over {report['steps']} steps after "
-            f"{report['warmup_steps']} warm-up)\nhardware: {hardware_line(report)}")  # fmt: skip
+            f"{report['warmup_steps']} warm-up; CPU {1e3 * report['step_cpu_median_s']:.1f} ms "
+            f"per step)\nhardware: {hardware_line(report)}")  # fmt: skip
