@@ -79,12 +79,10 @@ def cases(scenes: str | None = None, commands: list[str] | None = None) -> list[
 
     chosen = list(CASES)
     if commands:
-        known = {c.command for c in CASES}
-        unknown = sorted(set(commands) - known)
+        known = list(dict.fromkeys(c.command for c in CASES))
+        unknown = sorted(set(commands) - set(known))
         if unknown:
-            raise DriftError(
-                f"--commands {','.join(unknown)}: valid are {', '.join(c.command for c in CASES)}"
-            )
+            raise DriftError(f"--commands {','.join(unknown)}: valid are {', '.join(known)}")
         chosen = [c for c in chosen if c.command in commands]
     if scenes is not None:
         if not (Path(scenes) / "manifest.json").exists():
@@ -129,15 +127,15 @@ def run_startup(
 ) -> dict[str, Any]:
     """Time --help and the first call of each case ``repeats`` times in fresh processes."""
     from drift.errors import DriftError
-    from drift.scoring.bench import machine
 
     if repeats < 1:
         raise DriftError(f"--repeats {repeats}: at least 1")
+    chosen = cases(scenes, commands)  # a bad --commands / --scenes before any timing
     rows = []
     load_before = os.getloadavg() if hasattr(os, "getloadavg") else None
     with tempfile.TemporaryDirectory(prefix="drift-startup-") as tmp:
         prepare_scratch(tmp)
-        for case in cases(scenes, commands):
+        for case in chosen:
             base = launcher(case)
             call = [*base, *(a.format(tmp=tmp) for a in case.call)]
             helps: list[float] = []
@@ -161,6 +159,8 @@ def run_startup(
                 "launcher": "script" if base[0] != sys.executable else "python -m",
                 "problems": problems,
             })  # fmt: skip
+    from drift.scoring.bench import machine  # numpy, scipy: after the timings, not before a refusal
+
     return {
         "benchmark": "drift-startup-v1",
         "repeats": repeats,
