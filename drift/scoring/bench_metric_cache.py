@@ -231,10 +231,44 @@ def format_metric_cache(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def metric_cache_command(
+    scenes: str,
+    limit: int | None,
+    versions: tuple[str, ...],
+    curation: bool = False,
+    json_out: str | None = None,
+) -> int:
+    """``drift-bench metric-cache``: run, print, optionally write the JSON; exit 1 when the two
+    paths disagree."""
+    from drift.data.outdir import check_output
+
+    if limit is not None and limit < 1:
+        raise DriftError("--limit must be at least 1")
+    if json_out:
+        check_output(json_out, "file", "--json")
+    report = run_metric_cache_bench(scenes, limit, versions)
+    print(format_metric_cache(report))
+    if curation:
+        from omegaconf import OmegaConf
+
+        from drift.config import load_config
+
+        config = OmegaConf.to_container(load_config().data.curation, resolve=True)
+        report["curation"] = run_curation_bench(scenes, config, limit)
+        print(format_curation(report["curation"]))
+    if json_out:
+        from drift.data.atomic import atomic_write_json
+
+        atomic_write_json(json_out, report)
+        print(f"wrote {json_out}")
+    return 1 if report["disagree"] or report.get("curation", {}).get("differ") else 0
+
+
 __all__ = [
     "NAVSIM_MS_PER_SCENE",
     "format_curation",
     "format_metric_cache",
+    "metric_cache_command",
     "run_curation_bench",
     "run_metric_cache_bench",
 ]
