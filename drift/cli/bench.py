@@ -421,30 +421,11 @@ def main(argv: list[str] | None = None) -> int:
 
         return startup_command(args.repeats, args.scenes, args.commands, args.json_out)
     if args.command == "metric-cache":
-        from drift.scoring.bench_metric_cache import format_metric_cache, run_metric_cache_bench
+        from drift.scoring.bench_metric_cache import metric_cache_command
 
-        versions = _versions(args.versions)
-        if args.limit is not None and args.limit < 1:
-            raise DriftError("--limit must be at least 1")
-        if args.json_out:
-            check_output(args.json_out, "file", "--json")
-        report = run_metric_cache_bench(args.scenes, args.limit, versions)
-        print(format_metric_cache(report))
-        if args.curation:
-            from omegaconf import OmegaConf
-
-            from drift.config import load_config
-            from drift.scoring.bench_metric_cache import format_curation, run_curation_bench
-
-            curation = OmegaConf.to_container(load_config().data.curation, resolve=True)
-            report["curation"] = run_curation_bench(args.scenes, curation, args.limit)
-            print(format_curation(report["curation"]))
-        if args.json_out:
-            from drift.data.atomic import atomic_write_json
-
-            atomic_write_json(args.json_out, report)
-            print(f"wrote {args.json_out}")
-        return 1 if report["disagree"] or report.get("curation", {}).get("differ") else 0
+        return metric_cache_command(
+            args.scenes, args.limit, _versions(args.versions), args.curation, args.json_out
+        )
     if args.command == "scorer":
         versions = _versions(args.versions)
         if args.limit is not None and args.limit < 1:
