@@ -133,12 +133,7 @@ def build_cache(
     for folder in (out, out / "shards", out / "maps"):  # what a killed build was writing
         remove_stale_temps(folder)
     networks = {n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}
-    for name in sorted(n for n in networks if n is not None):
-        if not writer.map_done(name):
-            with stage("setup"):
-                layers = source.map_layers(name)
-            with stage("write"):
-                writer.write_map(layers)
+    _write_maps(source, writer, networks)
     # a shard is redone when it fails verification, or when a map its scenes use does (sources
     # that find their maps per shard rewrite them only from the shard)
     pending = [
@@ -156,16 +151,9 @@ def build_cache(
         disable=not progress,
     )
     try:
-        if workers == 1 or len(pending) <= 1:
-            add(timings, take())
-            for job in pending:
-                built, seconds = _run_job(source_name, job, str(out), annotate, annotate_config)
-                bar.update(built)
-                add(timings, seconds)
-        else:
-            _run_pool(
-                source_name, pending, str(out), workers, bar, annotate, annotate_config, timings
-            )
+        _run_pending(
+            source_name, pending, str(out), workers, bar, annotate, annotate_config, timings
+        )
     finally:
         bar.close()
     header = {
@@ -192,12 +180,44 @@ def build_cache(
     return manifest
 
 
+def _write_maps(source: Any, writer: CacheWriter, networks: set) -> None:
+    """The maps the planned shards use that are not written (and verified) yet."""
+    for name in sorted(n for n in networks if n is not None):
+        if not writer.map_done(name):
+            with stage("setup"):
+                layers = source.map_layers(name)
+            with stage("write"):
+                writer.write_map(layers)
+
+
 def _finished_problems(out: Path) -> list[str]:
     """What fails verification in the finished cache at ``out`` ([] when it verifies)."""
     try:
         return SceneCache(out).verify()
     except DriftError as exc:  # the manifest or a marker does not even open
         return [str(exc)]
+
+
+def _run_pending(
+    source_name: str,
+    pending: list,
+    out: str,
+    workers: int,
+    bar: tqdm,
+    annotate: Hook | None,
+    annotate_config: dict | None,
+    timings: dict[str, float],
+) -> None:
+    """The pending shards, in this process (one worker or one shard) or in a pool; each shard's
+    stage seconds are added to ``timings``."""
+    if workers == 1 or len(pending) <= 1:
+        add(timings, take())
+        for job in pending:
+            built, seconds = _run_job(source_name, job, out, annotate, annotate_config)
+            bar.update(built)
+            add(timings, seconds)
+    else:
+        _run_pool(source_name, pending, out, workers, bar, annotate, annotate_config, timings)
 
 
 def _run_pool(

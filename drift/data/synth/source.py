@@ -240,6 +240,24 @@ def _select(
     return chosen
 
 
+def _network_inputs(network: str, split: str, synth: dict) -> tuple:
+    """A network's index, regions, the split's edges, its walkways (walkers start and end on
+    sidewalks inside the split's region) and the first lane of every edge."""
+    ix = network_index(network)
+    regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
+    edges = region_edges(network, split, synth)
+    walk = [
+        e
+        for e in ix.pedestrian_edges
+        if regions.point_split(np.asarray(ix.edge_midpoint[e])) == split
+    ]
+    first_lane = {
+        e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
+        for e in ix.roadblock_of_edge
+    }
+    return ix, regions, edges, walk, first_lane
+
+
 def build_shard(
     job: ShardJob, keep: Callable[[Scene, MapLayers], bool] | None = None
 ) -> tuple[list[Scene], np.ndarray, dict]:
@@ -260,22 +278,7 @@ def build_shard(
     for balanced in (True, False):
         for network in (job.network, *job.fallbacks):
             with stage("setup"):
-                ix = network_index(network)
-                regions = network_regions(
-                    network, synth["region_cell_m"], tuple(synth["split_fractions"])
-                )
-                edges = region_edges(network, job.split, synth)
-                walk = [  # walkers start and end on sidewalks inside the split's region
-                    e
-                    for e in ix.pedestrian_edges
-                    if regions.point_split(np.asarray(ix.edge_midpoint[e])) == job.split
-                ]
-                first_lane = {
-                    e: ix.layers.lanes[
-                        ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]
-                    ].name
-                    for e in ix.roadblock_of_edge
-                }
+                ix, regions, edges, walk, first_lane = _network_inputs(network, job.split, synth)
             if not edges:
                 continue
             demand = DemandConfig(
