@@ -26,6 +26,10 @@ stage's share (simulate, select, cut, curate, render, write), with the machine.
 ``drift-bench startup [--repeats 5]`` starts every console script in fresh processes with
 --help and with a first cheap call and prints the median seconds of each, with the machine.
 
+``drift-bench scaling --sizes 100,300,1000 --out reports/scaling.md`` measures build, prior,
+training and scoring cost at each size in fresh processes, fits and extrapolates them to navtest
+and navtrain sizes (drift/experiments/bench/scaling.py).
+
 Why over 400 lines: one argument parser and one short dispatch per benchmark subcommand; each
 benchmark's library lives elsewhere (drift/scoring/bench*.py, drift/experiments/bench/).
 """
@@ -106,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     scorer.add_argument("--json", dest="json_out", default=None, help="also write the report here")
 
     _add_metric_cache(sub)
+    _add_scaling(sub)
 
     # no `choices=`: a bad value is a one-line DriftError (exit 2), checked by the library
     latency = add_command(
@@ -231,6 +236,36 @@ def _add_metric_cache(sub: argparse._SubParsersAction) -> None:
     )
     metric_cache.add_argument("--json", dest="json_out", default=None,
                               help="also write the report here")  # fmt: skip
+
+
+def _add_scaling(sub: argparse._SubParsersAction) -> None:
+    """drift-bench scaling (drift/experiments/bench/scaling.py)."""
+    scaling = add_command(
+        sub, "scaling", "how build, prior, training and scoring cost grow with the scene count",
+        [
+            "drift-bench scaling --sizes 100,300,1000 --out reports/scaling.md",
+            "drift-bench scaling --sizes 4,8,16 --profile smoke --set train.batch_size=4 "
+            "--out /tmp/scaling.md",
+        ],
+        description="At each size build a train split, its prior sets, one training epoch of "
+        "each stage, a curated test split and the fast scorer on it, each in a fresh process "
+        "(its own peak RSS); fit linear and power laws, extrapolate to navtest (12,146) and "
+        "navtrain (103,288) and say where the curve is not linear. Writes OUT (.md), its .json, "
+        ".csv, .tex and figures/<name>.png beside it (drift/experiments/bench/scaling.py).",
+        note="the default sizes take about 30 minutes on 2 cores (most of it the two builds).",
+    )  # fmt: skip
+    scaling.add_argument("--sizes", default="100,300,1000",
+                         help="scene counts, at least 3 spanning 10x")  # fmt: skip
+    scaling.add_argument("--steps", default="build_train,prior,train,build_test,score",
+                         help="which measurements (comma list)")  # fmt: skip
+    scaling.add_argument("--workers", type=int, default=2, help="build and scoring processes")
+    scaling.add_argument("--threads", type=int, default=1, help="torch threads of the training")
+    scaling.add_argument("--seed", type=int, default=0, help="build seed")
+    scaling.add_argument("--keep", default=None, metavar="DIR",
+                         help="build into DIR and keep it (default: a temporary directory)")  # fmt: skip
+    add_profile(scaling)
+    add_set(scaling, "the profile (every step)", "data.synth.shard_size=50")
+    scaling.add_argument("--out", required=True, help="the report (.md); its .json beside it")
 
 
 _parser = build_parser  # tests/test_bench_latency.py
@@ -407,6 +442,25 @@ def main(argv: list[str] | None = None) -> int:
             atomic_write_json(args.out, report)
             print(f"wrote {args.out}")
         return 0
+    if args.command == "scaling":
+        from drift.experiments.bench.scaling import run_scaling
+        from drift.experiments.bench.scaling_report import format_scaling, write_scaling_report
+
+        check_workers(args.workers)
+        check_output(args.out, "file")
+        try:
+            sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+        except ValueError:
+            raise DriftError(f"--sizes {args.sizes!r}: comma-separated scene counts") from None
+        steps = tuple(s.strip() for s in args.steps.split(",") if s.strip())
+        report = run_scaling(
+            sizes, args.profile, list(args.overrides), steps, args.workers, args.threads,
+            args.seed, args.keep,
+        )  # fmt: skip
+        print(format_scaling(report))
+        for path in write_scaling_report(report, args.out):
+            print(f"wrote {path}")
+        return 0
     if args.command == "build":
         return _run_build(args)
     if args.command == "startup":
@@ -414,30 +468,11 @@ def main(argv: list[str] | None = None) -> int:
 
         return startup_command(args.repeats, args.scenes, args.commands, args.json_out)
     if args.command == "metric-cache":
-        from drift.scoring.bench_metric_cache import format_metric_cache, run_metric_cache_bench
+        from drift.scoring.bench_metric_cache import metric_cache_command
 
-        versions = _versions(args.versions)
-        if args.limit is not None and args.limit < 1:
-            raise DriftError("--limit must be at least 1")
-        if args.json_out:
-            check_output(args.json_out, "file", "--json")
-        report = run_metric_cache_bench(args.scenes, args.limit, versions)
-        print(format_metric_cache(report))
-        if args.curation:
-            from omegaconf import OmegaConf
-
-            from drift.config import load_config
-            from drift.scoring.bench_metric_cache import format_curation, run_curation_bench
-
-            curation = OmegaConf.to_container(load_config().data.curation, resolve=True)
-            report["curation"] = run_curation_bench(args.scenes, curation, args.limit)
-            print(format_curation(report["curation"]))
-        if args.json_out:
-            from drift.data.atomic import atomic_write_json
-
-            atomic_write_json(args.json_out, report)
-            print(f"wrote {args.json_out}")
-        return 1 if report["disagree"] or report.get("curation", {}).get("differ") else 0
+        return metric_cache_command(
+            args.scenes, args.limit, _versions(args.versions), args.curation, args.json_out
+        )
     if args.command == "scorer":
         versions = _versions(args.versions)
         if args.limit is not None and args.limit < 1:
