@@ -18,6 +18,7 @@ from drift.experiments.bench.scaling_fit import (
     PRIOR_CAP,
     capped_fit,
     fit_all,
+    fit_quantity,
     linear_fit,
     power_fit,
     predict,
@@ -39,6 +40,16 @@ def test_fits_recover_the_laws_they_model() -> None:
         1.0 + 1e-5 * NAVTRAIN_SCENES * PRIOR_CAP
     )
     assert predict("power", power, 10_000) == pytest.approx(2.0 * 10_000**1.5)
+
+
+def test_memory_that_does_not_grow_is_extrapolated_flat_and_time_linear() -> None:
+    points = [{"n": int(n), "peak_rss_mb": 300.0 - 0.01 * n, "work_s": 20.0 + 0.1 * n}
+              for n in SIZES]  # fmt: skip
+    memory = fit_quantity("train", points, "peak_rss_mb")
+    assert memory["preferred"] == "flat" and memory["extrapolated"]["flat"] == 299.0
+    work = fit_quantity("build_train", points, "work_s")
+    assert work["preferred"] == "linear"  # a power law (exponent < 1) would promise too little
+    assert work["extrapolated"]["power"] < work["extrapolated"]["linear"]
 
 
 def _measurement(step: str, n: int) -> dict:
@@ -97,7 +108,10 @@ def test_fit_all_extrapolates_each_quantity_to_its_split() -> None:
     assert build["extrapolated"]["linear"] == pytest.approx(30.0 + 0.4 * NAVTRAIN_SCENES)
     assert build["shape"].startswith("sublinear")  # the fixed 30 s weighs at 100 scenes
     assert fits[("score", "work_s")]["target_scenes"] == NAVTEST_SCENES
-    assert fits[("train", "epoch_s")]["shape"].startswith("superlinear (exponent 1.30)")
+    train = fits[("train", "epoch_s")]
+    assert train["shape"].startswith("superlinear (exponent 1.30)")
+    assert train["preferred"] == "power"  # growth per scene, fitted exactly by the power law
+    assert fits[("train", "peak_rss_mb")]["preferred"] == "linear"
     prior = fits[("prior", "work_s")]
     assert prior["preferred"] == "capped"
     assert prior["extrapolated"]["capped"] == pytest.approx(

@@ -7,7 +7,7 @@ still weighs at the measured sizes, so the marginal cost b is what the large siz
 the cost per scene grows with n. The prior's selection tests min(pool, max_candidates)
 candidates per scene (drift/data/prior/selection.py), so its cost is modelled as
 a + b·n·min(n, cap): quadratic below the cap, linear beyond, which no fit over sizes below the
-cap could show.
+cap could show. Which fit is extrapolated: :func:`choose`.
 """
 
 from __future__ import annotations
@@ -76,8 +76,25 @@ def capped_fit(n: np.ndarray, y: np.ndarray, cap: int = PRIOR_CAP) -> dict[str, 
     return fit | {"cap": cap}
 
 
+def choose(fits: dict[str, dict], residuals: dict[str, float]) -> str:
+    """The fit to extrapolate with. Fixed + per-scene costs are linear, and a power law fitted
+    where the fixed part still weighs (exponent < 1) would promise too little at 100× the size;
+    so linear, unless the points show growth per scene (exponent above the linear band, with
+    half the linear fit's residual); the prior's capped model (its mechanism); memory that did
+    not grow: flat."""
+    for model in ("capped", "flat"):
+        if model in fits:
+            return model
+    power = fits["power"]["exponent"] > LINEAR_EXPONENT[1]
+    if power and residuals["power"] < 0.5 * residuals["linear"]:
+        return "power"
+    return "linear"
+
+
 def predict(model: str, fit: dict[str, float], n: float) -> float:
     """The value of a fit at n scenes."""
+    if model == "flat":
+        return fit["value"]
     if model == "linear":
         return fit["intercept"] + fit["slope"] * n
     if model == "power":
@@ -120,8 +137,10 @@ def fit_quantity(step: str, points: list[dict], quantity: str) -> dict[str, Any]
     fits = {"linear": linear_fit(n, y), "power": power_fit(n, y)}
     if step == "prior" and quantity == "work_s":
         fits["capped"] = capped_fit(n, y)
+    if quantity == "peak_rss_mb" and fits["linear"]["slope"] <= 0:
+        fits["flat"] = {"value": float(y.max())}  # no growth measured: the largest value
     residuals = {m: log_rms_residual(m, f, n, y) for m, f in fits.items()}
-    preferred = "capped" if "capped" in fits else min(residuals, key=residuals.get)
+    preferred = choose(fits, residuals)
     _, _, label, unit, (target, size) = next(
         q for q in QUANTITIES if q[0] == step and q[1] == quantity
     )

@@ -50,6 +50,8 @@ def machine_line(report: dict[str, Any]) -> str:
 
 
 def _number(value: float, unit: str) -> str:
+    if value <= 0:
+        return "–"  # a fit falling below zero there: no estimate
     if unit == "s" and value >= 3600:
         return f"{value / 3600:.1f} h"
     if unit == "s" and value >= 120:
@@ -102,10 +104,13 @@ def markdown(report: dict[str, Any], name: str) -> str:
         "",
         "## Fits and extrapolation",
         "",
-        "linear: a + b·n; power: c·n^k; capped (the prior only): a + b·n·min(n, 4096). The "
-        "preferred fit has the smaller log-RMS residual (the prior: capped, from its mechanism). "
-        "The extrapolations reach 10–100× beyond the largest measured size: an order of "
-        "magnitude, not a promise.",
+        "linear: a + b·n; power: c·n^k; capped (the prior only): a + b·n·min(n, 4096); flat: "
+        "the largest value (memory that did not grow). Preferred: linear (a fixed plus a "
+        "per-scene cost), power only where the points grow faster than linearly and fit it "
+        "twice as well, capped for the prior (its candidate cap), flat for memory that did not "
+        "grow (drift/experiments/bench/scaling_fit.py choose). Time is wall seconds, so a "
+        "loaded machine inflates it: compare the process CPU column. The extrapolations reach "
+        "10–100× beyond the largest measured size: an order of magnitude, not a promise.",
         "",
         "| quantity | linear | power | target | linear → | power → | preferred → |",
         "|---|---|---|---|---|---|---|",
