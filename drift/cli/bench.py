@@ -244,7 +244,7 @@ def _add_scaling(sub: argparse._SubParsersAction) -> None:
         sub, "scaling", "how build, prior, training and scoring cost grow with the scene count",
         [
             "drift-bench scaling --sizes 100,300,1000 --out reports/scaling.md",
-            "drift-bench scaling --sizes 4,8,16 --profile smoke --set train.batch_size=4 "
+            "drift-bench scaling --sizes 10,20,100 --profile smoke --set train.batch_size=4 "
             "--out /tmp/scaling.md",
         ],
         description="At each size build a train split, its prior sets, one training epoch of "
