@@ -31,10 +31,9 @@ from drift.data.scene import (
     Scene,
 )
 from drift.data.synth.demand import EGO_TYPE
-from drift.data.synth.simulate import KIND_PEDESTRIAN, STEP_LENGTH, SimLog
+from drift.data.synth.simulate import FRAME_STEPS, KIND_PEDESTRIAN, STEP_LENGTH, SimLog
 from drift.data.synth.sumo_map import NetworkIndex
 
-FRAME_STEPS = 5  # 0.5 s frames / 0.1 s steps
 FUTURE_STEPS = NUM_STATES - NUM_PAST_STATES - 1  # 50
 ROUTE_AHEAD_M = 400.0  # route roadblocks kept ahead of the ego
 # SUMO signal characters → TL_* (sumo.md: a red link is NAVSIM's red lane connector;

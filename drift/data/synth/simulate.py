@@ -11,18 +11,26 @@ from pathlib import Path
 
 import numpy as np
 
-from drift.data.synth.demand import TYPE_BY_ID, DemandConfig, write_demand
+from drift.data.synth.demand import EGO_TYPE, TYPE_BY_ID, DemandConfig, write_demand
 from drift.data.synth.networks import network_path
 from drift.errors import DriftError
 
 STEP_LENGTH = 0.1  # s: 10 Hz, the scorer's state interval
+FRAME_STEPS = 5  # 0.5 s frames / 0.1 s steps: scenes see other agents at these steps only
 KIND_VEHICLE, KIND_PEDESTRIAN = 0, 1
 PEDESTRIAN_DIMS = (0.5, 0.6, 1.75)  # length, width, height of a walking person
 
 
 @dataclass
 class SimLog:
-    """Every agent state of one simulation; rows are in step order."""
+    """The agent states of one simulation that scenes use; rows are in step order.
+
+    Vehicles of the ego type have a row at every step (an ego's window, its rear-axle track);
+    every other agent only at the 0.5 s frame steps (``step % FRAME_STEPS == 0``), where a
+    scene sees it (scenes.py); recording the rest cost a fifth of the simulation's CPU. At a
+    frame step the vehicles come first, then the pedestrians, each in SUMO's id order (its
+    subscription results), as scenes list their agents.
+    """
 
     network: str
     agent_names: list[str]  # SUMO ids
@@ -172,17 +180,31 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
     # one (n, 6) block per step and int32 columns (array module), turned into arrays once:
     # a Python tuple per row held a 420 s simulation's millions of rows at ~10× their size
     blocks: list[np.ndarray] = []
+    egos: dict[str, None] = {}  # ego-type vehicles in the network (an ordered set)
     for step in range(n_steps):
         libsumo.simulationStep()
         for vid in libsumo.simulation.getDepartedIDList():
             libsumo.vehicle.subscribe(vid, vehicle_vars)
             add_agent(vid, KIND_VEHICLE)
+            if vtypes[-1] == EGO_TYPE:
+                egos[vid] = None
         for pid in libsumo.simulation.getDepartedPersonIDList():
             libsumo.person.subscribe(pid, person_vars)
             add_agent(pid, KIND_PEDESTRIAN)
         teleported.update(libsumo.simulation.getStartingTeleportIDList())
-        vehicles = libsumo.vehicle.getAllSubscriptionResults()
-        persons = libsumo.person.getAllSubscriptionResults()
+        arrived = libsumo.simulation.getArrivedIDList()
+        for vid in arrived:
+            egos.pop(vid, None)
+        if step % FRAME_STEPS == 0:  # every agent (getAllSubscriptionResults: ids in order)
+            vehicles = libsumo.vehicle.getAllSubscriptionResults()
+            persons = libsumo.person.getAllSubscriptionResults()
+        else:  # between the frames, only the vehicles that can be an ego (SimLog)
+            vehicles = {}
+            for vid in egos:
+                values = libsumo.vehicle.getSubscriptionResults(vid)
+                if values:
+                    vehicles[vid] = values
+            persons = {}
         vvals, pvals = list(vehicles.values()), list(persons.values())
         nv, n = len(vvals), len(vvals) + len(pvals)
         agents.extend([agent_index[vid] for vid in vehicles])
