@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from drift.data.cache import SceneCache
-from tests.conftest import train_command
+from tests.conftest import in_process, train_command
 
 
 def snapshot(root: Path) -> dict[str, str]:
@@ -105,8 +105,7 @@ def test_a_run_that_fails_its_checks_writes_nothing(
     before = snapshot(drt_cache.root)
     run = tmp_path / "run"
     command = train_command(run, drt_cache.root, "train.batch_size=32")
-    env = {**os.environ, "DRIFT_DERIVED_CACHE": str(derived_cache)}
-    result = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
+    result = in_process(*command[2:])  # its main in this process; derived_cache set the env
     assert result.returncode == 2, result.stderr[-2000:]
     assert len(result.stderr.strip().splitlines()) == 1 and "batch_size" in result.stderr
     assert not run.exists() and not derived_cache.exists()

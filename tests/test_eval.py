@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +16,7 @@ from drift.data.predictions import load_predictions
 from drift.experiments.splits import ANNOTATE_HOOK
 from drift.scoring.evaluate import bootstrap_ci
 from drift.scoring.keys import EPDMS_COLUMNS, PDMS_COLUMNS
-from tests.conftest import tiny_synth_config
+from tests.conftest import in_process, tiny_synth_config
 
 CURATION_OFF = {
     "metric_cache": True,
@@ -28,9 +27,8 @@ CURATION_OFF = {
 
 
 def cli(module: str, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=600
-    )
+    """``python -m MODULE ARGS`` through its main in this process (tests/conftest.py)."""
+    return in_process(module, *args)
 
 
 def test_every_scene_has_pdm_closed_fields(scored_cache: Path) -> None:
