@@ -16,6 +16,7 @@ import torch
 
 from drift.data.cache import SceneCache
 from drift.experiments.grid.grid import load_grid
+from tests.conftest import in_process
 
 ROOT = Path(__file__).resolve().parents[1]
 GRIDS = sorted(p.stem for p in (ROOT / "ablations").glob("*.yaml"))
@@ -125,11 +126,10 @@ def test_component_table_end_to_end(
     # w/o Road waited for Full's stage 1 and adopted it (road is a stage-2 loss)
     adopted = [json.loads((r.parents[1] / "train_time.json").read_text()) for r in trained]
     assert sum("stage1_from" in t for t in adopted) == 1
-    # drift-report rebuilds the same tables from the run directories alone
-    again = subprocess.run(
-        [sys.executable, "-m", "drift.cli.report", "--runs", str(tmp_path / "runs"),
-         "--out", str(tmp_path / "again"), "--no-figures"],
-        capture_output=True, text=True, timeout=300,
+    # drift-report rebuilds the same tables from the run directories alone (its main, here)
+    again = in_process(
+        "drift.cli.report", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "again"),
+        "--no-figures",
     )  # fmt: skip
     assert again.returncode == 0, again.stderr[-2000:]
     rebuilt = (tmp_path / "again" / "component_table-smoke.md").read_text()

@@ -36,11 +36,12 @@ from tests.conftest import in_process
 pytestmark = pytest.mark.xdist_group("test_faults")
 
 ROOT = Path(__file__).resolve().parents[1]
-# the CLI request that equals conftest.build_tiny(out): tiny_cache's content hash
+# the CLI request that equals conftest.build_tiny(out, **SMALL): small_cache's content hash
+# (10 scenes in two shards: a fault in the second shard leaves the first one complete)
 BUILD = [
-    "build", "--split", "test", "--scenes", "20", "--profile", "smoke", "--no-progress",
+    "build", "--split", "test", "--scenes", "10", "--profile", "smoke", "--no-progress",
     "--set", "data.curation.metric_cache=false", "--set", "data.synth.networks=[bs3d]",
-    "--set", "data.synth.shard_size=10", "--set", "data.synth.sim_duration_s=120",
+    "--set", "data.synth.shard_size=5", "--set", "data.synth.sim_duration_s=120",
     "--set", "data.synth.warmup_s=30",
 ]  # fmt: skip
 
@@ -76,7 +77,7 @@ def assert_same_cache(out: Path, expected: SceneCache, stdout: str) -> None:
 
 # ---- scene-cache builds ----------------------------------------------------------------------
 def test_kill_mid_shard_write_then_rerun_gives_the_same_cache(
-    tmp_path: Path, tiny_cache: SceneCache
+    tmp_path: Path, small_cache: Path
 ) -> None:
     """kill -9 while the second shard's images are half written: shard 0 is kept, shard 1 is
     not counted (no marker), the rerun removes the dead temp file and ends with the content
@@ -92,11 +93,11 @@ def test_kill_mid_shard_write_then_rerun_gives_the_same_cache(
     kept = (shards / "shard_00000.json").stat().st_mtime_ns
     rerun = in_process("drift.cli.data", *BUILD, "--out", str(out))
     assert rerun.returncode == 0, rerun.stderr[-2000:]
-    assert_same_cache(out, tiny_cache, rerun.stdout)
+    assert_same_cache(out, SceneCache(small_cache), rerun.stdout)
     assert (shards / "shard_00000.json").stat().st_mtime_ns == kept  # not rebuilt
 
 
-def test_disk_full_during_a_shard_write(tmp_path: Path, tiny_cache: SceneCache) -> None:
+def test_disk_full_during_a_shard_write(tmp_path: Path, small_cache: Path) -> None:
     """ENOSPC half way through shard 1's images: one line naming the file and 'disk full',
     exit 2, no partial shard (neither its scenes file, nor a marker, nor a temp file); with
     space again the rerun finishes to the uninterrupted content hash."""
@@ -110,7 +111,7 @@ def test_disk_full_during_a_shard_write(tmp_path: Path, tiny_cache: SceneCache) 
     assert not temps(out) and not (out / "manifest.json").exists()
     rerun = in_process("drift.cli.data", *BUILD, "--out", str(out))
     assert rerun.returncode == 0, rerun.stderr[-2000:]
-    assert_same_cache(out, tiny_cache, rerun.stdout)
+    assert_same_cache(out, SceneCache(small_cache), rerun.stdout)
 
 
 # ---- scoring -----------------------------------------------------------------------------------

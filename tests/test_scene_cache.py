@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -16,7 +17,7 @@ from drift.data.cache import SceneCache
 from drift.data.cache_writer import CacheWriter
 from drift.data.scene import scene_token
 from drift.errors import CacheError, DriftError
-from tests.conftest import build_tiny
+from tests.conftest import SMALL, build_tiny
 
 
 def test_tokens_are_16_hex_and_stable() -> None:
@@ -123,11 +124,19 @@ def test_other_seed_other_content(tmp_path: Path, tiny_cache: SceneCache) -> Non
     assert not set(SceneCache(tmp_path / "seed1").tokens) & set(tiny_cache.tokens)
 
 
-def test_rebuild_into_a_dir_of_another_request_is_refused(tmp_path: Path) -> None:
-    build_tiny(tmp_path / "c", count=10)
+def _copy(cache: Path, tmp_path: Path) -> Path:
+    """A private copy of a session cache (tests/conftest.py), for a test that damages it."""
+    shutil.copytree(cache, tmp_path / "c")
+    return tmp_path / "c"
+
+
+def test_rebuild_into_a_dir_of_another_request_is_refused(
+    tmp_path: Path, small_cache: Path
+) -> None:
+    _copy(small_cache, tmp_path)  # built by build_tiny(**SMALL)
     before = (tmp_path / "c" / "manifest.json").read_bytes()
     with pytest.raises(DriftError, match="holds a build of another request"):
-        build_tiny(tmp_path / "c", count=10, seed=3)
+        build_tiny(tmp_path / "c", **SMALL, seed=3)
     assert (tmp_path / "c" / "manifest.json").read_bytes() == before
 
 
@@ -139,8 +148,10 @@ def _damage(path: Path, mode: str) -> None:
 
 
 @pytest.mark.parametrize("mode", ["truncate", "garbage"])
-def test_corrupt_scene_shard_is_reported_by_file_name(tmp_path: Path, mode: str) -> None:
-    build_tiny(tmp_path / "c", count=10)
+def test_corrupt_scene_shard_is_reported_by_file_name(
+    tmp_path: Path, mode: str, small_cache: Path
+) -> None:
+    _copy(small_cache, tmp_path)
     shard = tmp_path / "c" / "shards" / "shard_00000.scenes.npz"
     _damage(shard, mode)
     cache = SceneCache(tmp_path / "c")
@@ -149,8 +160,8 @@ def test_corrupt_scene_shard_is_reported_by_file_name(tmp_path: Path, mode: str)
     assert any("shard_00000.scenes.npz" in p for p in cache.verify())
 
 
-def test_corrupt_image_shard_is_reported_by_file_name(tmp_path: Path) -> None:
-    build_tiny(tmp_path / "c", count=10)
+def test_corrupt_image_shard_is_reported_by_file_name(tmp_path: Path, small_cache: Path) -> None:
+    _copy(small_cache, tmp_path)
     _damage(tmp_path / "c" / "shards" / "shard_00000.images.npy", "truncate")
     cache = SceneCache(tmp_path / "c")
     with pytest.raises(CacheError, match=r"shard_00000\.images\.npy.*truncated"):
@@ -179,14 +190,14 @@ def test_failed_write_leaves_no_partial_shard(
     assert not writer.shard_done(0)
 
 
-def test_killed_build_resumes_to_identical_content(tmp_path: Path, tiny_cache: SceneCache) -> None:
+def test_killed_build_resumes_to_identical_content(tmp_path: Path, small_cache: Path) -> None:
     """kill -9 a real build after its first shard, rerun it: same content as an uninterrupted build."""
     out = tmp_path / "killed"
     root = str(Path(__file__).parents[1])
     code = (
         f"import sys; sys.path.insert(0, {root!r})\n"
-        "from tests.conftest import build_tiny\n"
-        f"build_tiny(__import__('pathlib').Path({str(out)!r}))\n"
+        "from tests.conftest import SMALL, build_tiny\n"
+        f"build_tiny(__import__('pathlib').Path({str(out)!r}), **SMALL)\n"
     )
     proc = subprocess.Popen([sys.executable, "-c", code])
     marker = out / "shards" / "shard_00000.json"
@@ -197,7 +208,7 @@ def test_killed_build_resumes_to_identical_content(tmp_path: Path, tiny_cache: S
     proc.wait()
     assert marker.exists() and not (out / "manifest.json").exists()
     first = json.loads(marker.read_text())
-    manifest = build_tiny(out)
-    assert manifest["content_hash"] == tiny_cache.content_hash
+    manifest = build_tiny(out, **SMALL)
+    assert manifest["content_hash"] == SceneCache(small_cache).content_hash
     assert json.loads(marker.read_text()) == first  # the finished shard was kept, not rebuilt
     assert not list(out.rglob(".*.tmp-*"))
