@@ -9,9 +9,10 @@ run gives both references (v1-ranked and v2-ranked, navsim.md §3.14 step 7), so
 PDM-Closed + the v1 metric cache and the v2 figure PDM-Closed + the v2 metric cache; NAVSIM runs
 PDM-Closed once per version (:data:`NAVSIM_MS_PER_SCENE`).
 
-Every scene is computed by both paths (the stored PDM-Closed fields are not read) and the results
-compared field by field; both paths are warmed up on the first scene first (the map's spatial
-index), untimed.
+Every scene is computed by both paths, one after the other (the order alternating, so both see
+the same background load; the stored PDM-Closed fields are not read), and the results compared
+field by field; both paths are warmed up on the first scene first (the map's spatial index),
+untimed.
 """
 
 from __future__ import annotations
@@ -57,15 +58,16 @@ def run_metric_cache_bench(
     inputs = [(cache.map(s.map_name), pdm_closed_inputs(s)) for s in scenes]
     for impl in ("reference", "fast"):  # warm-up: the map's spatial index, imports
         PDM_CLOSED[impl](inputs[0][0], *inputs[0][1])
-    seconds: dict[str, dict[str, float]] = {}
-    results: dict[str, list] = {}
-    for impl in ("reference", "fast"):
-        run = PDM_CLOSED[impl]
-        spent = {"pdm_closed": 0.0, **{v: 0.0 for v in versions}}
-        out = []
-        for scene, (layers, args) in zip(scenes, inputs, strict=True):
+    impls = ("reference", "fast")
+    seconds = {impl: {"pdm_closed": 0.0, **{v: 0.0 for v in versions}} for impl in impls}
+    results: dict[str, list] = {impl: [] for impl in impls}
+    # scene by scene, the two paths one after the other (order alternating): both see the same
+    # background load, which on a shared machine drifts over a run
+    for k, (scene, (layers, args)) in enumerate(zip(scenes, inputs, strict=True)):
+        for impl in impls if k % 2 == 0 else impls[::-1]:
+            spent = seconds[impl]
             start = time.perf_counter()
-            result = run(layers, *args)
+            result = PDM_CLOSED[impl](layers, *args)
             spent["pdm_closed"] += time.perf_counter() - start
             copy = dataclasses.replace(scene, extras=dict(scene.extras))
             store_pdm_closed(copy, result)
@@ -73,8 +75,7 @@ def run_metric_cache_bench(
                 start = time.perf_counter()
                 from_scene(copy, layers, v)
                 spent[v] += time.perf_counter() - start
-            out.append(result)
-        seconds[impl], results[impl] = spent, out
+            results[impl].append(result)
     disagree = {}
     for token, ref, fast in zip(tokens, results["reference"], results["fast"], strict=True):
         bad = _agree(ref, fast)

@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import interp1d
 
 from drift.data.geometry import box_corners, wrap_angle
 from drift.data.map import (
@@ -211,6 +210,16 @@ def drivable_map(
     return ids, types, polygons
 
 
+def _linear(x: np.ndarray, y: np.ndarray, x_new: np.ndarray) -> np.ndarray:
+    """``scipy.interpolate.interp1d(x, y, axis=0)(x_new)`` for sorted x and x_new within
+    [x[0], x[-1]], its arithmetic inlined (searchsorted left, indices clipped to [1, n − 1],
+    slope·(x − x_lo) + y_lo): the same floats without building the interpolator per track."""
+    hi = np.searchsorted(x, x_new).clip(1, len(x) - 1)
+    lo = hi - 1
+    slope = (y[hi] - y[lo]) / (x[hi] - x[lo])[:, None]
+    return slope * (x_new - x[lo])[:, None] + y[lo]
+
+
 def interpolate_tracks(
     frames: list[list[dict]], num_steps: int, step_s: float = 0.1
 ) -> list[list[dict]]:
@@ -237,9 +246,8 @@ def interpolate_tracks(
             ]
         )
         values[:, 2] = np.unwrap(values[:, 2])
-        f = interp1d(t, values, axis=0)
         inside = (times >= t[0] - 1e-9) & (times <= t[-1] + 1e-9)
-        sampled = f(np.clip(times[inside], t[0], t[-1]))
+        sampled = _linear(t, values, np.clip(times[inside], t[0], t[-1]))
         for k, row in zip(np.flatnonzero(inside), sampled, strict=True):
             box = dict(first)
             box.update(x=row[0], y=row[1], heading=float(wrap_angle(row[2])), vx=row[3], vy=row[4])
