@@ -256,10 +256,32 @@ def upgrade(data: dict) -> dict:
     return _alpha_groups(_rename(data, 1), 1)
 
 
+# Keys that choose how a result is computed, never the result (each is checked to give the same
+# output both ways by its tests): left out of config hashes, so switching one orphans no run.
+EXECUTION_ONLY = (
+    (
+        "data",
+        "curation",
+        "pdm_closed",
+    ),  # fast / reference PDM-Closed (tests/test_pdm_closed_fast.py)
+)
+
+
+def _drop_execution_only(data: dict) -> dict:
+    for *path, key in EXECUTION_ONLY:
+        section: Any = data
+        for name in path:
+            section = section.get(name) if isinstance(section, dict) else None
+        if isinstance(section, dict):
+            section.pop(key, None)
+    return data
+
+
 def hash_form(data: dict) -> dict:
-    """A resolved config (plain dict) with renamed keys under their first names, in place: what
-    config hashes are taken of, so a rename changes no run's hash."""
-    return _alpha_groups(_rename(data, -1), -1)
+    """A resolved config (plain dict) with renamed keys under their first names and the
+    :data:`EXECUTION_ONLY` keys left out, in place: what config hashes are taken of, so a rename
+    or an execution switch changes no run's hash."""
+    return _drop_execution_only(_alpha_groups(_rename(data, -1), -1))
 
 
 def saved_config(saved: DictConfig) -> DictConfig:

@@ -140,3 +140,23 @@ def test_switch_back_to_the_reference(sumo_results: list[tuple]) -> None:
     assert annotate(ours, layers, dict(CURATION, enabled=False, pdm_closed="reference"))
     np.testing.assert_array_equal(ours.extras["pdm_states"], reference.states)
     np.testing.assert_array_equal(ours.extras["pdm_states_v2"], reference.states_v2)
+
+
+def test_the_switch_is_no_part_of_the_build_request_or_the_config_hash() -> None:
+    """fast / reference give the same fields, so a curated cache built before the switch existed
+    (its build.json without the key) or with the other value is the same request, and the run
+    config hash (grid cells, shared training runs) does not move with it."""
+    from drift.config import load_config
+    from drift.data.build import recorded_config
+    from drift.experiments.runs import config_hash
+
+    old = dict(CURATION)
+    old.pop("pdm_closed", None)
+    for value in ("fast", "reference"):
+        assert recorded_config(annotate, dict(CURATION, pdm_closed=value)) == old
+    assert recorded_config(None, None) is None
+    assert recorded_config(annotate, dict(CURATION, cv_max_pdms=0.5)) != old  # result keys stay
+    fast = load_config("smoke", ["data.curation.pdm_closed=fast"])
+    reference = load_config("smoke", ["data.curation.pdm_closed=reference"])
+    assert config_hash(fast) == config_hash(reference)
+    assert config_hash(fast) != config_hash(load_config("smoke", ["data.curation.cv_max_pdms=0.5"]))

@@ -32,6 +32,16 @@ def hook_name(hook: Hook | None) -> str | None:
     return None if hook is None else f"{hook.__module__}:{hook.__qualname__}"
 
 
+def recorded_config(hook: Hook | None, config: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The hook config as build.json and the manifest record it: without the keys the hook
+    declares in ``execution_keys`` (how it computes, never what: e.g. a fast or a reference
+    implementation of the same fields), so switching one does not make a cache another request."""
+    if config is None:
+        return None
+    skip = set(getattr(hook, "execution_keys", ()))
+    return {k: v for k, v in config.items() if k not in skip}
+
+
 def _run_job(
     source_name: str,
     job: Any,
@@ -99,7 +109,7 @@ def build_cache(
         "image_width": image_width,
         "source_config": source_config,
         "annotate": hook_name(annotate),
-        "annotate_config": annotate_config,
+        "annotate_config": recorded_config(annotate, annotate_config),
     }
     request_path = out / "build.json"
     if request_path.exists():

@@ -115,6 +115,11 @@ def annotate(scene: Scene, layers: MapLayers, curation: dict[str, Any]) -> bool:
     return scores["cv_pdms"] < float(curation.get("cv_max_pdms", 1.01))
 
 
+# data.curation.pdm_closed picks an implementation of the same fields: not part of the build
+# request (drift.data.build.recorded_config), so a cache built either way is the same request
+annotate.execution_keys = ("pdm_closed",)  # type: ignore[attr-defined]
+
+
 def curation_stats(
     path: str, thresholds: tuple[float, ...] = (0.6, 0.7, 0.8, 0.9, 0.95, 1.01)
 ) -> str:
