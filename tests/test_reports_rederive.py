@@ -1,8 +1,9 @@
 """Every committed table is rebuilt byte for byte from committed data (issue 12, item 4).
 
 Experiment tables from their per-scene scores (``reports/data/<name>.json.xz``, written by
-drift-report), drift-bench tables from their JSON (``reports/latency_bench-<profile>.json``): a
-table edited by hand, or left stale by a change of the report code, fails here."""
+drift-report), drift-bench tables from their JSON (``reports/latency_bench-<profile>.json``,
+``reports/scaling.json``): a table edited by hand, or left stale by a change of the report code,
+fails here."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from drift.experiments.bench.scaling_report import build_scaling_report
 from drift.experiments.report.bench import build_bench_report
 from drift.experiments.report.build import build_report_from_data
 
@@ -29,6 +31,12 @@ def test_committed_table_is_rederivable(table: Path, tmp_path: Path) -> None:
         source = REPORTS / f"{name}.json"
         assert source.exists(), f"{table.name}: its drift-bench file {source.name} is not committed"
         written = build_bench_report([source], tmp_path)
+    elif name.startswith("scaling"):
+        source = REPORTS / f"{name}.json"
+        assert source.exists(), (
+            f"{table.name}: its drift-bench scaling file {source.name} is not committed"
+        )
+        written = build_scaling_report(source, tmp_path)
     else:
         source = REPORTS / "data" / f"{name}.json.xz"
         assert source.exists(), (
