@@ -385,7 +385,8 @@ def _score_chunk(
     mains = [subplan(p, np.flatnonzero(p.prop_role != HUMAN))[0] for p in plans]
     memo: dict[bytes, np.ndarray] = {}
     states = simulate_plans(mains, solver, memo)
-    drivable = _shared_drivable(mains, states, data)
+    # one version: nothing to share, the drivable test runs inside plan_columns
+    drivable = _shared_drivable(mains, states, data) if len(mains) > 1 else [None]
     out = {}
     for plan, main, sim, shared, outside, (version, (caches, poses)) in zip(
         plans, mains, states, data, drivable, requests.items(), strict=True
