@@ -160,9 +160,13 @@ def test_every_numeric_component_argument_declares_a_range(kind: str, name: str,
 @pytest.mark.parametrize(
     "override", ["train.batch_size=0", "train.lr=-1", "train.stage2_epochs=-1"]
 )
-def test_drift_train_out_of_range_exits_2_writes_nothing(override: str, tmp_path: Path) -> None:
-    scenes = tmp_path / "scenes"
-    scenes.mkdir()
+def test_drift_train_out_of_range_exits_2_writes_nothing(
+    override: str, tmp_path: Path, small_cache: Path
+) -> None:
+    # a real cache: drift-train checks its scene caches before the config (issue 15), so the
+    # range error is the first one only when the caches are fine
+    scenes = small_cache
+    before = {p: p.stat().st_mtime_ns for p in scenes.rglob("*")}
     out = tmp_path / "run"
     result = in_process(
         "drift.cli.train", "--profile", "smoke", "--scenes", str(scenes), "--out", str(out),
@@ -172,7 +176,7 @@ def test_drift_train_out_of_range_exits_2_writes_nothing(override: str, tmp_path
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
     assert override.split("=")[0] in lines[0] and "range" in lines[0]
-    assert not out.exists() and not any(scenes.iterdir())
+    assert not out.exists() and {p: p.stat().st_mtime_ns for p in scenes.rglob("*")} == before
 
 
 def test_drift_data_build_shard_size_0_exits_2_writes_nothing(tmp_path: Path) -> None:

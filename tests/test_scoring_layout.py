@@ -22,7 +22,10 @@ def test_scoring_modules_and_functions_stay_readable() -> None:
         lines = len(text.splitlines())
         assert lines <= 600, f"{path}: {lines} lines"
         if lines > 400:
-            assert "Why over 400 lines" in (ast.get_docstring(ast.parse(text)) or ""), path
+            # the same rule as tests/test_layout.py ("Over 400 lines because ..." / "Why over 400
+            # lines: ...")
+            doc = ast.get_docstring(ast.parse(text)) or ""
+            assert re.search(r"(over|about) 400 lines", doc, re.IGNORECASE), path
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
                 size = node.end_lineno - node.lineno + 1
