@@ -5,7 +5,6 @@ forecast)."""
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -37,9 +36,6 @@ from drift.scoring.reference.route_correction import correct_route
 
 GOLDEN = Path(__file__).parent / "data" / "golden" / "golden_v1.json"
 TOLERANCE = 1e-6
-TIME_LIMIT_S = (
-    0.150  # NAVSIM's own PDM-Closed: ~0.141 s per scene on this machine (golden "timing")
-)
 
 
 @pytest.fixture(scope="module")
@@ -150,29 +146,6 @@ def test_first_idm_step_brakes_on_the_zero_lead_row(golden: dict) -> None:
     idm = result.debug["idm"]
     assert np.allclose(idm[:, 1, 1], 10.0 - 0.1 * 3.0)  # v₀ = 10 m/s, clipped at −b = −3 m/s²
     assert np.allclose(idm[:, 1, 0] - idm[:, 0, 0], 1.0)  # position uses the previous velocity
-
-
-@pytest.mark.slow  # a timing, not a gate in the default suite (drift-bench measures speed)
-def test_timing(golden: dict) -> None:
-    """pdm_closed per scene: best of 5, CPU time of this process (robust to the background load),
-    and wall time printed as well."""
-    lines, worst = [], 0.0
-    for scene in golden["scenes"]:
-        args = _inputs(scene)
-        pdm_closed(*args)  # warm-up
-        cpu, wall = [], []
-        for _ in range(5):
-            c0, w0 = time.process_time(), time.perf_counter()
-            pdm_closed(*args)
-            cpu.append(time.process_time() - c0)
-            wall.append(time.perf_counter() - w0)
-        worst = max(worst, min(cpu))
-        lines.append(
-            f"{scene['name']}: cpu {1e3 * min(cpu):.1f} ms, "
-            f"wall {1e3 * min(wall):.1f} ms (best of 5)"
-        )
-    print("\n".join(lines))
-    assert worst < TIME_LIMIT_S
 
 
 # ---- synthetic maps: parts the golden scenes do not exercise -------------------------------------
