@@ -131,7 +131,10 @@ class OutputLock:
                 self._made.append(missing)
                 missing = missing.parent
             self.lock.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fd = os.open(self.lock, os.O_RDWR | os.O_CREAT, 0o644)
+            except FileNotFoundError:  # a holder removed the folder between mkdir and open
+                continue
             try:
                 try:
                     fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -180,9 +183,12 @@ class OutputLock:
             return
         with contextlib.suppress(OSError):
             self.lock.unlink()  # still ours: removed before the lock is dropped
+        # the folders made for it too, while still held: a waiter that wakes on the old file then
+        # finds them gone and makes (and later removes) them itself; removed after the close, a
+        # waiter could put its lock file in them first and they would be left behind
+        self._remove_made()
         os.close(self._fd)
         self._fd = None
-        self._remove_made()
 
     def _remove_made(self) -> None:
         for folder in dict.fromkeys(self._made):  # deepest first; one written into is not empty
