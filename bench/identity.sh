@@ -26,6 +26,7 @@ workers="${WORKERS:-2}"
 listing() {  # listing REF LABEL: outputs of one ref under $out/LABEL, listing to $out/LABEL.txt
   local ref="$1" label="$2" tree="$out/$2/tree" work="$out/$2"
   mkdir -p "$work"
+  git -C "$root" worktree prune  # a tree left by an interrupted run
   git -C "$root" worktree add --quiet --detach "$tree" "$ref"
   local run=(env PYTHONPATH="$tree" DRIFT_DERIVED_CACHE="$work/derived" "$python" -m)
   (
@@ -54,7 +55,7 @@ listing() {  # listing REF LABEL: outputs of one ref under $out/LABEL, listing t
       "$python" -c 'import json,sys; print(sys.argv[1], json.load(open(sys.argv[2]))["content_hash"])' \
         "data/$split" "data/$split/manifest.json"
     done
-    sha256sum runs/cpu/model.pt pred/*.npz eval/*/scores_*.csv
+    sha256sum runs/cpu/checkpoints/model.pt pred/*.npz eval/*/scores_*.csv
     for summary in eval/*/summary.json; do
       "$python" -c 'import json,sys; d=json.load(open(sys.argv[1])); d.pop("predictions",None); print(sys.argv[1], json.dumps(d, sort_keys=True))' "$summary" | sha256sum | sed "s|-|$summary|"
     done
