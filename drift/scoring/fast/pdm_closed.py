@@ -78,17 +78,17 @@ from drift.scoring.reference.pdm_closed import (
     MIN_GAP_TO_LEAD_AGENT,
     SPEED_LIMIT_FRACTIONS,
     PDMClosedResult,
+    proposal_cache,
+    ranked_result,
 )
 from drift.scoring.reference.pdm_forecast import (
     INTERVAL_S,
-    INTERVAL_US,
     NUM_PROPOSAL_POSES,
     NUM_TRAJECTORY_POSES,
     OBSERVATION_SAMPLE_RES,
     Forecast,
     build_forecast,
     detections,
-    scoring_observation,
 )
 from drift.scoring.reference.pdm_path import (
     PATH_MIN_DISTANCE,
@@ -106,7 +106,6 @@ from drift.scoring.reference.pdm_score import (
     score_proposals_v2,
 )
 from drift.scoring.reference.route_correction import dedupe_route
-from drift.scoring.reference.simulation import interpolate_states
 
 EARLY_POINTS = 32  # polygons_near: points tested before the rest
 
@@ -468,8 +467,7 @@ def pdm_closed_fast(
     red_connectors: Sequence[str],
 ) -> PDMClosedResult:
     """:func:`drift.scoring.reference.pdm_closed.pdm_closed` (same arguments, same result fields;
-    ``debug`` holds chosen, chosen_v2, scores, scores_v2, metrics, metrics_v2, starting_lane,
-    centerline_lanes, proposals, simulated, leading, idm)."""
+    ``debug`` the reference's but for forecast_tokens and collided)."""
     ego_state = np.asarray(ego_state, dtype=np.float64)
     # 1. route correction
     share = map_share(layers)  # map work shared between the scenes on this map
@@ -496,57 +494,13 @@ def pdm_closed_fast(
     references[..., :3] = proposals[:, : NUM_PROPOSAL_POSES + 1]
     initial = np.broadcast_to(ego_state, (len(references), STATE_SIZE))
     simulated = simulate_batch(references, initial, "pinv")  # bit-identical to the reference
-    times_us = int(time_us) + INTERVAL_US * np.arange(NUM_TRAJECTORY_POSES + 1, dtype=np.int64)
     near = polygons_near(dmap, simulated)
-    cache = MetricCache(
-        token="",
-        time_us=int(time_us),
-        ego_state=ego_state,
-        observation=scoring_observation(forecast),
-        map_ids=[dmap.ids[i] for i in near],
-        map_types=[dmap.types[i] for i in near],
-        map_polygons=[dmap.polygons[i] for i in near],
-        route_lane_ids=route_lanes,
-        centerline=centerline.states,
-        pdm_times_us=times_us,
-        pdm_states=np.zeros((len(times_us), STATE_SIZE)),
-    )
+    cache = proposal_cache(time_us, ego_state, forecast, dmap, near, route_lanes, centerline)
     metrics, metrics_v2 = score_proposals(cache, simulated)
-    chosen = int(np.argmax(metrics["score"]))
-    chosen_v2 = int(np.argmax(metrics_v2["score"]))
-    raw = _extended(generator, chosen)
-    raw_v2 = raw if chosen_v2 == chosen else _extended(generator, chosen_v2)
-    states = interpolate_states(times_us, raw, times_us)
-    states_v2 = states if chosen_v2 == chosen else interpolate_states(times_us, raw_v2, times_us)
-    return PDMClosedResult(
-        times_us=times_us,
-        states=states,
-        states_v2=states_v2,
-        centerline=centerline.states,
-        route_lane_ids=route_lanes,
-        route_roadblock_ids=route_ids,
-        debug={
-            "chosen": chosen,
-            "chosen_v2": chosen_v2,
-            "starting_lane": start,
-            "centerline_lanes": centerline_lanes,
-            "scores": np.asarray(metrics["score"]),
-            "scores_v2": np.asarray(metrics_v2["score"]),
-            "metrics": metrics,
-            "metrics_v2": metrics_v2,
-            "proposals": proposals.copy(),
-            "simulated": simulated,
-            "leading": generator.lead.copy(),
-            "idm": generator.idm.copy(),
-        },
-    )
-
-
-def _extended(generator: BatchGenerator, proposal: int) -> np.ndarray:
-    """(51, 11) the proposal extended to 50 steps with its IDM (x, y, heading; rest 0)."""
-    raw = np.zeros((NUM_TRAJECTORY_POSES + 1, STATE_SIZE))
-    raw[:, :3] = generator.extend(proposal)
-    return raw
+    return ranked_result(
+        generator, cache, metrics, metrics_v2, proposals, simulated, route_ids, start,
+        centerline_lanes,
+    )  # fmt: skip
 
 
 __all__ = ["BatchGenerator", "pdm_closed_fast", "polygons_near", "score_proposals"]

@@ -315,9 +315,35 @@ def pdm_closed(
     references = np.zeros((len(proposals), NUM_PROPOSAL_POSES + 1, STATE_SIZE))
     references[..., :3] = proposals[:, : NUM_PROPOSAL_POSES + 1]
     simulated = simulate_proposals(references, ego_state)
-    times_us = int(time_us) + INTERVAL_US * np.arange(NUM_TRAJECTORY_POSES + 1, dtype=np.int64)
     near = _polygons_near(dmap, simulated)
-    cache = MetricCache(
+    cache = proposal_cache(time_us, ego_state, forecast, dmap, near, route_lanes, centerline)
+    metrics = score_proposals_v1(cache, simulated)
+    metrics_v2 = score_proposals_v2(cache, simulated, v1=metrics)  # reuses v1's areas, NC, TTC
+    result = ranked_result(
+        generator, cache, metrics, metrics_v2, proposals, simulated, route_ids, start,
+        centerline_lanes,
+    )  # fmt: skip
+    result.debug.update(
+        forecast_tokens=forecast.tokens,
+        collided=[t for t, c in zip(forecast.tokens, forecast.collided, strict=True) if c],
+    )
+    return result
+
+
+def proposal_cache(
+    time_us: int,
+    ego_state: np.ndarray,
+    forecast: Forecast,
+    dmap: DrivableMap,
+    near: np.ndarray,
+    route_lanes: list[str],
+    centerline: PDMPath,
+) -> MetricCache:
+    """The metric cache PDM-Closed scores its simulated proposals on (navsim.md §3.14 step 7):
+    the forecast's objects, the drivable polygons ``near`` the proposals, the route and the
+    centerline; no PDM reference (zeros at the 0.1 s time points of the plan)."""
+    times_us = int(time_us) + INTERVAL_US * np.arange(NUM_TRAJECTORY_POSES + 1, dtype=np.int64)
+    return MetricCache(
         token="",
         time_us=int(time_us),
         ego_state=ego_state,
@@ -330,10 +356,24 @@ def pdm_closed(
         pdm_times_us=times_us,
         pdm_states=np.zeros((len(times_us), STATE_SIZE)),
     )
-    # simulate once, rank twice (navsim.md §3.14 step 7): np.argmax takes the first maximum, so
-    # a tie (e.g. TLC 0 for every proposal when the ego starts on a red connector) goes to 0
-    metrics = score_proposals_v1(cache, simulated)
-    metrics_v2 = score_proposals_v2(cache, simulated, v1=metrics)  # reuses v1's areas, NC, TTC
+
+
+def ranked_result(
+    generator: Any,  # noqa: ANN401 (_Generator or the fast path's BatchGenerator: extend, lead, idm)
+    cache: MetricCache,
+    metrics: dict,
+    metrics_v2: dict,
+    proposals: np.ndarray,
+    simulated: np.ndarray,
+    route_ids: list[str],
+    start: str,
+    centerline_lanes: list[str],
+) -> PDMClosedResult:
+    """Simulate once, rank twice (navsim.md §3.14 step 7): the v1- and v2-ranked choices among
+    the scored proposals, each extended to 50 steps and stored as PDM-Closed's trajectory."""
+    # np.argmax takes the first maximum, so a tie (e.g. TLC 0 for every proposal when the ego
+    # starts on a red connector) goes to 0
+    times_us = cache.pdm_times_us
     chosen = int(np.argmax(metrics["score"]))
     chosen_v2 = int(np.argmax(metrics_v2["score"]))
     raw = _extended(generator, chosen)
@@ -345,8 +385,8 @@ def pdm_closed(
         times_us=times_us,
         states=states,
         states_v2=states_v2,
-        centerline=centerline.states,
-        route_lane_ids=route_lanes,
+        centerline=cache.centerline,
+        route_lane_ids=cache.route_lane_ids,
         route_roadblock_ids=route_ids,
         debug={
             "chosen": chosen,
@@ -361,8 +401,6 @@ def pdm_closed(
             "simulated": simulated,
             "leading": generator.lead.copy(),
             "idm": generator.idm.copy(),
-            "forecast_tokens": forecast.tokens,
-            "collided": [t for t, c in zip(forecast.tokens, forecast.collided, strict=True) if c],
             "raw_states": raw,
             "raw_states_v2": raw_v2,
             "scoring_cache": cache,
@@ -370,7 +408,7 @@ def pdm_closed(
     )
 
 
-def _extended(generator: _Generator, proposal: int) -> np.ndarray:
+def _extended(generator: Any, proposal: int) -> np.ndarray:  # noqa: ANN401 (as ranked_result)
     """(51, 11) the proposal extended to 50 steps with its IDM (x, y, heading; rest 0). Extending
     one proposal reads and writes only its own rows, so a second one can follow."""
     raw = np.zeros((NUM_TRAJECTORY_POSES + 1, STATE_SIZE))
