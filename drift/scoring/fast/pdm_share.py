@@ -30,16 +30,7 @@ from drift.scoring.reference.pdm_path import (
     discrete_centerline,
     ego_centre,
 )
-from drift.scoring.reference.route_correction import (
-    FORWARD_TARGETS,
-    MIN_BRIDGE_PATH,
-    SEARCH_DEPTH_BACKWARD,
-    SEARCH_DEPTH_FORWARD,
-    bfs_roadblocks,
-    current_roadblock_candidates,
-    dedupe_route,
-    remove_route_loops,
-)
+from drift.scoring.reference.route_correction import fixed_route, route_start
 
 MAP_SHARES = 8  # maps kept (a build touches a handful of networks)
 MEMO_ENTRIES = 4096  # routes / centerlines kept per map (a shard's runs use a few hundred)
@@ -69,16 +60,10 @@ class MapShare:
     def correct_route(self, ego_state: np.ndarray, route_roadblock_ids: list[str]) -> list[str]:
         """``correct_route`` (navsim.md §3.14 step 1): the starting roadblock and its candidates
         from the rear axle, the three fixes from (route, start, candidates), remembered."""
-        layers = self.layers
-        ids = dedupe_route(layers, route_roadblock_ids)
-        if not ids:
-            raise ValueError("route correction: no route roadblock is in the map")
-        rear_axle = np.asarray(ego_state[:3], dtype=np.float64)
-        start, candidates = current_roadblock_candidates(layers, rear_axle, ids)
-        candidate_ids = [rb.id for rb in candidates]
-        key = (tuple(ids), start.id, tuple(candidate_ids))
+        ids, start, candidate_ids = route_start(self.layers, ego_state, route_roadblock_ids)
+        key = (tuple(ids), start, tuple(candidate_ids))
         if key not in self._routes:
-            self._routes[key] = _fixed_route(layers, ids, start.id, candidate_ids)
+            self._routes[key] = fixed_route(self.layers, ids, start, candidate_ids)
             _trim(self._routes)
         return list(self._routes[key])
 
@@ -98,38 +83,6 @@ class MapShare:
 def _trim(memo: OrderedDict) -> None:
     while len(memo) > MEMO_ENTRIES:
         memo.popitem(last=False)
-
-
-def _fixed_route(layers: MapLayers, ids: list[str], start: str, candidates: list[str]) -> list[str]:
-    """``correct_route``'s three fixes given the starting roadblock and its candidates (the same
-    steps, in the same order, as :func:`drift.scoring.reference.route_correction.correct_route`)."""
-    ids = list(ids)
-    # Fix 1: the ego starts off-route
-    if start not in ids:
-        path, found = bfs_roadblocks(layers, ids[0], candidates, SEARCH_DEPTH_BACKWARD, False)
-        if found:
-            ids[:0] = path[:-1]
-        else:
-            path, found = bfs_roadblocks(
-                layers, start, ids[:FORWARD_TARGETS], SEARCH_DEPTH_FORWARD, True
-            )
-            if found:
-                end_idx = int(np.argmax(np.array(ids) == path[-1]))
-                ids = path + ids[end_idx + 1 :]
-    # Fix 2: bridge consecutive roadblocks that are not linked
-    bridges: dict[int, list[str]] = {}
-    for i in range(len(ids) - 1):
-        if ids[i] in layers.roadblocks[ids[i + 1]].incoming:
-            continue
-        path, found = bfs_roadblocks(layers, ids[i], [ids[i + 1]], SEARCH_DEPTH_FORWARD, True)
-        if found and path and len(path) >= MIN_BRIDGE_PATH:
-            bridges[i] = path[1:-1]
-    offset = 1
-    for i, path in bridges.items():
-        ids[i + offset : i + offset] = path
-        offset += len(path)
-    # Fix 3: cut route loops
-    return remove_route_loops(layers, ids)
 
 
 _SHARES: OrderedDict[int, MapShare] = OrderedDict()

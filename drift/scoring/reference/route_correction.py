@@ -196,15 +196,30 @@ def correct_route(
 ) -> list[str]:
     """``route_roadblock_correction`` (navsim.md §3.14 step 1) around the rear axle of ``ego_state``
     ((11,) state vector or (x, y, heading)); returns the corrected roadblock ids."""
+    return fixed_route(layers, *route_start(layers, ego_state, route_roadblock_ids))
+
+
+def route_start(
+    layers: MapLayers, ego_state: np.ndarray, route_roadblock_ids: list[str]
+) -> tuple[list[str], str, list[str]]:
+    """What the correction's fixes start from: the route's roadblock ids in the map (deduped),
+    the roadblock the rear axle is on and the candidate roadblocks around it (their ids)."""
     ids = dedupe_route(layers, route_roadblock_ids)
     if not ids:
         raise ValueError("route correction: no route roadblock is in the map")
     rear_axle = np.asarray(ego_state[:3], dtype=np.float64)
     start, candidates = current_roadblock_candidates(layers, rear_axle, ids)
-    candidate_ids = [rb.id for rb in candidates]
+    return ids, start.id, [rb.id for rb in candidates]
 
+
+def fixed_route(
+    layers: MapLayers, route_ids: list[str], start: str, candidate_ids: list[str]
+) -> list[str]:
+    """The correction's three fixes, in order, given :func:`route_start`'s answer; depends only
+    on the map and these ids (drift/scoring/fast/pdm_share.py remembers it per ids)."""
+    ids = list(route_ids)
     # Fix 1: the ego starts off-route
-    if start.id not in ids:
+    if start not in ids:
         path, found = bfs_roadblocks(
             layers, ids[0], candidate_ids, SEARCH_DEPTH_BACKWARD, forward=False
         )
@@ -212,7 +227,7 @@ def correct_route(
             ids[:0] = path[:-1]
         else:
             path, found = bfs_roadblocks(
-                layers, start.id, ids[:FORWARD_TARGETS], SEARCH_DEPTH_FORWARD, forward=True
+                layers, start, ids[:FORWARD_TARGETS], SEARCH_DEPTH_FORWARD, forward=True
             )
             if found:
                 end_idx = int(np.argmax(np.array(ids) == path[-1]))
@@ -242,5 +257,7 @@ __all__ = [
     "correct_route",
     "current_roadblock_candidates",
     "dedupe_route",
+    "fixed_route",
     "remove_route_loops",
+    "route_start",
 ]
