@@ -39,14 +39,9 @@ def _agree(a: Any, b: Any) -> list[str]:
     return bad
 
 
-def run_metric_cache_bench(
-    path: str, limit: int | None = None, versions: tuple[str, ...] = ("v1", "v2")
-) -> dict[str, Any]:
-    """Time ours and the reference metric cache on the scenes of the cache at ``path``."""
+def _first_scenes(path: str, limit: int | None) -> tuple[Any, list[str], list[Any]]:
+    """(cache, tokens, scenes) of the first ``limit`` scenes (all by default) of ``path``."""
     from drift.data.cache import SceneCache
-    from drift.scoring.bench import machine
-    from drift.scoring.curation import PDM_CLOSED, pdm_closed_inputs, store_pdm_closed
-    from drift.scoring.metric_cache import from_scene
 
     if not Path(path).exists():
         raise DriftError(f"{path}: no such scene cache")
@@ -54,7 +49,18 @@ def run_metric_cache_bench(
     tokens = cache.tokens[:limit] if limit is not None else cache.tokens
     if not tokens:
         raise DriftError(f"{path}: no scenes")
-    scenes = [cache.scene(t) for t in tokens]
+    return cache, tokens, [cache.scene(t) for t in tokens]
+
+
+def run_metric_cache_bench(
+    path: str, limit: int | None = None, versions: tuple[str, ...] = ("v1", "v2")
+) -> dict[str, Any]:
+    """Time ours and the reference metric cache on the scenes of the cache at ``path``."""
+    from drift.scoring.bench import machine
+    from drift.scoring.curation import PDM_CLOSED, pdm_closed_inputs, store_pdm_closed
+    from drift.scoring.metric_cache import from_scene
+
+    cache, tokens, scenes = _first_scenes(path, limit)
     inputs = [(cache.map(s.map_name), pdm_closed_inputs(s)) for s in scenes]
     for impl in ("reference", "fast"):  # warm-up: the map's spatial index, imports
         PDM_CLOSED[impl](inputs[0][0], *inputs[0][1])
@@ -125,17 +131,10 @@ def run_curation_bench(
     cache taken as a candidate, with ``pdm_closed`` fast and reference; check both keep the same
     scenes with the same fields, and count the candidates whose human fails NC, DAC or TTC (what
     a filter before PDM-Closed could save)."""
-    from drift.data.cache import SceneCache
     from drift.scoring.bench import machine
     from drift.scoring.curation import annotate
 
-    if not Path(path).exists():
-        raise DriftError(f"{path}: no such scene cache")
-    cache = SceneCache(path)
-    tokens = cache.tokens[:limit] if limit is not None else cache.tokens
-    if not tokens:
-        raise DriftError(f"{path}: no scenes")
-    scenes = [cache.scene(t) for t in tokens]
+    cache, tokens, scenes = _first_scenes(path, limit)
     configs = {
         impl: dict(curation, enabled=True, pdm_closed=impl) for impl in ("reference", "fast")
     }
