@@ -15,6 +15,7 @@ import pytest
 from drift.experiments.bench.scaling_report import build_scaling_report
 from drift.experiments.report.bench import build_bench_report
 from drift.experiments.report.build import build_report_from_data
+from drift.experiments.report.sweeps import build_sweeps_report_from_data, read_sweeps_data
 
 REPORTS = Path(__file__).resolve().parents[1] / "reports"
 TABLES = sorted(REPORTS.glob("*.md"))
@@ -43,7 +44,12 @@ def test_committed_table_is_rederivable(table: Path, tmp_path: Path) -> None:
             f"{table.name}: no per-scene data {source.relative_to(REPORTS)}; regenerate it with "
             "drift-report --runs RUNS --out reports"
         )
-        written = build_report_from_data(source, tmp_path)
+        sweeps = read_sweeps_data(source) if name == "sweeps" else None  # drift-report --sweeps
+        written = (
+            build_report_from_data(source, tmp_path)
+            if sweeps is None
+            else build_sweeps_report_from_data(sweeps, tmp_path)
+        )
     rebuilt = {p.name: p.read_bytes() for p in written}
     for suffix in (".md", ".tex", ".csv"):
         committed = REPORTS / f"{name}{suffix}"

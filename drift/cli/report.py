@@ -6,6 +6,9 @@ latency / train-throughput files instead (<out>/latency_bench-<profile>.{md,tex,
 it, <runs>/bench/*.json are rendered along with the experiments. Each experiment's per-scene
 scores go to <out>/data/<experiment>.json.xz first and its tables are built from that file;
 ``--from-data <out>/data`` rebuilds them from those files alone, byte for byte.
+``--sweeps STUDY [...]`` reports drift-sweep's Optuna studies from ``--storage`` instead
+(<out>/sweeps.{md,tex,csv}, <out>/data/sweeps.json.xz, figures; docs/sweeps.md); without it,
+the studies that drift-sweep best has scored under <runs>/sweeps are reported with the rest.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import argparse
 import sys
 
 from drift.cli import add_wait, make_parser, run
+from drift.cli.sweep import DEFAULT_STORAGE
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "drift-report --runs runs --out reports",
             "drift-report --from-data reports/data --out reports",
+            "drift-report --sweeps alpha_mix drift_temperature --out reports",
         ],
     )
     parser.add_argument("--runs", default="runs", help="run directory root")
@@ -35,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--from-data", nargs="+", default=[], metavar="PATH",
                         help="rebuild the tables from report data files (<out>/data/*.json.xz, "
                              "or a folder of them) alone, without the runs")  # fmt: skip
+    parser.add_argument("--sweeps", nargs="+", default=[], metavar="STUDY",
+                        help="drift-sweep studies in --storage: only these (docs/sweeps.md)")  # fmt: skip
+    parser.add_argument("--storage", default=DEFAULT_STORAGE,
+                        help="the Optuna storage of --sweeps (as drift-sweep's --storage)")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="tables only, no figures")
     parser.add_argument("--wandb", action="store_true", help="also log the tables to wandb")
     parser.add_argument("--wandb-mode", default="offline", help="wandb mode: offline or online")
@@ -58,20 +67,17 @@ def _report(args: argparse.Namespace) -> int:
 
     from drift.errors import DriftError
     from drift.experiments.report.bench import build_bench_report, find_bench
-    from drift.experiments.report.build import (
-        build_report,
-        build_sweep_report,
-        find_experiments,
-        log_wandb,
-    )
+    from drift.experiments.report.build import build_report, find_experiments, log_wandb
+    from drift.experiments.report.sweeps import build_sweeps_report, studies_with_best
 
     if args.from_data:
-        if args.bench or args.experiment:
+        if args.bench or args.experiment or args.sweeps:
             raise DriftError(
-                "--from-data rebuilds from data files alone: drop --bench / --experiment"
+                "--from-data rebuilds from data files alone: drop --bench / --experiment / --sweeps"
             )
         from drift.experiments.report.build import build_report_from_data
         from drift.experiments.report.report_data import find_experiment_data
+        from drift.experiments.report.sweeps import build_sweeps_report_from_data, read_sweeps_data
 
         files = []
         for item in args.from_data:
@@ -80,8 +86,21 @@ def _report(args: argparse.Namespace) -> int:
                 raise DriftError(f"{item}: no report data files (*.json.xz) in this folder")
             files += found_data
         for data_path in files:
-            for path in build_report_from_data(data_path, args.out):
+            sweeps = read_sweeps_data(data_path)
+            rebuilt = (
+                build_report_from_data(data_path, args.out)
+                if sweeps is None
+                else build_sweeps_report_from_data(sweeps, args.out)
+            )
+            for path in rebuilt:
                 print(f"wrote {path}")
+        return 0
+    if args.sweeps:
+        if args.bench or args.experiment:
+            raise DriftError("--sweeps reports Optuna studies only: drop --bench / --experiment")
+        studies = [(args.storage, name) for name in dict.fromkeys(args.sweeps)]
+        for path in build_sweeps_report(studies, args.out, args.runs, not args.no_figures):
+            print(f"wrote {path}")
         return 0
     if args.bench:
         if args.experiment:
@@ -102,7 +121,8 @@ def _report(args: argparse.Namespace) -> int:
                 f"{', '.join(p.name for p in found) or '(none)'}"
             )
         found = [p for p in found if p.name in wanted]
-    sweeps = [] if args.experiment else build_sweep_report(args.runs, args.out)
+    scored = [] if args.experiment else studies_with_best(args.runs)
+    sweeps = build_sweeps_report(scored, args.out, args.runs, not args.no_figures) if scored else []
     bench_files = [] if args.experiment else find_bench(args.runs)
     bench = build_bench_report(bench_files, args.out) if bench_files else []
     if not found and not sweeps and not bench:
