@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from drift.cli import add_no_progress, add_wait, make_parser, run
 
@@ -86,6 +87,19 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="score one scene at a time on the reference path (slow; same answer)",
     )
+    parser.add_argument(
+        "--proposals",
+        action="store_true",
+        help="also diagnose the file's K proposals, each scored as the plan (PDMS, EPDMS, fast "
+        "scorer): proposals.csv (per scene: final, oracle best-of-K, mean, median, random "
+        "proposal, diversity, min-ADE/FDE, prior coverage, collapse, hull) and "
+        "proposals_summary.json (means with 95%% CIs, aggregation gap) in --out",
+    )
+    parser.add_argument(
+        "--no-prior",
+        action="store_true",
+        help="with --proposals: skip the prior-set coverage (no prior is computed)",
+    )
     add_no_progress(parser)
     add_wait(parser)
     return parser
@@ -102,11 +116,21 @@ def main(argv: list[str] | None = None) -> int:
     from drift.data.workers import check_workers
     from drift.errors import DriftError
     from drift.scoring.evaluate import evaluate, write_scores
+    from drift.scoring.proposals import (
+        FILES,
+        load_proposal_predictions,
+        proposal_diagnostics,
+        proposal_line,
+    )
 
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     if not metrics or set(metrics) - {"pdms", "epdms"}:
         raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")
     check_workers(args.workers)
+    if args.no_prior and not args.proposals:
+        raise DriftError("--no-prior applies to --proposals only; add --proposals or drop it")
+    if args.proposals:
+        load_proposal_predictions(args.predictions)  # refused before any scoring
     # checked and locked before the scoring: one run per --out, never a failed write at the end
     with output(args.out, "dir", "drift-eval", args.wait):
         cache = SceneCache(args.scenes)
@@ -129,6 +153,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.submission_entry is not None:
             meta["submission_entry"] = args.submission_entry
         summary = write_scores(args.out, results, meta)
+        if not args.proposals:
+            for name in FILES:  # an earlier --proposals run's: one run's files per --out
+                (Path(args.out) / name).unlink(missing_ok=True)
+        else:
+            diagnosed = proposal_diagnostics(
+                args.scenes, args.predictions, args.out, not args.no_prior, args.workers,
+                not args.no_progress,
+            )  # fmt: skip
     for name in metrics:
         s = summary[name]
         low, high = s["score_ci95"]
@@ -136,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{name.upper()} {s['score']:.4f} (95% CI {low:.4f}-{high:.4f}) on {s['scenes']} scenes; {subs}"
         )
+    if args.proposals:
+        print(proposal_line(diagnosed))
     return 0
 
 
