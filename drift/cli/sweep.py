@@ -3,6 +3,7 @@
   drift-sweep create --space sweeps/alpha_mix.yaml [--profile cpu] [--set KEY=VALUE]
   drift-sweep run --study alpha_mix --trials 40      (any number of workers on one study)
   drift-sweep best --study alpha_mix                 (the best trial by val, re-scored on test)
+  drift-report --sweeps alpha_mix                    (reports/sweeps.{md,tex,csv} and figures)
 
 The objective is the val split, never test. Storage: journal:PATH (default
 journal:runs/sweeps/optuna.journal; one host or NFS) or an RDB URL (postgresql://…, sqlite:///…).
@@ -196,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         _print_best(summary)
         print(f"best on test: {best_summary_path(args.runs, args.study)}")
+        print(f"report: drift-report --sweeps {args.study} --storage {args.storage} "
+              f"--runs {args.runs}")  # fmt: skip
     return 0
 
 
