@@ -95,7 +95,8 @@ class Registry:
 
 ENCODERS = Registry(
     "encoder",
-    "Encoder: camera history (B, 4, 3, H, W) float → scene tokens (B, S, D).",
+    "Encoder: its batch input batch[reads] (camera history 'frames' (B, 4, 3, H, W) float, or "
+    "the privileged 'bev' raster (B, C, H, W) float) → scene tokens (B, S, D).",
     "components.encoders",
 )
 GENERATORS = Registry(
@@ -123,7 +124,8 @@ PLANNERS = Registry(
     "Planner: a class with from_config(model config, PCA decoder, anchors or None) → module; "
     "forward(batch, alpha (B, K) or None, noise) → {'trajectory' (B, 8, 3), 'h', 'x', 'p', "
     "'alpha'}; propose(batch, alpha=None, noise=None) runs it on its own proposal set, "
-    "proposal_alpha(B) → (B, K) or None; class attributes takes_frames, proposes, loss_weights.",
+    "proposal_alpha(B) → (B, K) or None; inputs(model config) → {batch input: its spec}; class "
+    "attributes proposes, loss_weights.",
     "components.planners",
 )
 AGENTS = Registry(
@@ -152,9 +154,14 @@ def load_components() -> None:
 # and class attributes every registered entry has. tests/test_registry.py checks every
 # registered name against its registry's protocol, and the shapes by calling a tiny instance.
 class Encoder(Protocol):
-    """frames (B, 4, 3, H, W) float in [0, 1] → scene tokens (B, S, dim)."""
+    """batch[reads] → scene tokens (B, S, dim). ``reads``: the batch input it encodes, "frames"
+    (B, 4, 3, H, W) float in [0, 1] or "bev" (B, C, H, W) float 0/1 (drift/train/data.py makes
+    it). An encoder whose input has parameters has a classmethod ``input_spec(args)`` giving the
+    dataset what it needs to make it (``bev``: the raster's BevSpec)."""
 
-    def forward(self, frames: Any) -> Any: ...
+    reads: ClassVar[str]
+
+    def forward(self, inputs: Any) -> Any: ...
 
 
 class Generator(Protocol):
@@ -194,16 +201,20 @@ class Loss(Protocol):
 
 
 class Planner(Protocol):
-    """See PLANNERS. ``takes_frames``: it reads the camera history (the dataset loads frames);
-    ``proposes``: it has a proposal set (α per proposal, stage 1 trains the generator);
-    ``loss_weights``: fixed loss weights, or None for the config's stage weights."""
+    """See PLANNERS. ``inputs(model_cfg)``: the sensor inputs it reads from a batch, name → the
+    spec the dataset makes it with (None: no parameters), e.g. {"frames": None}, {"bev": BevSpec},
+    {} for ego_mlp (drift/train/data.py SceneDataset); ``proposes``: it has a proposal set (α per
+    proposal, stage 1 trains the generator); ``loss_weights``: fixed loss weights, or None for
+    the config's stage weights."""
 
-    takes_frames: ClassVar[bool]
     proposes: ClassVar[bool]
     loss_weights: ClassVar[dict[str, float] | None]
 
     @classmethod
     def from_config(cls, model_cfg: Any, pca: Any, anchors: Any) -> Any: ...
+
+    @classmethod
+    def inputs(cls, model_cfg: Any) -> dict[str, Any]: ...
 
     def forward(self, batch: dict, alpha: Any, noise: Any) -> dict: ...
 

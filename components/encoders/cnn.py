@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from drift.model.blocks import cell_tokens, conv_stack
 from drift.ranges import COUNT
 from drift.registry import ENCODERS
 
@@ -18,6 +19,7 @@ NUM_FRAMES = 4  # navsim.md §1.3: 4 history frames
 
 @ENCODERS.register("cnn")
 class CNNEncoder(nn.Module):
+    reads = "frames"  # the batch input it encodes (drift/train/data.py)
     # checked when the config is built (drift/ranges.py); frames: of the 4 history frames
     ARG_RANGES = {"dim": COUNT, "channels": COUNT, "max_cells": COUNT, "frames": "[1, 4]"}
 
@@ -32,17 +34,8 @@ class CNNEncoder(nn.Module):
         if not 1 <= frames <= NUM_FRAMES:
             raise ValueError(f"cnn frames={frames}: use 1 … {NUM_FRAMES} of the history frames")
         self.frames = frames  # the most recent ones (2: previous + current, as Drive-JEPA)
-        layers: list[nn.Module] = []
-        previous = 3
-        for width in channels:  # each block halves the resolution
-            layers += [
-                nn.Conv2d(previous, width, 3, stride=2, padding=1),
-                nn.GroupNorm(min(8, width), width),
-                nn.GELU(),
-            ]
-            previous = width
-        self.backbone = nn.Sequential(*layers)
-        self.project = nn.Linear(previous, dim)
+        self.backbone = conv_stack(3, tuple(channels))  # each block halves the resolution
+        self.project = nn.Linear(channels[-1] if channels else 3, dim)
         self.frame_embedding = nn.Parameter(torch.zeros(NUM_FRAMES, dim))
         self.cell_embedding = nn.Parameter(torch.zeros(max_cells, dim))
         nn.init.normal_(self.frame_embedding, std=0.02)
@@ -54,18 +47,13 @@ class CNNEncoder(nn.Module):
         """Smallest sizes for tests (registry-parametrized)."""
         return {"dim": 16, "channels": (8, 16)}
 
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
         """frames (B, 4, 3, H, W) → scene tokens (B, 4·h·w, D)."""
-        frames = frames[:, frames.shape[1] - self.frames :]
+        frames = inputs[:, inputs.shape[1] - self.frames :]
         batch, num_frames = frames.shape[:2]
         features = self.backbone(frames.flatten(0, 1))  # (B·4, C, h, w)
         cells = features.shape[-2] * features.shape[-1]
-        if cells > self.cell_embedding.shape[0]:
-            raise ValueError(
-                f"{cells} feature cells per frame exceed max_cells={self.cell_embedding.shape[0]}; raise it or add a conv block"
-            )
-        tokens = self.project(features.flatten(2).transpose(1, 2))  # (B·4, h·w, D)
-        tokens = tokens + self.cell_embedding[:cells]
+        tokens = cell_tokens(features, self.project, self.cell_embedding)  # (B·4, h·w, D)
         tokens = (
             tokens.reshape(batch, num_frames, cells, self.dim)
             + self.frame_embedding[:num_frames, None]

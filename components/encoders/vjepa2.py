@@ -188,6 +188,7 @@ class VJEPA2Encoder(nn.Module):
             (crop_size, 2·crop_size), Drive-JEPA's 1:2 aspect (256 × 512 at crop 256, methods.md §4).
     """
 
+    reads = "frames"  # the batch input it encodes (drift/train/data.py)
     # checked when the config is built (drift/ranges.py); frames: of the 4 history frames
     ARG_RANGES = {"dim": COUNT, "pool": COUNT, "frames": "[1, 4]", "native_size": COUNT}
     requires = ("transformers",)  # optional dependency (extra "vjepa") a test can importorskip
@@ -298,9 +299,9 @@ class VJEPA2Encoder(nn.Module):
         images = (images - self.mean) / self.std
         return images.view(batch, count, 3, *self.size)
 
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
         """frames (B, 4, 3, H, W) float in [0, 1] → scene tokens (B, S, D)."""
-        clip = self.preprocess(frames)
+        clip = self.preprocess(inputs)
         tokens = self.backbone(pixel_values_videos=clip).last_hidden_state  # (B, T'·gh·gw, C)
         if self.pool > 1:
             batch, _, channels = tokens.shape

@@ -23,7 +23,6 @@ HIDDEN = 512  # NAVSIM ego_status_mlp_agent: hidden_layer_dim 512
 class EgoStatusMLP(nn.Module):
     """command (B, 4), ego (B, 4) → {"trajectory": (B, 8, 3)}."""
 
-    takes_frames = False  # no camera: the dataset skips the frames (drift/train/data.py)
     proposes = False  # no proposal set: one stage, no α, no noise
     loss_weights = {"trajectory": 1.0}  # navsim.md §5.1: the ego MLP's only loss is on its poses
     noise_dim = None
@@ -41,6 +40,10 @@ class EgoStatusMLP(nn.Module):
     @classmethod
     def from_config(cls, model_cfg: Any, pca: nn.Module, anchors: Any = None) -> EgoStatusMLP:
         return cls()
+
+    @classmethod
+    def inputs(cls, model_cfg: Any) -> dict[str, Any]:
+        return {}  # no sensors: the dataset makes no frames or rasters (drift/train/data.py)
 
     def proposal_alpha(self, batch_size: int) -> None:
         return None  # no proposal set

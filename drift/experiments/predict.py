@@ -63,7 +63,7 @@ def predict_checkpoint(
     from drift.train.data import SceneDataset, collate
 
     cfg, model, pca = load_planner(run_dir, overrides or ())
-    dataset = SceneDataset(scenes_dir, pca, progress=progress, with_frames=model.takes_frames)
+    dataset = SceneDataset(scenes_dir, pca, progress=progress, inputs=model.inputs(cfg.model))
     alpha_row = model.proposal_alpha(1)  # (1, K) the planner's proposal set, or None
     poses, proposals = [], []
     size = int(cfg.train.predict_batch_size)

@@ -113,3 +113,32 @@ def mlp(in_dim: int, hidden: int, out_dim: int, layers: int = 2) -> nn.Sequentia
         width = hidden
     modules.append(nn.Linear(width, out_dim))
     return nn.Sequential(*modules)
+
+
+def conv_stack(in_channels: int, widths: tuple[int, ...]) -> nn.Sequential:
+    """Strided 3×3 conv → GroupNorm → GELU blocks, one per width; each halves the resolution
+    (the CPU encoders' backbone: components/encoders/cnn.py, bev.py)."""
+    layers: list[nn.Module] = []
+    previous = in_channels
+    for width in widths:
+        layers += [
+            nn.Conv2d(previous, width, 3, stride=2, padding=1),
+            nn.GroupNorm(min(8, width), width),
+            nn.GELU(),
+        ]
+        previous = width
+    return nn.Sequential(*layers)
+
+
+def cell_tokens(
+    features: torch.Tensor, project: nn.Module, cell_embedding: torch.Tensor
+) -> torch.Tensor:
+    """Feature map (N, C, h, w) → one token per cell (N, h·w, D): projected, plus the learned
+    embedding of its cell (max_cells, D); a map with more cells than embeddings is refused."""
+    cells = features.shape[-2] * features.shape[-1]
+    if cells > cell_embedding.shape[0]:
+        raise ValueError(
+            f"{cells} feature cells per frame exceed max_cells={cell_embedding.shape[0]}; "
+            "raise it or add a conv block"
+        )
+    return project(features.flatten(2).transpose(1, 2)) + cell_embedding[:cells]

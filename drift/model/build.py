@@ -2,7 +2,7 @@
 
 Here, not in drift/train, so that loading a planner for inference (drift/model/checkpoint.py,
 drift-predict) never imports Lightning. What a planner can do is read from its class
-(``takes_frames``, ``proposes``, ``loss_weights``: drift/registry.py, ``Planner``), never from
+(``inputs``, ``proposes``, ``loss_weights``: drift/registry.py, ``Planner``), never from
 its name.
 """
 

@@ -1,8 +1,10 @@
 """The DRIFT planner: encoder + condition tokens + generator + aggregator (paper §III-A).
 
 Built from registry names only (ARCHITECTURE.md: drift/ never imports a concrete component).
-Inputs are a batch dict (drift/train/data.py): frames (B, 4, 3, H, W) float in [0, 1],
-command (B, 4) one-hot, ego (B, 4) = (vx, vy, ax, ay).
+Inputs are a batch dict (drift/train/data.py): the encoder's input ``batch[encoder.reads]``
+(frames (B, 4, 3, H, W) float in [0, 1], or the BEV raster (B, C, H, W)), command (B, 4)
+one-hot, ego (B, 4) = (vx, vy, ax, ay); :meth:`DriftPlanner.inputs` names what the dataset
+must make.
 
 The aggregator gets the generator's ``out["alpha"]``: the input α for `drift` and `none`; for a
 generator with fixed proposal slots (`diffusion`: one mode per anchor) the α of each slot,
@@ -83,13 +85,21 @@ class DriftPlanner(nn.Module):
     parameter depends on it): :meth:`proposal_alpha` is the one place its (B, K) α row is
     built, :meth:`propose` runs the planner on it."""
 
-    takes_frames = True  # the encoder reads the camera history
     proposes = True  # a proposal set: α per proposal, stage 1 trains the generator
     loss_weights = None  # the config's stage weights (drift/train/module.py)
 
     @classmethod
     def from_config(cls, model_cfg: Any, pca: nn.Module, anchors: Any = None) -> DriftPlanner:
         return cls(model_cfg, pca, anchors=anchors)
+
+    @classmethod
+    def inputs(cls, model_cfg: Any) -> dict[str, Any]:
+        """{the encoder's batch input: its spec}: {"frames": None} for the camera encoders,
+        {"bev": BevSpec} for ``bev`` (the encoder's ``input_spec`` of its arguments)."""
+        encoder = ENCODERS.get(model_cfg.encoder.name)
+        spec = getattr(encoder, "input_spec", None)
+        args = check_component_args(ENCODERS, model_cfg.encoder)
+        return {encoder.reads: spec(args) if spec else None}
 
     def __init__(self, model_cfg: Any, pca: nn.Module, anchors: Any = None) -> None:
         super().__init__()
@@ -139,8 +149,9 @@ class DriftPlanner(nn.Module):
     def encoder_pretrained(self) -> bool:
         return bool(getattr(self.encoder, "pretrained", False))
 
-    def scene_tokens(self, frames: torch.Tensor) -> torch.Tensor:
-        return self.scene_projection(self.encoder(frames))
+    def scene_tokens(self, inputs: torch.Tensor) -> torch.Tensor:
+        """The encoder's input (``batch[self.encoder.reads]``) → scene tokens (B, S, dim)."""
+        return self.scene_projection(self.encoder(inputs))
 
     def forward(
         self,
@@ -150,7 +161,7 @@ class DriftPlanner(nn.Module):
         aggregate: bool = True,
     ) -> dict[str, torch.Tensor]:
         """``aggregate=False`` skips the Aggregation Head (stage 1 trains the decoder only)."""
-        scene = self.scene_tokens(batch["frames"])
+        scene = self.scene_tokens(batch[self.encoder.reads])
         nav, ego = self.conditions(batch["command"], batch["ego"])
         out = dict(self.generator(scene, nav, ego, alpha, noise))
         # the generator's α per proposal (module docstring), not necessarily the input α

@@ -1,7 +1,9 @@
 """Training batches from a scene cache (ARCHITECTURE.md data flow, step 2).
 
 A batch is a dict of tensors:
-  frames (B, 4, 3, H, W) float32 in [0, 1]   the 4 history camera frames (planner input)
+  frames (B, 4, 3, H, W) float32 in [0, 1]   the 4 history camera frames (a camera encoder's input)
+  bev (B, C, H, W) float32 0/1                 the privileged BEV raster (the bev encoder's input,
+                                               drift/data/bev.py)
   command (B, 4) float32 one-hot               driving command at the current frame
   ego (B, 4) float32                           (vx, vy, ax, ay), the paper's s_ego (§III-A)
   expert (B, 8, 3) float32                     logged human trajectory (targets)
@@ -10,12 +12,18 @@ A batch is a dict of tensors:
   road_segments (B, S, 4), road_kind (B, S)    drivable-area boundary (road loss)
   index (B,) int64                             row in the dataset (tokens for predictions)
 The small arrays are gathered once when the dataset is made; frames are read from the cache's
-memory-mapped image shards per item.
+memory-mapped image shards per item; BEV rasters are computed once per cache into the
+derived-data cache (drift/data/bev.py ``ensure_bev_file``) and unpacked per item.
+
+Which sensor inputs an item has is the planner's ``inputs(model_cfg)`` (drift/registry.py
+``Planner``): {"frames": None}, {"bev": BevSpec} or {} (ego_mlp), passed as ``inputs``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,9 +31,12 @@ from torch.utils.data import Dataset
 
 from drift.data.cache import SceneCache
 from drift.data.scene import CURRENT_FRAME
+from drift.errors import DriftError
 from drift.model.pca import TrajectoryPCA
 
 PRIOR_SIZE = 32  # paper §IV-A: 32 diverse trajectories per scene
+SENSOR_INPUTS = ("frames", "bev")  # the batch inputs an encoder may read (its ``reads``)
+CAMERA = {"frames": None}  # the default: the camera history, as every camera planner reads
 
 
 class SceneDataset(Dataset):
@@ -40,10 +51,16 @@ class SceneDataset(Dataset):
         with_road: bool = False,
         prior_pool: str | Path | None = None,
         progress: bool = True,
-        with_frames: bool = True,
+        inputs: Mapping[str, Any] = CAMERA,
     ) -> None:
+        unknown = sorted(set(inputs) - set(SENSOR_INPUTS))
+        if unknown:
+            raise DriftError(
+                f"planner inputs {', '.join(unknown)}: the dataset makes only "
+                f"{', '.join(SENSOR_INPUTS)}; give the encoder one of them as its `reads`"
+            )
         self.root = Path(scenes_dir)
-        self.with_frames = with_frames  # off for planners without sensors (ego_mlp)
+        self.with_frames = "frames" in inputs  # off for planners without a camera (ego_mlp, bev)
         self.cache = SceneCache(self.root)
         self.tokens = self.cache.tokens
         commands, egos, experts = [], [], []
@@ -71,6 +88,12 @@ class SceneDataset(Dataset):
                 mask[i, : int(count)] = True
             self.prior_latent = pca.encode(trajectories).astype(np.float32)
             self.prior_mask = mask
+        self.bev = None
+        if "bev" in inputs:
+            from drift.data.bev import BevSpec, load_bev
+
+            spec = inputs["bev"] or BevSpec()  # None: the default raster
+            self.bev = load_bev(self.root, spec, progress=progress)
         self.road = None
         if with_road:
             from drift.data.drivable import ensure_road_file, load_road_file
@@ -93,6 +116,8 @@ class SceneDataset(Dataset):
         if self.with_frames:
             frames = np.array(self.cache.images(token))  # (4, H, W, 3) uint8, a writable copy
             item["frames"] = torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255.0
+        if self.bev is not None:
+            item["bev"] = torch.from_numpy(self.bev.get(token)).float()  # (C, H, W) 0/1
         if self.prior_latent is not None:
             item["prior_latent"] = torch.from_numpy(self.prior_latent[index])
             item["prior_mask"] = torch.from_numpy(self.prior_mask[index])

@@ -86,7 +86,7 @@ def training_budget(cfg: DictConfig) -> dict[str, int]:
     epochs = dict(stages(cfg))
     encoder = cfg.model.encoder
     pretrained = bool((encoder.args.get(encoder.name) or {}).get("weights"))
-    has_encoder = planner_class(cfg).takes_frames
+    has_encoder = bool(planner_class(cfg).inputs(cfg.model))  # an encoder reads a sensor input
     stage1 = epochs.get(1, 0)
     return {
         "stage1_epochs": stage1,
@@ -401,20 +401,21 @@ def _datasets(
     progress: bool,
 ) -> tuple[SceneDataset, SceneDataset | None]:  # fmt: skip
     """The train and val datasets with what the stages' losses need (the drift loss's prior
-    sets, the road loss's raster) and the camera frames when the planner reads them; they write
-    only to the derived-data cache (prior, road), never to the caches."""
+    sets, the road loss's raster) and the sensor inputs the planner reads (camera frames or BEV
+    rasters: its ``inputs``); they write only to the derived-data cache (prior, road, BEV),
+    never to the caches."""
     needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
-    proposes, frames = planner_class(cfg).proposes, planner_class(cfg).takes_frames
+    proposes, inputs = planner_class(cfg).proposes, planner_class(cfg).inputs(cfg.model)
     train_set = SceneDataset(
         scenes_dir, pca, with_prior="drift" in needs and proposes,
-        with_road="road" in needs, progress=progress, with_frames=frames,
+        with_road="road" in needs, progress=progress, inputs=inputs,
     )  # fmt: skip
     val_set = None
     if val_dir is not None:
         val_set = SceneDataset(
             val_dir, pca, with_prior="drift" in needs and proposes,
             with_road="road" in needs, prior_pool=scenes_dir, progress=progress,
-            with_frames=frames,
+            inputs=inputs,
         )  # fmt: skip
     return train_set, val_set
 

@@ -44,7 +44,7 @@ def model_latency(
         cfg, model, pca = load_planner(run_dir, list(overrides or ()))
         device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
         model.to(device)
-        dataset = SceneDataset(scenes_dir, pca, progress=False)
+        dataset = SceneDataset(scenes_dir, pca, progress=False, inputs=model.inputs(cfg.model))
         batch = {k: v.to(device) for k, v in collate([dataset[0]]).items()}
         alpha = model.proposal_alpha(1)  # the planner's own (1, K) α row
         out: dict[str, Any] = {
@@ -59,7 +59,7 @@ def model_latency(
         }
         with torch.inference_mode():
             out["full"] = time_calls(lambda: model(batch, alpha), iterations)
-            scene = model.scene_tokens(batch["frames"])
+            scene = model.scene_tokens(batch[model.encoder.reads])
             nav, ego = model.conditions(batch["command"], batch["ego"])
 
             def module() -> torch.Tensor:

@@ -41,7 +41,7 @@ class LatencyRun:
         self.spec, self.device, self.out, self.log = spec, device, out, log
         self.subjects, self.budget, self.calls, self.warmup = subjects, budget, calls, warmup
         self.batch = inputs(subjects[0].cfg, device, spec.seed)
-        self.scene = subjects[0].model.scene_tokens(self.batch["frames"])
+        self.scene = subjects[0].model.scene_tokens(self.batch[subjects[0].model.encoder.reads])
         self.report: dict[str, Any] = {}
         self.scene_eager: dict[int, Callable] = {}  # id(encoder) → scene-token callable
         for s in subjects:
@@ -56,9 +56,10 @@ class LatencyRun:
 
     def args_for(self, s: Subject, part: str) -> tuple:
         batch = self.batch
-        first = batch["frames"] if part == "full" else self.scene
+        sensor = batch[s.model.encoder.reads]  # frames, or the bev raster
+        first = sensor if part == "full" else self.scene
         if part == "module" and s.model.encoder is not self.subjects[0].model.encoder:
-            first = s.model.scene_tokens(batch["frames"])
+            first = s.model.scene_tokens(sensor)
         return (first, batch["command"], batch["ego"], s.alpha, s.noise)
 
     @staticmethod

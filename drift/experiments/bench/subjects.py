@@ -96,14 +96,34 @@ def generator_config(base: DictConfig, generator: str, k: int | None = None) -> 
 
 def inputs(cfg: DictConfig, device: torch.device, seed: int) -> dict[str, torch.Tensor]:
     """A synthetic batch of 1 with the model's keys (drift/train/data.py): frames (1, 4, 3, H, W)
-    in [0, 1] at the profile's frame size, a "straight" command, ego (vx, vy, ax, ay)."""
+    in [0, 1] at the profile's frame size, a "straight" command, ego (vx, vy, ax, ay), and the
+    BEV raster (1, C, H, W) when the encoder reads one (:func:`bev_raster`)."""
     height, width = frame_size(cfg)
     generator = torch.Generator().manual_seed(seed)
-    return {
+    batch = {
         "frames": torch.rand(1, 4, 3, height, width, generator=generator).to(device),
         "command": torch.tensor([[0.0, 1.0, 0.0, 0.0]], device=device),
         "ego": torch.tensor([[8.0, 0.0, 0.5, 0.0]], device=device),
     }
+    return bev_raster(cfg, batch, 1, generator)
+
+
+# share of the pixels set in a synthetic BEV raster: of the order of the road layer of a real one
+BEV_FILL = 0.1
+
+
+def bev_raster(
+    cfg: DictConfig, batch: dict, batch_size: int, generator: torch.Generator
+) -> dict[str, torch.Tensor]:
+    """``batch`` with a random 0/1 ``bev`` raster (B, C, H, W) of the encoder's spec added when
+    the planner reads one (drawn after every other input, so the other inputs stay the same)."""
+    from drift.model.build import planner_class
+
+    spec = planner_class(cfg).inputs(cfg.model).get("bev")
+    if spec is not None:
+        raster = torch.rand(batch_size, *spec.shape, generator=generator) < BEV_FILL
+        batch["bev"] = raster.float().to(batch["command"].device)
+    return batch
 
 
 def fixed_noise(generator: torch.nn.Module, k: int, seed: int, device: torch.device):  # noqa: ANN202

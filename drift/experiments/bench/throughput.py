@@ -33,7 +33,7 @@ ROAD_SEGMENTS = 256  # boundary segments per scene: of the order the real caches
 def synthetic_train_batch(cfg: Any, pca: Any, batch_size: int, seed: int) -> dict:
     """A batch with every key the stage's losses read (drift/train/data.py), seeded: frames,
     command, ego, expert poses and latent, prior latents + mask, a road corridor ±5 m."""
-    from drift.experiments.bench.subjects import frame_size
+    from drift.experiments.bench.subjects import bev_raster, frame_size
 
     g = torch.Generator().manual_seed(seed)
     height, width = frame_size(cfg)
@@ -59,7 +59,7 @@ def synthetic_train_batch(cfg: Any, pca: Any, batch_size: int, seed: int) -> dic
     )
     command = torch.zeros(b, 4)
     command[:, 1] = 1.0
-    return {
+    batch = {
         "frames": torch.rand(b, 4, 3, height, width, generator=g),
         "command": command,
         "ego": torch.cat([speed, torch.zeros(b, 1), torch.randn(b, 2, generator=g) * 0.5], -1),
@@ -71,6 +71,7 @@ def synthetic_train_batch(cfg: Any, pca: Any, batch_size: int, seed: int) -> dic
         "road_kind": kind[None].expand(b, -1).contiguous(),
         "index": torch.arange(b),
     }
+    return bev_raster(cfg, batch, b, g)  # the BEV raster of a bev encoder, drawn last
 
 
 def _steps(module: Any, batch: dict, steps: int, warmup: int, device: torch.device,
