@@ -157,6 +157,11 @@ def _add_inspection(sub: Any) -> None:
     show.add_argument("cache", help="scene cache directory")
     show.add_argument("--token", default=None, help="scene token (default: the first scene)")
     show.add_argument("--out", required=True, help="figure file: .png, .jpg, .jpeg, .pdf or .svg")
+    show.add_argument(
+        "--bev", default=None, metavar="FILE",
+        help="also draw the bev encoder's input raster (its default 64 × 64 px over 64 m), one "
+        "panel per channel, to FILE (.png, .jpg, .jpeg, .pdf or .svg)",
+    )  # fmt: skip
 
     verify = add_command(
         sub, "verify", "check a scene cache: every file's sha256, the manifest, the shard markers",
@@ -303,7 +308,13 @@ def main(argv: list[str] | None = None) -> int:
         from drift.data.show import show_scene
 
         check_output(args.out, "file")
+        if args.bev is not None:
+            check_output(args.bev, "file")
         print(show_scene(args.cache, args.token, args.out))
+        if args.bev is not None:
+            from drift.data.show import show_bev_raster
+
+            print(show_bev_raster(args.cache, args.token, args.bev))
     elif args.command == "prior":
         from drift.data.prior.build import ensure_prior
         from drift.data.prior.file import draw_prior, load_prior, prior_path

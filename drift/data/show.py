@@ -1,4 +1,5 @@
-"""`drift-data show`: a BEV map of one scene beside its 4 camera frames, as a PNG."""
+"""`drift-data show`: a BEV map of one scene beside its 4 camera frames, as a PNG; with
+``--bev`` also the raster the ``bev`` encoder reads (drift/data/bev.py), one panel per channel."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 
 from drift.data.atomic import atomic_write_with  # noqa: E402
+from drift.data.bev import BEV_CHANNELS, BevSpec, rasterize  # noqa: E402
 from drift.data.cache import SceneCache  # noqa: E402
 from drift.data.geometry import box_corners, global_to_local  # noqa: E402
 from drift.data.map import (  # noqa: E402
@@ -233,13 +235,7 @@ def show_scene(path: str | Path, token: str | None, out: str | Path) -> str:
     SVG by its extension); returns the path written."""
     fmt = figure_format(out)  # before any work: a wrong extension is refused, nothing written
     cache = SceneCache(path)
-    if not len(cache):
-        raise CacheError(f"{path}: empty cache")
-    token = token or cache.tokens[0]
-    if token not in cache:
-        raise CacheError(
-            f"{path}: no scene with token {token!r}; `drift-data info {path}` lists the cache"
-        )
+    token = _scene_token(cache, path, token)
     scene = cache.scene(token)
     frames = np.asarray(cache.images(token))
     fig = plt.figure(figsize=(13, 6.2), dpi=130)
@@ -255,7 +251,57 @@ def show_scene(path: str | Path, token: str | None, out: str | Path) -> str:
         f"speed {scene.ego_speed:.1f} m/s  agents {len(scene.agent_tokens)}",
         fontsize=11,
     )
+    return _save(fig, out, fmt)
+
+
+def _scene_token(cache: SceneCache, path: str | Path, token: str | None) -> str:
+    """``token``, or the cache's first scene; a one-line error for an empty cache or a token
+    it does not hold."""
+    if not len(cache):
+        raise CacheError(f"{path}: empty cache")
+    token = token or cache.tokens[0]
+    if token not in cache:
+        raise CacheError(
+            f"{path}: no scene with token {token!r}; `drift-data info {path}` lists the cache"
+        )
+    return token
+
+
+def _save(fig, out: str | Path, fmt: str) -> str:  # noqa: ANN001
+    """Write ``fig`` atomically in ``fmt``, close it; returns the path written."""
     out = Path(out)
     atomic_write_with(out, lambda handle: fig.savefig(handle, format=fmt, bbox_inches="tight"))
     plt.close(fig)
     return str(out)
+
+
+def show_bev_raster(
+    path: str | Path, token: str | None, out: str | Path, spec: BevSpec | None = None
+) -> str:
+    """Write the ``bev`` encoder's input raster of one scene (``spec``: a drift.data.bev.BevSpec,
+    default the encoder's default) to ``out``: one panel per channel, forward up, left left,
+    the rear axle marked; returns the path written."""
+    fmt = figure_format(out)
+    spec = spec or BevSpec()
+    cache = SceneCache(path)
+    scene = cache.scene(_scene_token(cache, path, token))
+    raster = rasterize(scene, cache.map(scene.map_name), spec)  # (C, H, W) 0/1
+    columns = 5
+    rows = -(-len(BEV_CHANNELS) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(2.4 * columns, 2.6 * rows), dpi=110)
+    extent = (spec.lateral_m, -spec.lateral_m, -spec.behind_m, spec.ahead_m)  # y left → right
+    for ax, name, layer in zip(axes.flat, BEV_CHANNELS, raster, strict=False):
+        ax.imshow(layer, cmap="gray_r", vmin=0, vmax=1, extent=extent, interpolation="nearest")
+        ax.plot(0.0, 0.0, marker="^", color=COLORS["ego"], ms=5)
+        ax.set_title(f"{name} ({int(layer.sum())} px)", fontsize=8)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    for ax in list(axes.flat)[len(BEV_CHANNELS) :]:
+        ax.axis("off")
+    row_m, col_m = spec.metres_per_pixel
+    fig.suptitle(
+        f"{scene.token}: bev encoder input {spec.height}×{spec.width} px, {row_m:g} × {col_m:g} m "
+        f"per px, {spec.ahead_m:g} m ahead, {spec.behind_m:g} m behind, ±{spec.lateral_m:g} m",
+        fontsize=9,
+    )
+    return _save(fig, out, fmt)
