@@ -5,6 +5,7 @@ title: PDMS against the α mix of the 48 proposals
 kind: sweep
 reference: paper_mix
 split: test
+proposals: true      # the same proposal diagnostics columns per cell (drift/scoring/proposals.py)
 x_label: α mix (α:count)
 cells:
   - {name: a05_48, label: "0.5:48", x: "0.5:48", inference: ["model.inference.alphas=[0.5]", "model.inference.counts=[48]"]}

@@ -5,6 +5,7 @@ title: PDMS against the proposal count K
 kind: sweep
 reference: k48
 split: test
+proposals: true      # the same proposal diagnostics columns per cell (drift/scoring/proposals.py)
 x_label: proposals K
 cells:
   - {name: k1, label: "1", x: 1, inference: ["model.inference.alphas=[0.5]", "model.inference.counts=[1]"]}

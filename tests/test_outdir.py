@@ -136,10 +136,10 @@ COMMANDS = {
               "drift.experiments.bench.latency:run_latency"),
     "ablate-runs": ("ablate", "--grid {grid} --profile smoke --train-scenes {scenes} "
                     "--test-scenes {scenes} --runs {out} --no-progress", "dir",
-                    "drift.experiments.grid.ablate:run_grid_jobs"),
+                    "drift.experiments.grid.jobs:run_grid_jobs"),
     "ablate-reports": ("ablate", "--grid {grid} --profile smoke --train-scenes {scenes} "
                        "--test-scenes {scenes} --runs {root}/runs --reports {out} --no-progress",
-                       "dir", "drift.experiments.grid.ablate:run_grid_jobs"),
+                       "dir", "drift.experiments.grid.jobs:run_grid_jobs"),
     "sweep": ("sweep", "run --storage journal:{root}/j.journal --study s --trials 1 --runs {out} "
               "--train-scenes {scenes} --val-scenes {scenes} --no-progress", "dir",
               "drift.experiments.sweep.worker:run_worker"),

@@ -66,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     from drift.data.outdir import OutputLock, check_output
     from drift.data.workers import check_workers
     from drift.errors import ConfigError
-    from drift.experiments.grid.ablate import default_jobs, run_grid_jobs
     from drift.experiments.grid.grid import load_grid
+    from drift.experiments.grid.jobs import default_jobs, run_grid_jobs
     from drift.experiments.report.build import build_report
     from drift.experiments.runs import Splits, resolve_splits
 

@@ -213,3 +213,15 @@ def score_split(
         "predictions": str(predictions_path),
     }
     return write_scores(out_dir, results, meta)
+
+
+def diagnose_split(root: Path, split: str, scenes: Path, progress: bool) -> dict | None:
+    """The proposal diagnostics of a cell's predictions (``proposals/<split>/``), or None when
+    the planner has no proposal set (an agent, ``generator=none``, the ego-status MLP)."""
+    from drift.data.predictions import load_predictions
+    from drift.scoring.proposals import proposal_diagnostics
+
+    predictions = root / "predictions" / f"{split}.npz"
+    if "proposals" not in load_predictions(predictions):
+        return None
+    return proposal_diagnostics(scenes, predictions, root / "proposals" / split, progress=progress)

@@ -4,8 +4,11 @@ Layout (ARCHITECTURE.md run directory): ``<runs>/<experiment>/grid.json`` (the g
 seeds and overrides of the run) and one folder per cell and training seed,
 ``<runs>/<experiment>/<cell>/seed_<s>/`` with ``cell.json`` (what it ran: training run,
 overrides, seeds, config hash), ``predictions/<split>.npz``, ``scores/<split>/scores_{pdms,
-epdms}.csv`` + ``summary.json``, ``latency.json`` for latency cells, and ``summary.json`` last:
-a cell whose ``summary.json`` exists is done and is never recomputed.
+epdms}.csv`` + ``summary.json``, ``latency.json`` for latency cells, in a grid with
+``proposals: true`` ``proposals/<split>/proposals.csv`` + ``proposals_summary.json`` (every
+proposal scored, drift/scoring/proposals.py), and ``summary.json`` last: a cell whose
+``summary.json`` exists is done and is never recomputed (a done cell of a grid that asks for
+proposal diagnostics and has none yet gets them added, its scores untouched).
 
 Workers: each cell is claimed with a non-blocking file lock (``filelock``; the OS drops it when
 a worker dies, so a killed cell is simply redone by the next worker that reaches it). Several
@@ -49,10 +52,14 @@ class Task:
     seed: int
     cfg: DictConfig | None  # the trained model's config; None for an agent cell
     root: Path
+    diagnose: bool = False  # the grid asks for proposal diagnostics (grid key ``proposals``)
 
     @property
     def done(self) -> bool:
-        return (self.root / "summary.json").exists()
+        path = self.root / "summary.json"
+        if not path.exists():
+            return False
+        return not self.diagnose or "proposals" in json.loads(path.read_text())
 
 
 def cell_config(cell: Cell, profile: str, overrides: list[str], seed: int) -> DictConfig:
@@ -83,6 +90,7 @@ def plan_tasks(
 
     tasks = []
     for cell in grid.cells:
+        diagnose = grid.proposals and not cell.latency
         path_name(cell.name, "cell name")  # <experiment>/<cell>/ (a Grid built in code too)
         if cell.agent is not None:
             if cell.inference or cell.latency:  # as load_grid: an agent has no model to set
@@ -95,12 +103,13 @@ def plan_tasks(
                     f"cell {cell.name!r}: unknown agent {cell.agent!r}; valid agents: "
                     f"{', '.join(AGENTS.names())}"
                 )
-            tasks.append(Task(cell, 0, None, experiment_dir / cell.name / "seed_0"))
+            tasks.append(Task(cell, 0, None, experiment_dir / cell.name / "seed_0", diagnose))
             continue
         for seed in seeds:
             cfg = cell_config(cell, profile, overrides, seed)
             check_inference(cell, cfg)
-            tasks.append(Task(cell, seed, cfg, experiment_dir / cell.name / f"seed_{seed}"))
+            root = experiment_dir / cell.name / f"seed_{seed}"
+            tasks.append(Task(cell, seed, cfg, root, diagnose))
     return tasks
 
 
@@ -146,9 +155,15 @@ def check_existing(task: Task) -> None:
 def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool) -> None:
     """Train (or reuse) the model, predict the grid's split, score it; summary.json last."""
     from drift.experiments.predict import predict_agent, predict_checkpoint
-    from drift.experiments.runs import score_split
+    from drift.experiments.runs import diagnose_split, score_split
 
     scenes = splits.get(grid.split)
+    done = task.root / "summary.json"
+    if done.exists():  # done before the grid asked for proposal diagnostics: add them only
+        summary = json.loads(done.read_text())
+        summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
+        atomic_write_json(done, summary)
+        return
     train_dir = None
     if task.cfg is not None:
         train_dir = ensure_trained(task.cfg, runs, splits, progress)
@@ -178,6 +193,8 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
             )  # fmt: skip
         scores = score_split(scenes, predictions, task.root / "scores" / grid.split, progress)
         summary.update({k: scores[k] for k in ("pdms", "epdms")})
+        if task.diagnose:
+            summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
     if train_dir is not None:
         times = train_dir / "train_time.json"
         summary["train_time"] = json.loads(times.read_text()) if times.exists() else {}
@@ -308,87 +325,4 @@ def run_grid(
         if pending and not progressed:
             time.sleep(WAIT_S)  # the rest are held by other workers: wait for them to finish
     bar.close()
-    return experiment_dir
-
-
-def _worker(args: tuple) -> None:  # pragma: no cover - runs in a spawned process
-    import sys
-
-    from drift.errors import DriftError
-    from drift.experiments.grid.grid import load_grid
-
-    grid_file, profile, seeds, runs, splits, overrides, threads = args
-    import torch
-
-    torch.set_num_threads(threads)
-    try:
-        run_grid(load_grid(grid_file), profile, seeds, runs, splits, overrides, progress=False)
-    except DriftError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(exc.exit_code)
-
-
-def default_jobs() -> int:
-    """2 workers on a CPU machine with ≥ 2 cores (1-thread torch is as fast per process as
-    2 threads here for these small models, so 2 processes train 2 cells at once); 1 on a GPU."""
-    import os
-
-    import torch
-
-    if torch.cuda.is_available():
-        return 1
-    return 2 if (os.cpu_count() or 1) >= 2 else 1
-
-
-def run_grid_jobs(
-    grid: Grid,
-    profile: str,
-    seeds: list[int],
-    runs: str | Path,
-    splits: Splits,
-    overrides: list[str] | None = None,
-    jobs: int = 1,
-    progress: bool = True,
-) -> Path:
-    """run_grid in ``jobs`` worker processes on one run directory (cells split by their locks);
-    torch threads per worker = cores // jobs. One bar over cells in this process."""
-    import multiprocessing
-    import os
-
-    from drift.data.workers import sigterm_as_interrupt, stop_processes, worker_process
-
-    overrides = list(overrides or [])
-    if jobs <= 1:
-        return run_grid(grid, profile, seeds, runs, splits, overrides, progress)
-    runs = Path(runs)
-    experiment_dir, tasks = prepare_experiment(grid, profile, seeds, overrides, runs)
-    threads = max(1, (os.cpu_count() or 1) // jobs)
-    context = multiprocessing.get_context("spawn")
-    args = (str(grid.path), profile, seeds, str(runs), splits, overrides, threads)
-    workers = [context.Process(target=worker_process, args=(_worker, args)) for _ in range(jobs)]
-    bar = tqdm(total=len(tasks), desc=f"grid {grid.name} ({jobs} workers)", unit="cell",
-               disable=not progress)  # fmt: skip
-    # Ctrl-C and SIGTERM stop the workers (drift/data/workers.py): a killed cell holds no lock
-    # and is redone by the next run; finished cells are kept
-    with sigterm_as_interrupt():
-        try:
-            for worker in workers:
-                worker.start()
-            while any(w.is_alive() for w in workers):
-                done = sum(t.done for t in tasks)
-                if done != bar.n:
-                    bar.update(done - bar.n)
-                time.sleep(2.0)
-        except BaseException:
-            stop_processes(workers)
-            raise
-        finally:
-            bar.update(sum(t.done for t in tasks) - bar.n)
-            bar.close()
-    failed = [w.exitcode for w in workers if w.exitcode != 0]
-    if failed:
-        raise DriftError(
-            f"{len(failed)} of {jobs} grid workers failed (exit codes {failed}); finished "
-            "cells are kept: fix the error above and rerun the same command to resume"
-        )
     return experiment_dir

@@ -7,6 +7,7 @@ A grid file::
     kind: ablation          # ablation | comparison | robustness | sweep | latency (report layout)
     reference: full         # rows get a paired bootstrap interval of their difference to it
     split: test             # the split every cell is scored on
+    proposals: true         # also diagnose every cell's proposals (drift/scoring/proposals.py)
     cells:
       - {name: full, label: Full DRIFT}
       - {name: mean48, label: Mean of 48 proposals, from: full,
@@ -34,7 +35,9 @@ from drift.errors import ConfigError
 from drift.names import path_name
 
 KINDS = ("ablation", "comparison", "robustness", "sweep", "latency")
-GRID_KEYS = {"name", "title", "kind", "reference", "split", "cells", "paper_table", "x_label"}
+GRID_KEYS = {
+    "name", "title", "kind", "reference", "split", "cells", "paper_table", "x_label", "proposals",
+}  # fmt: skip
 CELL_KEYS = {
     "name", "label", "train", "from", "inference", "predict_seed", "agent", "privileged",
     "latency", "x",
@@ -67,6 +70,7 @@ class Grid:
     path: Path
     paper_table: str = ""
     x_label: str = ""
+    proposals: bool = False  # issue 16: score every proposal, diversity, where the plan lies
     raw: dict = field(default_factory=dict, compare=False)
 
     def cell(self, name: str) -> Cell:
@@ -208,6 +212,7 @@ def load_grid(name_or_path: str | Path) -> Grid:
         raise ConfigError(f"{path}: reference {reference!r} names no cell of this grid")
     # <runs>/<grid>/ and <reports>/<grid>.md: a folder and file name (drift/names.py)
     grid_name = path_name(_text(raw.get("name", path.stem), f"{path}: name"), f"{path}: grid name")
+    proposals = _typed(raw.get("proposals", False), bool, f"{path}: proposals")
     split = raw.get("split", "test")
     if split not in SPLITS:
         raise ConfigError(f"{path}: split {split!r}; valid: {', '.join(SPLITS)}")
@@ -221,5 +226,6 @@ def load_grid(name_or_path: str | Path) -> Grid:
         path=path,
         paper_table=_text(raw.get("paper_table", ""), f"{path}: paper_table"),
         x_label=_text(raw.get("x_label", ""), f"{path}: x_label"),
+        proposals=proposals,
         raw=raw,
     )

@@ -4,21 +4,16 @@ and figures; sweep and bench reports; optional wandb upload."""
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
-from typing import Any
 
 from drift.data.atomic import atomic_write_bytes
 from drift.errors import DriftError
 from drift.experiments.report.experiment import Experiment, common_tokens, load_experiment
 from drift.experiments.report.render import csv_text, latex, markdown
 from drift.experiments.report.tables import (
-    Table,
     bootstrap_mean,
-    interval,
     latency_table,
     metadata,
-    pct,
     robustness_table,
     scored_table,
 )
@@ -51,6 +46,9 @@ def _figures(experiment: Experiment, out: Path) -> list[Path]:
         if train and (Path(train) / "manifest.json").exists() and prior_path(train).exists():
             path = figure_dir / f"{experiment.name}_prior.png"
             made.append(Path(prior_figure(train, path)))
+    from drift.experiments.report.proposals import proposal_figures
+
+    made += proposal_figures(experiment, figure_dir)  # none without proposal diagnostics
     if experiment.kind == "sweep":
         cells = [c for c in experiment.done_cells() if "pdms" in c.scores]
         tokens = common_tokens(cells, "pdms")
@@ -137,6 +135,9 @@ def write_tables(experiment: Experiment, out: Path, made: list[Path]) -> list[Pa
         tables = [scored_table(experiment, "v1")]
         if experiment.kind == "ablation":
             tables.append(scored_table(experiment, "v2"))
+    from drift.experiments.report.proposals import proposal_tables
+
+    tables += proposal_tables(experiment)  # a grid with proposals: true (issue 16)
     written = []
     for suffix, text in (
         (".md", markdown(tables, meta, made, out, data_source(experiment.name))),
@@ -167,55 +168,3 @@ def log_wandb(paths: list[Path], project: str = "drift", mode: str = "offline") 
             if rows:
                 run.log({path.stem: wandb.Table(columns=rows[0], data=rows[1:])})
     run.finish()
-
-
-def sweep_table(runs: str | Path) -> tuple[Table, dict[str, Any]] | None:
-    """The best trial of every study under <runs>/sweeps (drift-sweep): its params, its val
-    objective and its test scores (re-scored once, never the objective)."""
-    paths = sorted(Path(runs).glob("sweeps/*/best/summary.json"))
-    if not paths:
-        return None
-    header = ["Study", "Kind", "Trials", "Best params", "Val objective", "Test PDMS [95% CI]",
-              "Test EPDMS"]  # fmt: skip
-    rows, csv_rows, shas, profiles = [], [], set(), set()
-    for path in paths:
-        best = json.loads(path.read_text())
-        test = best["test"]
-        pdms, epdms = test["pdms"], test["epdms"]
-        params = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
-                           for k, v in best["params"].items())  # fmt: skip
-        trials = sum(best.get("trials", {}).values())
-        rows.append([best["study"], best["kind"], str(trials), params,
-                     f"{best['metric'].upper()} {pct(best['val']['score'])}",
-                     f"{pct(pdms['score'])} {interval(*pdms['score_ci95'])}",
-                     pct(epdms["score"])])  # fmt: skip
-        csv_rows.append({"study": best["study"], "kind": best["kind"], "trials": trials,
-                         **{f"param_{k}": v for k, v in best["params"].items()},
-                         "val_metric": best["metric"], "val_score": best["val"]["score"],
-                         "test_pdms": pdms["score"], "test_pdms_ci_low": pdms["score_ci95"][0],
-                         "test_pdms_ci_high": pdms["score_ci95"][1],
-                         "test_epdms": epdms["score"], "test_scenes": pdms["scenes"]})  # fmt: skip
-        shas.add(str(best.get("git_sha", "unknown"))[:10])
-        profiles.add(str(best.get("profile")))
-    caption = "Sweeps: the best trial by val, re-scored on test"
-    notes = ["Scores ×100. The objective is the val split; test is scored once, for the best "
-             "trial only (drift-sweep best)."]  # fmt: skip
-    meta = {"experiment": "sweeps", "profile": ", ".join(sorted(profiles)),
-            "git SHA": ", ".join(sorted(shas))}  # fmt: skip
-    return Table(caption, caption, header, rows, csv_rows, notes), meta
-
-
-def build_sweep_report(runs: str | Path, out: str | Path) -> list[Path]:
-    """<out>/sweeps.{md,tex,csv} when <runs>/sweeps holds finished studies."""
-    found = sweep_table(runs)
-    if found is None:
-        return []
-    table, meta = found
-    out = Path(out)
-    written = []
-    for suffix, text in ((".md", markdown([table], meta, [], out)), (".tex", latex([table], meta)),
-                         (".csv", csv_text([table], meta))):  # fmt: skip
-        path = out / f"sweeps{suffix}"
-        atomic_write_bytes(path, text.encode())
-        written.append(path)
-    return written

@@ -35,6 +35,17 @@ V2_COLUMNS = (
     ("EC", "two_frame_extended_comfort"),
 )
 SCORE_FILES = {"pdms": "scores_pdms.csv", "epdms": "scores_epdms.csv"}
+# per-scene proposal diagnostics of a grid with ``proposals: true`` (drift/scoring/proposals.py),
+# read as one more "metric" of a cell: scores["proposals"][seed][token] = {column: value}
+PROPOSALS = ("proposals", "proposals.csv")
+
+
+def _value(text: str) -> float:
+    """A CSV cell as a number: empty / nan → NaN, a flag written as True / False → 1 / 0."""
+    if text in ("", "nan"):
+        return math.nan
+    flags = {"true": 1.0, "false": 0.0}
+    return flags[text.lower()] if text.lower() in flags else float(text)
 
 
 # ---- reading run directories -------------------------------------------------------------------
@@ -46,11 +57,7 @@ def read_scores(path: Path) -> dict[str, dict[str, float]]:
             token = row["token"]
             if token.startswith("average"):
                 continue
-            out[token] = {
-                k: float(v) if v not in ("", "nan") else math.nan
-                for k, v in row.items()
-                if k not in ("", "token", "valid")
-            }
+            out[token] = {k: _value(v) for k, v in row.items() if k not in ("", "token", "valid")}
     return out
 
 
@@ -151,6 +158,10 @@ def load_experiment(root: str | Path) -> Experiment:
                 path = seed_dir / "scores" / split / filename
                 if path.exists():
                     cell.scores.setdefault(metric, {})[seed] = read_scores(path)
+            folder, filename = PROPOSALS
+            path = seed_dir / folder / split / filename
+            if path.exists():
+                cell.scores.setdefault(folder, {})[seed] = read_scores(path)
         cells.append(cell)
     return Experiment(root, root.name, record, cells)
 

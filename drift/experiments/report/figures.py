@@ -42,7 +42,8 @@ PLAN_COLOR = "#d62728"  # paper Fig. 3: planned trajectory red solid, GT green d
 PICK_COMMANDS = ("left", "straight", "right")
 
 
-def _save(fig: Any, out_png: str | Path) -> Path:
+def save_png(fig: Any, out_png: str | Path) -> Path:
+    """Write ``fig`` as a PNG at DPI atomically and close it (every report figure)."""
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_with(out, lambda handle: fig.savefig(handle, format="png", dpi=DPI))
@@ -147,7 +148,7 @@ def proposals_figure(
     if title:
         fig.suptitle(title, fontsize=11)
     _fill_panels(fig, list(axes.flat)[: len(panels)], half_width, forward)
-    return _save(fig, out_png)
+    return save_png(fig, out_png)
 
 
 def _gather_panels(cache: SceneCache, predictions: dict[str, np.ndarray],
@@ -404,4 +405,4 @@ def curve_figure(
     ax.grid(True, alpha=0.3)
     if any(series):
         ax.legend(fontsize=8, framealpha=0.85)
-    return _save(fig, out_png)
+    return save_png(fig, out_png)

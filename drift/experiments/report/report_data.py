@@ -64,8 +64,10 @@ def experiment_data(experiment: Any, figures: list[str]) -> dict[str, Any]:
                         position[token] = len(tokens)
                         tokens.append(token)
                 index = [position[t] for t in rows]
+                # the scorer's columns a table uses; every column of the proposal diagnostics
+                kept_columns = columns.get(metric) or tuple(next(iter(rows.values()), {}))
                 entry: dict[str, Any] = {
-                    c: [_number(rows[t].get(c, math.nan)) for t in rows] for c in columns[metric]
+                    c: [_number(rows[t].get(c, math.nan)) for t in rows] for c in kept_columns
                 }
                 if index != list(range(len(index))):  # the run's own order, kept exactly
                     entry["index"] = index
