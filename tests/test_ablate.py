@@ -266,6 +266,19 @@ def train60(tmp_path_factory: pytest.TempPathFactory) -> Path:
             ],
         ),  # fmt: skip
         (
+            "proposal_diagnostics",
+            [
+                "Proposal diagnostics: every proposal scored",
+                "| DRIFT | 48 |",
+                "| Truncated diffusion (DiffusionDrive-style) |",
+                "diversity per α group",
+            ],
+        ),  # fmt: skip
+        (
+            "perception_ladder",
+            ["| Ego Status MLP (no perception) |", "| DRIFT, privileged BEV encoder † |"],
+        ),  # fmt: skip
+        (
             "latency",
             [
                 "Module median (ms)",
@@ -287,7 +300,10 @@ def test_shipped_grids_end_to_end(
     assert "Not done yet" not in report
     if grid in ("alpha_mix", "proposal_count"):
         assert (shared / "reports" / "figures" / f"{grid}-smoke_pdms.png").stat().st_size > 0
-    if grid != "main_table":  # inference-only grids reuse Full DRIFT's training run
+    if grid in ("alpha_mix", "proposal_count", "proposal_diagnostics"):
+        assert "every proposal scored" in report
+    if grid not in ("main_table", "proposal_diagnostics", "perception_ladder"):
+        # inference-only grids reuse Full DRIFT's training run
         trained = {json.loads(p.read_text())["train_run"]
                    for p in (shared / "runs" / f"{grid}-smoke").glob("*/seed_0/cell.json")}  # fmt: skip
         assert len(trained) == (3 if grid == "latency" else 1)
