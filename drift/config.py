@@ -277,11 +277,38 @@ def _drop_execution_only(data: dict) -> dict:
     return data
 
 
+def _proposal_loss(data: dict) -> str | None:
+    """The proposal loss of the config's generator (drift/train/module.py proposal_loss)."""
+    from drift.registry import GENERATORS
+
+    name = data.get("model", {}).get("generator", {}).get("name")
+    if name not in GENERATORS.names():
+        return None
+    return getattr(GENERATORS.get(name), "proposal_loss", "drift")
+
+
+def _drop_unweighted_losses(data: dict) -> dict:
+    """Leave out ``losses.<name>`` of a loss whose config says ``hashed_when_unweighted = False``
+    (a ClassVar: a loss added after runs were hashed) while no stage weight names it: then its
+    section is read by nothing, and registering the loss changes no existing config hash."""
+    losses = data.get("losses")
+    if not isinstance(losses, dict):
+        return data
+    weighted = {k for s in STAGE_WEIGHTS if isinstance(losses.get(s), dict) for k in losses[s]}
+    if PROPOSAL in weighted:  # the generator's own loss, weighted as `proposal`
+        weighted.add(_proposal_loss(data))
+    for name, config in loss_sections():
+        if not getattr(config, "hashed_when_unweighted", True) and name not in weighted:
+            losses.pop(name, None)
+    return data
+
+
 def hash_form(data: dict) -> dict:
     """A resolved config (plain dict) with renamed keys under their first names and the
-    :data:`EXECUTION_ONLY` keys left out, in place: what config hashes are taken of, so a rename
-    or an execution switch changes no run's hash."""
-    return _drop_execution_only(_alpha_groups(_rename(data, -1), -1))
+    :data:`EXECUTION_ONLY` keys and unweighted new loss sections (:func:`_drop_unweighted_losses`)
+    left out, in place: what config hashes are taken of, so a rename, an execution switch or a
+    new loss changes no run's hash."""
+    return _drop_unweighted_losses(_drop_execution_only(_alpha_groups(_rename(data, -1), -1)))
 
 
 def saved_config(saved: DictConfig) -> DictConfig:

@@ -78,7 +78,8 @@ class ConditionTokens(nn.Module):
 
 
 class DriftPlanner(nn.Module):
-    """frames, command, ego, α (B, K) → {"h", "x", "p", "alpha", "trajectory" (B, 8, 3)}.
+    """frames, command, ego, α (B, K) → {"h", "x", "p", "alpha", "trajectory" (B, 8, 3),
+    "scene" (B, S, D): the scene tokens}.
 
     ``anchors`` (K, 8, 2) or None: the fitted anchors of a generator that takes them. The
     planner owns its inference proposal set (``model.inference``, a runtime setting: no
@@ -169,6 +170,7 @@ class DriftPlanner(nn.Module):
         out["trajectory"] = (
             self.aggregator(out["h"], alpha_out, scene, nav, ego, out["p"]) if aggregate else None
         )
+        out["scene"] = scene  # (B, S, dim): read by auxiliary losses (bev_semantic)
         return out
 
 

@@ -11,6 +11,7 @@ for the generator's own proposal loss (``proposal_loss``, e.g. DiffusionDrive's 
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any
 
@@ -70,10 +71,14 @@ def encoder_frozen_in_stage1(cfg: DictConfig, pretrained: bool) -> bool:
 
 
 def create_losses(cfg: DictConfig, names: list[str]) -> dict[str, Any]:
+    """The losses of ``names`` from their ``losses.<name>`` sections; a loss that takes
+    ``scene_dim`` (a head over the scene tokens: bev_semantic) gets ``model.dim``."""
     losses = {}
     for name in names:
         args = OmegaConf.to_container(cfg.losses[name], resolve=True)
         args.pop("enabled", None)
+        if "scene_dim" in inspect.signature(LOSSES.get(name)).parameters:
+            args["scene_dim"] = int(cfg.model.dim)
         losses[name] = LOSSES.create(name, **args)
     return losses
 
@@ -90,6 +95,11 @@ class PlannerModule(L.LightningModule):
         if not self.weights:
             raise DriftError(f"stage {stage} has no enabled loss with a positive weight")
         self.losses = create_losses(cfg, list(self.weights))
+        # losses with parameters (a head: bev_semantic) train with the planner and are saved in
+        # the Lightning checkpoint (exact resume), not in the planner's model.pt (run.py)
+        self.loss_heads = torch.nn.ModuleDict(
+            {n: loss for n, loss in self.losses.items() if isinstance(loss, torch.nn.Module)}
+        )
         self.proposes = bool(self.model.proposes)  # a proposal set: α draws, stage 1
         self.total_steps: int | None = None  # optimizer steps of this stage (drift/train/run.py)
         if self.proposes and stage == 1:
@@ -149,6 +159,7 @@ class PlannerModule(L.LightningModule):
     # ---- optimization ------------------------------------------------------------------------
     def configure_optimizers(self) -> dict:
         params = [p for p in self.model.parameters() if p.requires_grad]
+        params += [p for p in self.loss_heads.parameters() if p.requires_grad]
         # paper §IV-B: AdamW with cosine annealing per stage. foreach: one batched update of all
         # tensors (CUDA's default already); on CPU the same numbers as the per-tensor loop, bit
         # for bit (issue 15: 14.2 → 12.0 ms per cpu-profile step; fused=True would be 3.2 ms but

@@ -396,6 +396,33 @@ def train(
         raise TrainingInterrupted(signum, state["where"]) from None
 
 
+def batch_inputs(cfg: DictConfig, needs: set[str]) -> dict:
+    """The planner's sensor inputs (its ``inputs``) plus the targets the ``needs`` losses read
+    as batch inputs (a loss class with ``target_input`` and ``target_spec``: bev_semantic's BEV
+    raster). The planner's encoder still reads only its own input; a target shared with it (the
+    ``bev`` encoder's raster) must have the encoder's spec: a cache holds one raster file."""
+    from omegaconf import OmegaConf
+
+    from drift.data.bev import BevSpec
+    from drift.registry import LOSSES
+
+    inputs = dict(planner_class(cfg).inputs(cfg.model))
+    for name in sorted(needs):
+        loss = LOSSES.get(name)
+        key, spec_of = getattr(loss, "target_input", None), getattr(loss, "target_spec", None)
+        if key is None or spec_of is None:
+            continue
+        spec = spec_of(OmegaConf.to_container(cfg.losses[name], resolve=True))
+        if key in inputs and (inputs[key] or BevSpec()) != spec:
+            raise DriftError(
+                f"losses.{name}: its {key} target {spec} differs from the planner's {key} input "
+                f"{inputs[key] or BevSpec()} (one raster per cache); give losses.{name} the "
+                "encoder's height, width, ahead_m, behind_m and lateral_m"
+            )
+        inputs[key] = spec
+    return inputs
+
+
 def _datasets(
     cfg: DictConfig, pca: TrajectoryPCA, scenes_dir: Path, val_dir: str | Path | None,
     progress: bool,
@@ -405,7 +432,7 @@ def _datasets(
     rasters: its ``inputs``); they write only to the derived-data cache (prior, road, BEV),
     never to the caches."""
     needs = {name for stage, _ in stages(cfg) for name in stage_weights(cfg, stage)}
-    proposes, inputs = planner_class(cfg).proposes, planner_class(cfg).inputs(cfg.model)
+    proposes, inputs = planner_class(cfg).proposes, batch_inputs(cfg, needs)
     train_set = SceneDataset(
         scenes_dir, pca, with_prior="drift" in needs and proposes,
         with_road="road" in needs, progress=progress, inputs=inputs,
