@@ -98,17 +98,23 @@ def write_experiment_data(data: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
-def read_experiment_data(path: str | Path) -> dict[str, Any]:
+def read_report_file(path: str | Path, rewrite: str = "drift-report --runs RUNS") -> Any:
+    """The decoded JSON of any report data file (experiments, sweeps); ``rewrite`` names the
+    command that writes it again, for the error."""
     path = Path(path)
     try:
-        data = json.loads(lzma.decompress(path.read_bytes()))
+        return json.loads(lzma.decompress(path.read_bytes()))
     except FileNotFoundError:
         raise DriftError(f"{path}: no such report data file") from None
     except (OSError, lzma.LZMAError, ValueError) as exc:
         raise DriftError(
             f"{path}: not a readable report data file ({type(exc).__name__}); rewrite it with "
-            "drift-report --runs RUNS"
+            f"{rewrite}"
         ) from None
+
+
+def read_experiment_data(path: str | Path) -> dict[str, Any]:
+    data = read_report_file(path)
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise DriftError(f"{path}: not a {FORMAT} file; rewrite it with drift-report --runs RUNS")
     return data

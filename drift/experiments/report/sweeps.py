@@ -14,7 +14,6 @@ Figures (sweep_figures.py) are drawn from the same file.
 from __future__ import annotations
 
 import json
-import lzma
 from pathlib import Path
 from typing import Any
 
@@ -107,16 +106,9 @@ def sweeps_data(studies: list[tuple[str, str]], runs: str | Path = "runs") -> di
 
 def read_sweeps_data(path: str | Path) -> dict[str, Any] | None:
     """The sweeps report data in ``path``, or None when it is another report data file."""
-    path = Path(path)
-    try:
-        data = json.loads(lzma.decompress(path.read_bytes()))
-    except FileNotFoundError:
-        raise DriftError(f"{path}: no such report data file") from None
-    except (OSError, lzma.LZMAError, ValueError) as exc:
-        raise DriftError(
-            f"{path}: not a readable report data file ({type(exc).__name__}); rewrite it with "
-            "drift-report --sweeps NAME"
-        ) from None
+    from drift.experiments.report.report_data import read_report_file
+
+    data = read_report_file(path, "drift-report --sweeps NAME")
     return data if isinstance(data, dict) and data.get("format") == FORMAT else None
 
 
