@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
@@ -194,3 +195,24 @@ def test_config_pickles_with_its_assembled_schema() -> None:
     assert OmegaConf.get_type(again.losses).__qualname__ == "SchemaLosses"
     with pytest.raises(ConfigError, match=r"^losses.drift.kernel='cosine'; valid: rbf, laplace$"):
         load_config("smoke", ["losses.drift.kernel=cosine"])
+
+
+def test_a_run_directory_from_before_a_new_loss_section_resumes(tmp_path: Path) -> None:
+    """config.yaml written before losses.bev_semantic existed is the same config (hash_form);
+    a changed value is still refused (drift/train/rundir.py check_run_dir)."""
+    import yaml
+    from omegaconf import OmegaConf
+
+    from drift.config import load_config
+    from drift.errors import DriftError
+    from drift.train.rundir import check_run_dir
+
+    cfg = load_config("smoke")
+    old = yaml.safe_load(OmegaConf.to_yaml(cfg, resolve=True))
+    del old["losses"]["bev_semantic"]  # what the code before the loss wrote
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
+    check_run_dir(tmp_path, cfg)  # accepted: resumes
+    old["train"]["lr"] = 0.5
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
+    with pytest.raises(DriftError, match="different config"):
+        check_run_dir(tmp_path, cfg)

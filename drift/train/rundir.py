@@ -112,13 +112,33 @@ def _describe(record: dict | None) -> str:
     return f"{record['path']} (content {str(record['content_hash'])[:12]})"
 
 
+def same_config(saved_text: str, cfg: DictConfig) -> bool:
+    """Whether a run directory's config.yaml is ``cfg``: the same text, or the same config read
+    as config hashes read it (drift/config.py hash_form: renamed keys, execution switches and
+    a new unweighted loss section change nothing), so code that added a key resumes the runs
+    it made before."""
+    if saved_text == OmegaConf.to_yaml(cfg, resolve=True):
+        return True
+    from drift.config import hash_form, saved_config
+
+    try:
+        saved = saved_config(OmegaConf.create(saved_text))
+    except Exception:  # noqa: BLE001 - an unreadable or foreign config.yaml is another config
+        return False
+
+    def form(config: DictConfig) -> dict:
+        return hash_form(OmegaConf.to_container(config, resolve=True))
+
+    return form(saved) == form(cfg)
+
+
 def check_run_dir(out: str | Path, cfg: DictConfig, data: dict | None = None) -> None:
     """Refuse a run directory made by a different config or on other data (``data``: a
     :func:`data_record`); nothing is written, so no result is overwritten or mixed. The same
     content at another path (a moved or copied cache) is the same data. A run directory from
     before data.json was written has nothing to compare with and is accepted."""
     config_path = Path(out) / "config.yaml"
-    if config_path.exists() and config_path.read_text() != OmegaConf.to_yaml(cfg, resolve=True):
+    if config_path.exists() and not same_config(config_path.read_text(), cfg):
         raise DriftError(
             f"{config_path}: the run directory holds a run with a different config; "
             "use a new --out or delete it"
