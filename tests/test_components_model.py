@@ -168,9 +168,16 @@ def test_loss_contract(name: str) -> None:
     reg = torch.cumsum(torch.rand(2, B, K, 8, 2), dim=3).requires_grad_(True)  # 2 layers
     outputs["diffusion"] = {"cls": torch.randn(2, B, K, requires_grad=True), "reg": reg,
                             "anchors": torch.cumsum(torch.rand(K, 8, 2), dim=1)}  # fmt: skip
-    value, logs = LOSSES.create(name)(outputs, batch)
+    scene = torch.randn(B, S, D, requires_grad=True)  # the planner's scene tokens
+    outputs["scene"] = scene
+    from drift.data.bev import BEV_CHANNELS, BevSpec
+
+    spec = BevSpec()  # the bev_semantic target: a multi-hot raster of every channel
+    batch["bev"] = (torch.rand(B, len(BEV_CHANNELS), spec.height, spec.width) > 0.7).float()
+    kwargs = {"scene_dim": D} if name == "bev_semantic" else {}
+    value, logs = LOSSES.create(name, **kwargs)(outputs, batch)
     assert value.ndim == 0 and torch.isfinite(value)
     assert all(isinstance(v, float) for v in logs.values())
     value.backward()
-    grad = {"drift": x.grad, "diffusion": reg.grad}.get(name, plan.grad)
+    grad = {"drift": x.grad, "diffusion": reg.grad, "bev_semantic": scene.grad}.get(name, plan.grad)
     assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0

@@ -144,13 +144,13 @@ def test_curve_figure_numeric_log2(tmp_path: Path) -> None:
 def _drawn(monkeypatch: pytest.MonkeyPatch) -> list:
     """The figures proposals_figure saves (their axes hold what was drawn)."""
     saved = []
-    save = figures._save
+    save = figures.save_png
 
     def keep(fig, out):  # noqa: ANN001, ANN202
         saved.append(fig)
         return save(fig, out)
 
-    monkeypatch.setattr(figures, "_save", keep)
+    monkeypatch.setattr(figures, "save_png", keep)
     return saved
 
 

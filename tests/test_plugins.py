@@ -117,7 +117,7 @@ def test_plugin_config_joins_the_schema(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr[-3000:]
     out = json.loads(result.stdout.strip().splitlines()[-1])
     # the built-in sections keep their order (config hashes); the plug-in's comes after
-    assert out["keys"] == ["trajectory", "drift", "road", "diffusion", "toy",
+    assert out["keys"] == ["trajectory", "drift", "road", "diffusion", "bev_semantic", "toy",
                            "stage1_weights", "stage2_weights"]  # fmt: skip
     assert out["scale"] == 3.0
     assert "toy_drift_plugin" in out["modules"]  # imported by its entry points, by name
