@@ -80,3 +80,20 @@ def test_done_cells_get_diagnostics_and_the_report_shows_them(
     build_report_from_data(out / "data" / f"{name}.json.xz", rebuilt)
     for suffix in (".md", ".tex", ".csv"):
         assert (rebuilt / f"{name}{suffix}").read_bytes() == (out / f"{name}{suffix}").read_bytes()
+
+
+def test_report_data_of_a_summary_with_nan_is_strict_json(tmp_path: Path) -> None:
+    """K = 1 diagnostics have NaN pairwise distances in summary.json: the report data writes
+    them as null (proposal_count's k1 cell crashed drift-report before)."""
+    from drift.experiments.report.experiment import CellRuns, Experiment
+    from drift.experiments.report.report_data import experiment_data, write_experiment_data
+
+    cell = CellRuns(name="k1", label="1", privileged=False, x=1)
+    cell.summaries[0] = {"proposals": {"columns": {"pairwise_ade": {"mean": float("nan")}}}}
+    record = {"grid": {"cells": [{"name": "k1"}]}}
+    data = experiment_data(Experiment(tmp_path, "x", record, [cell]), [])
+    path = write_experiment_data(data, tmp_path / "x.json.xz")
+    assert path.exists()
+    assert data["cells"][0]["seeds"]["0"]["summary"]["proposals"]["columns"] == {
+        "pairwise_ade": {"mean": None}
+    }

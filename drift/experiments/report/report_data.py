@@ -41,6 +41,18 @@ def _number(value: float) -> float | None:
     return None if math.isnan(value) else value  # JSON has no NaN; null is NaN here
 
 
+def _json_safe(value: Any) -> Any:
+    """A summary.json value with every NaN / inf as null: a cell's summary may hold NaN (the
+    proposal diagnostics of K = 1 have no pairwise distance), which strict JSON cannot."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def experiment_data(experiment: Any, figures: list[str]) -> dict[str, Any]:
     """The report data of a loaded :class:`~drift.experiments.report.Experiment`."""
     columns = _score_columns()
@@ -73,7 +85,7 @@ def experiment_data(experiment: Any, figures: list[str]) -> dict[str, Any]:
                     entry["index"] = index
                 scores[metric] = entry
             seeds[str(seed)] = {
-                "summary": cell.summaries[seed],
+                "summary": _json_safe(cell.summaries[seed]),
                 "record": kept,
                 "scores": scores,
             }
