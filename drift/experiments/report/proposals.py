@@ -180,7 +180,7 @@ def proposal_tables(experiment: Experiment) -> list[Table]:
 
 def proposal_figures(experiment: Experiment, figure_dir: Path) -> list[Path]:
     """Oracle against final per scene (one panel per diagnosed cell) and spread against α."""
-    from drift.experiments.report.figures import DPI, plt, save_png
+    from drift.experiments.report.figures import CURVE_IN, DPI, plt, save_png
 
     cells = diagnosed(experiment)
     if not cells:
@@ -207,7 +207,7 @@ def proposal_figures(experiment: Experiment, figure_dir: Path) -> list[Path]:
     lines = [(cell, group_columns(cell)) for cell in cells]
     lines = [(cell, groups) for cell, groups in lines if groups]
     if lines:
-        fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=DPI, layout="constrained")
+        fig, ax = plt.subplots(figsize=CURVE_IN, dpi=DPI, layout="constrained")
         for cell, groups in lines:
             alphas = [a for a, _, s in groups if s]
             spread = [_mean(_matrix(cell, s, tokens)) for _, _, s in groups if s]
