@@ -32,6 +32,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from drift.data.config import DataConfig, SplitSpec
 from drift.errors import ConfigError
+from drift.executors.config import ExecutorConfig
 from drift.ranges import (
     COUNT,
     EPOCHS,
@@ -159,6 +160,8 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     losses: LossesConfig = field(default_factory=LossesConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    # where the work runs: local processes, SLURM jobs or Ray tasks (drift/executors/config.py)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 
 
 STAGE_WEIGHTS = tuple(f.name for f in dataclasses.fields(LossesConfig))
@@ -264,6 +267,7 @@ EXECUTION_ONLY = (
         "curation",
         "pdm_closed",
     ),  # fast / reference PDM-Closed (tests/test_pdm_closed_fast.py)
+    ("executor",),  # local / SLURM / Ray (tests/test_executors.py: the same tables)
 )
 
 
@@ -402,6 +406,14 @@ def paper() -> Config:
     cfg.train.batch_size = 64
     cfg.train.lr = 1e-4
     cfg.train.num_workers = 8
+    # one GPU and 16 cores per cell, 24 h jobs that checkpoint and requeue (docs/cluster.md:
+    # a stage of 50 epochs of ViT-L over navtrain is longer than most partitions' time limit)
+    cfg.executor.slurm.gpus_per_node = 1
+    cfg.executor.slurm.cpus_per_task = 16
+    cfg.executor.slurm.mem_gb = 64
+    cfg.executor.slurm.time_min = 24 * 60
+    cfg.executor.slurm.max_requeues = 20
+    cfg.executor.ray.num_gpus = 1.0
     cfg.data.source = "navsim"
     cfg.data.image_width = 512  # methods.md §4: 512 × 256 after the 28-row crop
     cfg.data.navsim.image_height = 256
