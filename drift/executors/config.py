@@ -46,6 +46,9 @@ class SlurmConfig:
     # a job that fails otherwise (killed, node failure) is submitted again this many times
     max_resubmits: int = ranged(2, NONNEG_COUNT)
     poll_s: float = ranged(10.0, POSITIVE)  # how often drift-ablate reads its jobs' states
+    # pickles and logs of data-parallel job arrays, on storage the compute nodes share (a grid
+    # cell's job keeps its own in <cell>/slurm/)
+    folder: str = "runs/_slurm"
     # a job array (build shards, prior / scoring chunks) runs at most this many tasks at once
     # (sbatch --array=…%N)
     array_parallelism: int = ranged(64, COUNT)
