@@ -23,6 +23,12 @@ PROFILE_HELP = (
     "(real NAVSIM data, GPU); drift/config.py"
 )
 DATA_DIR_HELP = "root of the profile's scene caches (default: $DRIFT_DATA, else data/)"
+EXECUTOR_HELP = (
+    "where the work runs: local (this host's processes, the default), slurm (SLURM jobs "
+    "through submitit) or ray (tasks on a Ray cluster: executor.ray.address or RAY_ADDRESS); "
+    "set resources with --set executor.slurm.partition=gpu etc. (drift/executors/config.py, "
+    "docs/cluster.md)"
+)
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
@@ -144,6 +150,39 @@ def add_profile(parser: argparse.ArgumentParser, default: str = "cpu") -> None:
 def add_data_dir(parser: argparse.ArgumentParser) -> None:
     """``--data-dir``: where the profile's splits are found or built (drift/data/build.py)."""
     parser.add_argument("--data-dir", default=None, help=DATA_DIR_HELP)
+
+
+def add_executor(parser: argparse.ArgumentParser, with_set: bool = False) -> None:
+    """``--executor local|slurm|ray`` (drift/executors). ``with_set``: the command has no
+    ``--set`` of its own, so give it one that takes ``executor.*`` keys only."""
+    parser.add_argument(
+        "--executor", default=None, choices=("local", "slurm", "ray"), help=EXECUTOR_HELP
+    )
+    if with_set:
+        parser.add_argument(
+            "--set", dest="overrides", action="append", default=[], metavar="executor.KEY=VALUE",
+            help="an executor setting, e.g. --set executor.slurm.partition=gpu; repeatable",
+        )  # fmt: skip
+
+
+def executor_from_args(args: argparse.Namespace, profile: str | None = None, only: bool = False):  # noqa: ANN201
+    """The ``executor.*`` section of ``profile`` (default ``args.profile``, else cpu) with the
+    ``--set`` overrides and ``--executor`` applied. ``only``: every ``--set`` must be an
+    ``executor.*`` key (commands without a config of their own)."""
+    from drift.config import load_config
+    from drift.errors import ConfigError
+
+    overrides = list(getattr(args, "overrides", None) or [])
+    if only:
+        bad = [o for o in overrides if not o.strip().startswith("executor.")]
+        if bad:
+            raise ConfigError(
+                f"--set {bad[0]}: this command takes executor.* settings only, e.g. "
+                "--set executor.slurm.partition=gpu"
+            )
+    if args.executor:
+        overrides.append(f"executor.kind={args.executor}")
+    return load_config(profile or getattr(args, "profile", None) or "cpu", overrides).executor
 
 
 def add_wait(parser: argparse.ArgumentParser) -> None:
