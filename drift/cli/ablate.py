@@ -10,7 +10,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from drift.cli import add_data_dir, add_no_progress, add_profile, add_set, make_parser, run
+from drift.cli import (
+    add_data_dir,
+    add_executor,
+    add_no_progress,
+    add_profile,
+    add_set,
+    executor_from_args,
+    make_parser,
+    run,
+)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -33,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
         [
             "drift-ablate --grid component_table --profile smoke",
             "drift-ablate --grid main_table --seeds 0,1,2 --runs runs --reports reports",
+            "drift-ablate --grid component_table --profile paper --executor slurm "
+            "--set executor.slurm.partition=gpu",
+            "drift-ablate --grid component_table --profile paper --status",
         ],
         note="The first is CI size (a few minutes; builds the smoke splits when missing); the "
         "grids are the files of ablations/.",
@@ -52,8 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--jobs", type=int, default=None,
                         help="worker processes on this run directory (default: 2 on a CPU "
-                        "machine with 2+ cores, 1 on a GPU); start more drift-ablate "
-                        "processes on other hosts with the same --runs to share a grid")  # fmt: skip
+                        "machine with 2+ cores, 1 on a GPU); --executor local only")  # fmt: skip
+    add_executor(parser)
+    parser.add_argument("--status", action="store_true",
+                        help="list the grid's cells, done or not, and their last job; run nothing")  # fmt: skip
     parser.add_argument("--no-report", action="store_true", help="run the cells only")
     add_no_progress(parser)
     return parser
@@ -79,6 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         check_output(args.reports, "dir", "--reports")
     grid = load_grid(args.grid)
     seeds = parse_seeds(args.seeds)
+    # executor.* settings choose where cells run, never what they compute: kept out of the
+    # grid's recorded overrides (grid.json, the report), as out of config hashes
+    executor = executor_from_args(args)
+    overrides = [o for o in args.overrides if not o.strip().startswith("executor.")]
+    if args.status:
+        return print_status(grid, args.profile, seeds, overrides, Path(args.runs))
     explicit = {s: getattr(args, f"{s}_scenes") for s in ("train", "val", "test")}
     splits = None
     if explicit["train"] or explicit["test"]:
@@ -95,15 +115,24 @@ def main(argv: list[str] | None = None) -> int:
             if path:
                 SceneCache(path)
         splits = Splits(*(Path(p) if p else None for p in explicit.values()))
-    cfg = load_config(args.profile, args.overrides)
+    cfg = load_config(args.profile, overrides)
     if splits is None:
         needed = ("train", grid.split)  # the grid's scoring split; val only when it scores val
         splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress, needed)
-    jobs = default_jobs() if args.jobs is None else args.jobs
-    if jobs < 1:
-        raise ConfigError(f"--jobs {jobs}: at least 1")
-    experiment = run_grid_jobs(grid, args.profile, seeds, args.runs, splits, args.overrides,
-                               jobs, progress=not args.no_progress)  # fmt: skip
+    if str(executor.kind) != "local":
+        if args.jobs is not None:
+            raise ConfigError(f"--jobs goes with --executor local; {executor.kind} runs one "
+                              "job or task per cell (resources: executor.*)")  # fmt: skip
+        from drift.executors.cells import run_grid_on_executor
+
+        experiment = run_grid_on_executor(executor, grid, args.profile, seeds, args.runs,
+                                          splits, overrides, progress=not args.no_progress)  # fmt: skip
+    else:
+        jobs = default_jobs() if args.jobs is None else args.jobs
+        if jobs < 1:
+            raise ConfigError(f"--jobs {jobs}: at least 1")
+        experiment = run_grid_jobs(grid, args.profile, seeds, args.runs, splits, overrides,
+                                   jobs, progress=not args.no_progress)  # fmt: skip
     print(f"{experiment}: every cell of grid {grid.name} done")
     if not args.no_report:
         # wait, not refuse: drift-ablate processes sharing a grid finish together and each
@@ -112,6 +141,22 @@ def main(argv: list[str] | None = None) -> int:
             written = build_report(experiment, args.reports)
         for path in written:
             print(f"wrote {path}")
+    return 0
+
+
+def print_status(grid, profile: str, seeds: list[int], overrides: list[str], runs: Path) -> int:  # noqa: ANN001
+    """drift-ablate --status: one line per cell and seed (drift/executors/cells.py)."""
+    from drift.executors.cells import grid_status
+    from drift.experiments.grid.ablate import experiment_name, plan_tasks
+
+    experiment_dir = runs / experiment_name(grid, profile)
+    rows = grid_status(experiment_dir, plan_tasks(grid, profile, seeds, overrides, experiment_dir))
+    width = max(len(r["cell"]) for r in rows)
+    print(f"{experiment_dir}: {sum(r['state'] == 'done' for r in rows)} of {len(rows)} cells done")
+    for r in rows:
+        job = f"{r['executor']} job {r['job_id']} (attempt {r['attempt']})" if r["job_id"] else ""
+        log = f"  log {r['log']}" if r["log"] and r["state"] != "done" else ""
+        print(f"  {r['cell']:<{width}}  seed {r['seed']}  {r['state']:<9}  {job}{log}".rstrip())
     return 0
 
 

@@ -19,9 +19,11 @@ from drift.cli import (
     add_command,
     add_commands,
     add_data_dir,
+    add_executor,
     add_no_progress,
     add_profile,
     add_set,
+    executor_from_args,
     make_parser,
     run,
 )
@@ -94,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="finished trials the study should hold in total (all workers)")  # fmt: skip
     worker.add_argument("--no-best", action="store_true",
                         help="do not re-score the best trial on test at the end")  # fmt: skip
+    # --executor slurm|ray: this process submits one job or task per trial and waits for them
+    add_executor(worker, with_set=True)
     _scenes(worker)
     best = add_command(
         commands, "best", "the best trial (by val) re-scored on test",
@@ -125,6 +129,24 @@ def _splits(args: argparse.Namespace):  # noqa: ANN202
         val=Path(args.val_scenes),
         test=Path(args.test_scenes) if args.test_scenes else None,
     )
+
+
+def _run_on_executor(args: argparse.Namespace, splits, progress: bool) -> dict[str, int] | None:  # noqa: ANN001
+    """drift-sweep run --executor slurm|ray: the splits here (built when missing), then one job
+    or task per trial (drift/executors/trials.py); resources from the study's profile. None
+    when the executor is local (this process is the worker)."""
+    from drift.executors.trials import run_trials_on_executor
+    from drift.experiments.sweep.study import load_sweep
+    from drift.experiments.sweep.worker import _default_splits
+
+    sweep = load_sweep(args.storage, args.study)[1]
+    executor = executor_from_args(args, profile=sweep.profile, only=True)
+    if str(executor.kind) == "local":
+        return None
+    needed = ("train", "val") if args.no_best else ("train", "val", "test")
+    splits = splits or _default_splits(sweep, args.data_dir, args.workers, progress, needed)
+    return run_trials_on_executor(executor, args.storage, args.study, args.trials, args.runs,
+                                  splits, progress, best=not args.no_best)  # fmt: skip
 
 
 def _print_best(summary: dict) -> None:
@@ -174,11 +196,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     splits = _splits(args)
     progress = not args.no_progress
-    if args.command == "run":
+    counts = None
+    if args.command == "run" and (args.executor or args.overrides):
+        counts = _run_on_executor(args, splits, progress)  # None: executor.kind local
+    if args.command == "run" and counts is None:
         counts = run_worker(
             args.storage, args.study, args.trials, args.runs, args.data_dir, progress,
             splits=splits, workers=args.workers, best=not args.no_best,
         )  # fmt: skip
+    if args.command == "run":
         done = counts["complete"] + counts["pruned"]
         print(
             f"study {args.study}: {done} finished ({counts['complete']} complete, "

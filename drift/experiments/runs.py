@@ -14,6 +14,7 @@ import copy
 import hashlib
 import json
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -173,11 +174,17 @@ def is_trained(run_dir: Path) -> bool:
 
 
 def ensure_trained(
-    cfg: DictConfig, runs: str | Path, splits: Splits, progress: bool = True
+    cfg: DictConfig,
+    runs: str | Path,
+    splits: Splits,
+    progress: bool = True,
+    before_train: Callable[[], None] | None = None,
 ) -> Path:
     """The training run of ``cfg`` under ``runs``: trained (or resumed) now unless finished.
 
     Blocks while another worker holds the run's lock, then reuses what it trained.
+    ``before_train``: called with the run claimed and any stage 1 adopted, just before training
+    (a multi-task SLURM job lets its other DDP ranks start then: drift/executors/cells.py).
     """
     from drift.train.run import train
 
@@ -192,6 +199,8 @@ def ensure_trained(
                 donor = next((d for d in siblings if stage1_done(d)), None)
                 if donor is not None:
                     adopt_stage1(run_dir, donor)
+            if before_train is not None:
+                before_train()
             train(cfg, run_dir, splits.train, None, progress=progress)
     return run_dir
 

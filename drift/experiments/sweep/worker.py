@@ -146,9 +146,12 @@ def run_worker(
     splits: Splits | None = None,
     workers: int = 2,
     best: bool = True,
+    max_trials: int | None = None,
 ) -> dict[str, int]:
     """Join the study and run trials until it holds ``n_trials`` finished (complete or pruned)
     trials in total, counting every worker's. Returns the study's trial counts by state.
+    ``max_trials``: this worker runs at most that many (1: a SLURM job or Ray task per trial,
+    drift/executors/trials.py).
 
     The objective is the mean per-scene ``metric`` on the **val** split. Inference spaces train
     the base model once (shared, locked) and predict each trial with its overrides; training
@@ -207,7 +210,9 @@ def run_worker(
                 joined = int(study.user_attrs.get(JOINED_ATTR, 0))
                 study.set_user_attr(JOINED_ATTR, joined + 1)
                 study.sampler = sampler_for(sweep, offset=joined)
-                study.optimize(objective, callbacks=[gate], gc_after_trial=True)
+                study.optimize(
+                    objective, n_trials=max_trials, callbacks=[gate], gc_after_trial=True
+                )
         finally:
             gate.close()
     counts = trial_counts(study)
