@@ -3,6 +3,7 @@ pruner, creation and loading."""
 
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,8 +21,12 @@ SWEEP_ATTR = "drift_sweep"  # study user attribute holding the space, profile, s
 JOINED_ATTR = "drift_workers_joined"  # study user attribute: workers that joined so far
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 MAX_RETRY = 3  # a killed trial's parameters are re-queued at most this often
-HEARTBEAT_INTERVAL_S = 60  # RDB storage: Optuna's heartbeat (RDBStorage)
-HEARTBEAT_GRACE_S = 120
+HEARTBEAT_INTERVAL_S = 60  # RDB storage: Optuna's heartbeat (RDBStorage docs' example values)
+HEARTBEAT_GRACE_S = 120  # a RUNNING trial whose last beat is older than this is marked FAIL
+# whole seconds replacing the two above, for tests (and impatient sweeps): a worker killed in a
+# trial is noticed after the grace period, which is 2 minutes by default
+HEARTBEAT_ENV = "DRIFT_SWEEP_HEARTBEAT_S"
+GRACE_ENV = "DRIFT_SWEEP_GRACE_S"
 logger = optuna.logging.get_logger("optuna.drift.sweep")
 
 
@@ -118,9 +123,37 @@ def journal_path(storage: str) -> Path | None:
     return Path(storage)
 
 
+def _env_seconds(name: str, default: int) -> int:
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        value = int(raw)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise DriftError(f"{name}={raw!r}: need a whole number of seconds, at least 1")
+    return value
+
+
+def heartbeat_settings() -> tuple[int, int]:
+    """(interval, grace) of the RDB heartbeat in seconds: 60 / 120, or the environment's
+    DRIFT_SWEEP_HEARTBEAT_S / DRIFT_SWEEP_GRACE_S. Every worker of a study should use the same:
+    the grace is what *another* worker waits before it fails a trial that stopped beating."""
+    interval = _env_seconds(HEARTBEAT_ENV, HEARTBEAT_INTERVAL_S)
+    grace = _env_seconds(GRACE_ENV, HEARTBEAT_GRACE_S)
+    if grace <= interval:
+        raise DriftError(
+            f"heartbeat grace {grace} s must exceed its interval {interval} s "
+            f"({GRACE_ENV}, {HEARTBEAT_ENV}): a live trial would be failed between two beats"
+        )
+    return interval, grace
+
+
 def open_storage(storage: str, create: bool = True) -> optuna.storages.BaseStorage:
     """``journal:PATH`` / a path → JournalStorage; ``postgresql://`` / ``sqlite:///`` → RDBStorage
-    (with Optuna's heartbeat). ``create=False`` refuses a journal file that does not exist."""
+    (with Optuna's heartbeat, :func:`heartbeat_settings`). ``create=False`` refuses a journal
+    file that does not exist."""
     path = journal_path(storage)
     if path is not None:
         if storage.strip() in ("", "journal:"):
@@ -142,11 +175,12 @@ def open_storage(storage: str, create: bool = True) -> optuna.storages.BaseStora
             f"storage {storage!r}: unsupported scheme {scheme!r}; use journal:PATH, "
             "postgresql://… or sqlite:///…"
         )
+    interval, grace = heartbeat_settings()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         try:
             return optuna.storages.RDBStorage(
-                storage, heartbeat_interval=HEARTBEAT_INTERVAL_S, grace_period=HEARTBEAT_GRACE_S,
+                storage, heartbeat_interval=interval, grace_period=grace,
                 heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(
                     max_retry=MAX_RETRY
                 ),
