@@ -1,7 +1,8 @@
 """drift-ablate: train and score every cell of a grid (ablations/*.yaml), then write its report.
 
 Cells already done (their summary.json exists) are skipped; a killed run resumes where it
-stopped; several drift-ablate processes on one --runs directory split the cells between them.
+stopped. --jobs N runs N worker processes on this host; --executor slurm or ray runs each cell
+as a SLURM job or a Ray task (docs/cluster.md).
 """
 
 from __future__ import annotations

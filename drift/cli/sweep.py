@@ -6,7 +6,8 @@
   drift-report --sweeps alpha_mix                    (reports/sweeps.{md,tex,csv} and figures)
 
 The objective is the val split, never test. Storage: journal:PATH (default
-journal:runs/sweeps/optuna.journal; one host or NFS) or an RDB URL (postgresql://…, sqlite:///…).
+journal:runs/sweeps/optuna.journal; one host) or an RDB URL (postgresql://… for many hosts,
+sqlite:///…). --executor slurm|ray runs one SLURM job or Ray task per trial (docs/cluster.md).
 """
 
 from __future__ import annotations
@@ -86,8 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
         commands, "run", "join a study and run trials until it holds N finished",
         "drift-sweep run --study alpha_mix --trials 4",
         description="Join a study and run trials (train on train, score on val) until the "
-        "study holds --trials finished ones; start any number of workers on one study, on one "
-        "host or several sharing the storage. At the end the best trial is re-scored on test.",
+        "study holds --trials finished ones; start any number of workers on one study (on one "
+        "host with a journal; on many with PostgreSQL), or --executor slurm|ray for one job "
+        "or task per trial. At the end the best trial is re-scored on test.",
         note="Needs the study of `drift-sweep create` first (drift-sweep create --help).",
     )  # fmt: skip
     _storage(worker)

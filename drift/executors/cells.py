@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -235,11 +236,18 @@ class SubmititEngine:
 
     @staticmethod
     def error(job: Any) -> str:
+        """One line: a Python error's last traceback line; a job that died without a result
+        (killed, node failure) submitit's first line, which names its state."""
+        import submitit
+
         try:
             job.result()
+        except submitit.core.utils.FailedJobError as exc:
+            lines = [line for line in str(exc).splitlines() if line.strip()]
+            return lines[-1].strip() if lines else type(exc).__name__
         except Exception as exc:
-            text = str(exc).strip()
-            return text.splitlines()[-1] if text else type(exc).__name__
+            lines = [line for line in str(exc).splitlines() if line.strip()]
+            return lines[0].strip() if lines else type(exc).__name__
         return ""
 
     @staticmethod
@@ -425,9 +433,9 @@ def _drive(engine, tasks, grid, profile, seeds, runs, splits, overrides, threads
                 failures[i] = failures.get(i, 0) + 1
                 if failures[i] > max_resubmits:
                     given_up[i] = error
-                elif progress:
+                else:  # said with or without a progress bar: a resubmission is news
                     tqdm.write(f"{task.cell.name} seed {task.seed}: job {submitted.job_id} "
-                               f"failed ({error}); submitting it again")  # fmt: skip
+                               f"failed ({error}); submitting it again", file=sys.stderr)  # fmt: skip
     except BaseException:
         for submitted in flight.values():  # Ctrl-C: cancel what this driver started
             engine.cancel(submitted.handle)

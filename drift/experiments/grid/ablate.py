@@ -11,9 +11,10 @@ proposal scored, drift/scoring/proposals.py), and ``summary.json`` last: a cell 
 proposal diagnostics and has none yet gets them added, its scores untouched).
 
 Workers: each cell is claimed with a non-blocking file lock (``filelock``; the OS drops it when
-a worker dies, so a killed cell is simply redone by the next worker that reaches it). Several
-``drift-ablate`` processes on one shared run directory split the cells this way; a cell whose
-training run another worker holds waits for it (drift/experiments/runs.py).
+a worker dies, so a killed cell is simply redone by the next worker that reaches it). The
+worker processes of ``--jobs`` on one host split the cells this way; a cell whose training run
+another worker holds waits for it (drift/experiments/runs.py). Across hosts, cells run as SLURM
+jobs or Ray tasks instead (drift/executors/cells.py), each one through :func:`run_task`.
 """
 
 from __future__ import annotations

@@ -23,8 +23,8 @@ Space file (YAML)::
       - {alpha_low: 0.5, count_low: 32}
     pruning: {p_threshold: 0.1, n_startup_steps: 50, chunk: 100}   # inference kind only
 
-Storage: a journal file (``journal:PATH`` or a plain path; one host or NFS) or an RDB URL
-(``postgresql://…``, ``sqlite:///…``; many hosts, with Optuna's heartbeat). A killed worker's
+Storage: a journal file (``journal:PATH`` or a plain path; one host) or an RDB URL
+(``postgresql://…`` for many hosts, ``sqlite:///…``; with Optuna's heartbeat). A killed worker's
 trial does not stay RUNNING: on RDB the heartbeat fails it; on a journal each trial holds a file
 lock beside the journal (the OS drops it when the process dies), and the next worker to ask for a
 trial marks a RUNNING trial whose lock is free as FAIL. Either way Optuna's
