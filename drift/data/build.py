@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +18,6 @@ from drift.data.atomic import atomic_write_json, remove_stale_temps
 from drift.data.cache import SceneCache
 from drift.data.cache_writer import CacheWriter
 from drift.data.stages import add, stage, take
-from drift.data.workers import worker_pool
 from drift.errors import DriftError
 from drift.registry import SOURCES
 
@@ -218,47 +216,27 @@ def _run_pending(
     annotate_config: dict | None,
     timings: dict[str, float],
 ) -> None:
-    """The pending shards, in this process (one worker or one shard) or in a pool; each shard's
-    stage seconds are added to ``timings``."""
-    if workers == 1 or len(pending) <= 1:
-        add(timings, take())
-        for job in pending:
-            built, seconds = _run_job(source_name, job, out, annotate, annotate_config)
-            bar.update(built)
-            add(timings, seconds)
-    else:
-        _run_pool(source_name, pending, out, workers, bar, annotate, annotate_config, timings)
+    """The pending shards on the active executor (drift/executors/parallel.py): in this process
+    (local, one worker or one shard), in a spawn pool (libsumo runs one simulation per process
+    and must not inherit a forked one) that stops on Ctrl-C and SIGTERM (drift/data/workers.py),
+    as Ray tasks or as a SLURM job array. Finished shards are kept, a shard in progress is lost,
+    never half-written (its files are atomic and the next run removes its temp files). Each
+    shard's stage seconds are added to ``timings``."""
+    from drift.executors.parallel import active, parallel_map
 
-
-def _run_pool(
-    source_name: str,
-    jobs: list,
-    out: str,
-    workers: int,
-    bar: tqdm,
-    annotate: Hook | None,
-    annotate_config: dict | None,
-    timings: dict[str, float],
-) -> None:
-    """The pending shards in a spawn pool (libsumo runs one simulation per process and must not
-    inherit a forked one) that stops on Ctrl-C and SIGTERM (drift/data/workers.py): finished
-    shards are kept, a shard in progress is lost, never half-written (its files are atomic and
-    the next run removes its temp files)."""
+    add(timings, take())  # this process's stages so far: an inline shard starts a new count
     # longest first (Graham's LPT rule, 1969): a costly shard started last would leave the other
-    # workers idle at the end; the order changes no result (each shard is its own seeded job)
+    # workers idle at the end; the order changes no result (each shard is its own seeded job).
+    # In this process (local, one worker) the shards keep their plan order.
     cost = getattr(SOURCES.create(source_name), "job_cost", None)
-    if cost is not None:
-        jobs = sorted(jobs, key=lambda job: -cost(job))  # stable: plan order among equals
-    with worker_pool(min(workers, len(jobs))) as pool:
-        futures = {
-            pool.submit(_run_job, source_name, job, out, annotate, annotate_config) for job in jobs
-        }
-        while futures:
-            finished, futures = wait(futures, return_when=FIRST_COMPLETED)
-            for future in finished:
-                built, seconds = future.result()
-                bar.update(built)
-                add(timings, seconds)
+    if cost is not None and len(pending) > 1 and (workers > 1 or str(active().kind) != "local"):
+        pending = sorted(pending, key=lambda job: -cost(job))  # stable: plan order among equals
+    # absolute: a Ray or SLURM worker on another host does not start in this directory
+    out = str(Path(out).resolve())
+    calls = [(source_name, job, out, annotate, annotate_config) for job in pending]
+    for _, (built, seconds) in parallel_map(_run_job, calls, workers, name="drift-build"):
+        bar.update(built)
+        add(timings, seconds)
 
 
 def _diff(previous: dict | None, request: dict) -> str:

@@ -17,8 +17,9 @@ from tqdm import tqdm
 
 from drift.data.atomic import atomic_write_bytes, atomic_write_json, remove_stale_temps
 from drift.data.cache import SceneCache
-from drift.data.workers import check_workers, worker_pool
+from drift.data.workers import check_workers
 from drift.errors import DriftError
+from drift.executors.parallel import active, parallel_map
 from drift.scoring.keys import EPDMS_COLUMNS, PDMS_COLUMNS
 
 BOOTSTRAP_SAMPLES = 10_000
@@ -29,6 +30,16 @@ PATHS = (
 )  # drift/scoring/fast/score.py batched, pdm_score.py one scene at a time
 JOB_SCENES = 100  # at most this many scenes per job (one from_scene + score call per job)
 SCORE_FILES = {"pdms": "scores_pdms.csv", "epdms": "scores_epdms.csv"}  # + summary.json
+
+
+def chunk_size(scenes: int, workers: int) -> int:
+    """Scenes per scoring job: at most JOB_SCENES; locally small enough that every one of
+    ``workers`` processes gets a job. On Ray or SLURM the cluster, not ``workers``, bounds the
+    concurrency: JOB_SCENES-sized jobs. A scene's scores do not depend on its job's other
+    scenes (tests/test_executors_data.py scores one cache in jobs of several sizes)."""
+    if str(active().kind) != "local":
+        return JOB_SCENES
+    return min(JOB_SCENES, max(1, math.ceil(scenes / max(1, workers))))  # every worker busy
 
 
 def _score_tokens(
@@ -90,8 +101,8 @@ def evaluate(
     path: str = "fast",
 ) -> dict[str, list[dict]]:
     """Per-scene results {"pdms": rows, "epdms": rows}, rows in cache order; ``path`` (PATHS)
-    scores in this process and in every worker (``workers`` > 1: the scenes split into at least
-    ``workers`` jobs of at most JOB_SCENES); each valid row records it as ``scored_by``."""
+    scores in this process and in every worker (jobs of :func:`chunk_size` scenes on the active
+    executor); each valid row records it as ``scored_by``."""
     from drift.scoring.aggregate import epdms_score
     from drift.scoring.reference.comfort import extended_comfort
 
@@ -112,27 +123,18 @@ def evaluate(
         )
     poses = dict(zip(tokens, predictions["poses"].astype(np.float64), strict=True))
     order = [t for t in cache.tokens if t in poses]
-    size = min(JOB_SCENES, max(1, math.ceil(len(order) / max(1, workers))))  # every worker busy
+    size = chunk_size(len(order), workers)
     chunks = [order[i : i + size] for i in range(0, len(order), size)]
     rows: list[dict] = []
     bar = tqdm(total=len(order), desc="score", unit="scene", disable=not progress)
-    jobs = [[(t, poses[t]) for t in chunk] for chunk in chunks]
-    if workers > 1 and len(jobs) > 1:
-        with worker_pool(min(workers, len(jobs))) as pool:  # stops on Ctrl-C / SIGTERM
-            for part in pool.map(
-                _score_tokens,
-                [str(scenes_dir)] * len(jobs),
-                jobs,
-                [metrics] * len(jobs),
-                [path] * len(jobs),
-            ):
-                rows.extend(part)
-                bar.update(len(part))
-    else:
-        for job in jobs:
-            part = _score_tokens(str(scenes_dir), job, metrics, path)
-            rows.extend(part)
-            bar.update(len(part))
+    # absolute: a Ray or SLURM worker on another host does not start in this directory
+    root = str(Path(scenes_dir).resolve())
+    calls = [(root, [(t, poses[t]) for t in chunk], metrics, path) for chunk in chunks]
+    # in this process (one worker or one chunk), a spawn pool that stops on Ctrl-C / SIGTERM,
+    # Ray tasks or a SLURM job array (drift/executors/parallel.py); rows are keyed by token
+    for _, part in parallel_map(_score_tokens, calls, workers, name="drift-score"):
+        rows.extend(part)
+        bar.update(len(part))
     bar.close()
     by_token = {r["token"]: r for r in rows}
     out: dict[str, list[dict]] = {}

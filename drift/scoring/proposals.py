@@ -39,9 +39,10 @@ from tqdm import tqdm
 from drift.data.atomic import atomic_write_bytes, atomic_write_json, remove_stale_temps
 from drift.data.cache import SceneCache
 from drift.data.predictions import load_predictions
-from drift.data.workers import check_workers, worker_pool
+from drift.data.workers import check_workers
 from drift.errors import DriftError
-from drift.scoring.evaluate import JOB_SCENES, bootstrap_ci
+from drift.executors.parallel import parallel_map
+from drift.scoring.evaluate import bootstrap_ci, chunk_size
 
 STANDSTILL_M = 0.05  # components/aggregators/mean.py STANDSTILL_M: shorter steps keep the heading
 COLLAPSE_SPREAD_M = 0.5  # endpoints within half a metre of their centroid: one plan, K copies
@@ -231,28 +232,25 @@ def score_plans(
 ) -> dict[str, np.ndarray]:
     """Score the final plans poses (N, 8, 3) and every proposal (N, K, 8, 2) of the scenes
     ``tokens`` (in cache order): one score_versions call per job of at most JOB_SCENES scenes
-    (drift/scoring/evaluate.py's chunks; ``workers`` processes). → {"pdms": (N, K), "epdms":
-    (N, K), "final_pdms": (N,), "final_epdms": (N,), "expert": (N, 8, 2)}."""
+    (drift/scoring/evaluate.py's chunk_size) on the active executor (``workers`` processes
+    locally). → {"pdms": (N, K), "epdms": (N, K), "final_pdms": (N,), "final_epdms": (N,),
+    "expert": (N, 8, 2)}."""
     from drift.scoring.fast import epdms_batch
 
     check_workers(workers)
     n, k = proposals.shape[:2]
     plans = np.concatenate([np.asarray(poses, np.float32)[:, None], proposal_poses(proposals)], 1)
-    size = min(JOB_SCENES, max(1, math.ceil(n / max(1, workers))))
+    size = chunk_size(n, workers)
     starts = list(range(0, n, size))
-    args = ([str(scenes_dir)] * len(starts), [tokens[s : s + size] for s in starts],
-            [plans[s : s + size] for s in starts])  # fmt: skip
-    parts = []
+    root = str(Path(scenes_dir).resolve())  # a Ray or SLURM worker elsewhere: absolute
+    calls = [(root, tokens[s : s + size], plans[s : s + size]) for s in starts]
+    parts: list[dict[str, Any]] = [{}] * len(starts)  # in job order: rows are scene-major
     bar = tqdm(total=n, desc=f"score 1 + {k} plans", unit="scene", disable=not progress)
-    if workers > 1 and len(starts) > 1:
-        with worker_pool(min(workers, len(starts))) as pool:  # stops on Ctrl-C / SIGTERM
-            for part in pool.map(_score_job, *args):
-                parts.append(part)
-                bar.update(len(part["predecessor"]))
-    else:
-        for job in zip(*args, strict=True):
-            parts.append(_score_job(*job))
-            bar.update(len(parts[-1]["predecessor"]))
+    # in this process, a spawn pool that stops on Ctrl-C / SIGTERM, Ray tasks or a SLURM job
+    # array (drift/executors/parallel.py)
+    for i, part in parallel_map(_score_job, calls, workers, name="drift-proposals"):
+        parts[i] = part
+        bar.update(len(part["predecessor"]))
     bar.close()
     pdms = np.concatenate([p["pdms"] for p in parts]) if parts else np.zeros((0, k + 1))
     v2 = [r for p in parts for r in p["v2"]]  # (N · (1 + K)) Results, scene-major

@@ -27,8 +27,8 @@ from drift.data.prior.selection import (
     select_prior,
 )
 from drift.data.scene import NUM_TRAJECTORY_POSES
-from drift.data.workers import worker_pool
 from drift.errors import DriftError
+from drift.executors.parallel import parallel_map
 
 CHUNK_SCENES = 256  # scenes per worker task: large enough to amortise the task overhead
 ESTIMATE_SCENES = 100_000  # the summary line extrapolates the build time to this many scenes
@@ -106,7 +106,8 @@ def _seconds_at_cap(
     if not len(pool_xy):
         return 0.0
     rows = np.linspace(0, len(scenes["tokens"]) - 1, BENCHMARK_SCENES).astype(int)
-    areas = {m: drivable_area(str(cache.root), m, cache.manifest["maps"].get(m, {}).get("sha256", ""))
+    root = str(Path(cache.root).resolve())  # the key _select_all's chunks built the areas under
+    areas = {m: drivable_area(root, m, cache.manifest["maps"].get(m, {}).get("sha256", ""))
              for m in {scenes["maps"][i] for i in rows}}  # fmt: skip
     rng = np.random.default_rng(params.seed)
     start = time.perf_counter()
@@ -143,12 +144,13 @@ def _select_all(
 ) -> tuple[np.ndarray, ...]:
     """Rows (N, K), count (N,), admissible (N,), candidates (N,) of every scene, by map chunks."""
     tasks = []
+    root = str(Path(cache.root).resolve())  # a Ray or SLURM worker elsewhere: absolute
     for name in sorted(set(scenes["maps"])):
         rows = [i for i, m in enumerate(scenes["maps"]) if m == name]
         sha = cache.manifest["maps"].get(name, {}).get("sha256", "")
         for lo in range(0, len(rows), CHUNK_SCENES):
             chunk = rows[lo : lo + CHUNK_SCENES]
-            tasks.append((chunk, (str(cache.root), name, sha, [scenes["tokens"][i] for i in chunk],
+            tasks.append((chunk, (root, name, sha, [scenes["tokens"][i] for i in chunk],
                           scenes["poses"][chunk], [excluded[i] for i in chunk], params)))  # fmt: skip
     n = len(scenes["tokens"])
     out = (np.full((n, params.num_trajectories), -1, dtype=np.int32),
@@ -160,20 +162,18 @@ def _select_all(
                 array[chunk] = values
             bar.update(len(chunk))
 
-        if workers == 1 or len(tasks) <= 1:
-            _init_worker(pool_xy)
-            try:
-                for chunk, args in tasks:
-                    collect(chunk, _select_chunk(*args))
-            finally:
-                _POOL.clear()
-            return out
-        # spawn (the trainer calls this with torch loaded, and forking its threads can hang),
-        # stopped with this process on Ctrl-C / SIGTERM: drift/data/workers.py
-        with worker_pool(min(workers, len(tasks)), _init_worker, (pool_xy,)) as ex:
-            futures = [ex.submit(_select_chunk, *args) for _, args in tasks]
-            for (chunk, _), future in zip(tasks, futures, strict=True):
-                collect(chunk, future.result())
+        # on the active executor (drift/executors/parallel.py): in this process (local, one
+        # worker or one chunk), in a spawn pool (the trainer calls this with torch loaded, and
+        # forking its threads can hang) stopped with this process on Ctrl-C / SIGTERM
+        # (drift/data/workers.py), as Ray tasks or a SLURM job array; chunks land by row
+        calls = [args for _, args in tasks]
+        try:
+            for i, result in parallel_map(
+                _select_chunk, calls, workers, _init_worker, (pool_xy,), name="drift-prior"
+            ):
+                collect(tasks[i][0], result)
+        finally:
+            _POOL.clear()  # the inline path's pool (a worker's goes with its process)
     return out
 
 
