@@ -161,7 +161,9 @@ def add_executor(parser: argparse.ArgumentParser, with_set: bool = False) -> Non
     if with_set:
         parser.add_argument(
             "--set", dest="overrides", action="append", default=[], metavar="executor.KEY=VALUE",
-            help="an executor setting, e.g. --set executor.slurm.partition=gpu; repeatable",
+            help="an executor setting, e.g. --set executor.slurm.partition=gpu; repeatable; the "
+            "keys and defaults: the executor section of drift/config.py "
+            "(drift/executors/config.py)",
         )  # fmt: skip
 
 
@@ -180,9 +182,20 @@ def executor_from_args(args: argparse.Namespace, profile: str | None = None, onl
                 f"--set {bad[0]}: this command takes executor.* settings only, e.g. "
                 "--set executor.slurm.partition=gpu"
             )
+    name = profile or getattr(args, "profile", None) or "cpu"
+    if name == "cpu" and not overrides and not args.executor:
+        # nothing asked of the cpu profile: its executor.* is the dataclass's default (local;
+        # tests/test_executors_data.py), built without the whole config, whose validation
+        # imports the registries and torch: drift-eval and drift-data prior refuse a first
+        # mistake before any heavy import (tests/test_imports.py)
+        from omegaconf import OmegaConf
+
+        from drift.executors.config import ExecutorConfig
+
+        return OmegaConf.structured(ExecutorConfig())
     if args.executor:
         overrides.append(f"executor.kind={args.executor}")
-    return load_config(profile or getattr(args, "profile", None) or "cpu", overrides).executor
+    return load_config(name, overrides).executor
 
 
 def add_wait(parser: argparse.ArgumentParser) -> None:

@@ -10,6 +10,7 @@ from drift.cli import (
     add_command,
     add_commands,
     add_data_dir,
+    add_executor,
     add_no_progress,
     add_profile,
     add_set,
@@ -46,14 +47,19 @@ def _add_build(sub: Any) -> None:
     """drift-data build."""
     build = add_command(
         sub, "build", "build one split of a source into a scene cache",
-        f"drift-data build --source synth --profile smoke --split test --scenes 100 --seed 0 "
-        f"--out {SMOKE_TEST} --workers 2",
+        [f"drift-data build --source synth --profile smoke --split test --scenes 100 --seed 0 "
+         f"--out {SMOKE_TEST} --workers 2",
+         "drift-data build --profile cpu --split train --scenes 20000 --out /shared/synth/train "
+         "--executor ray --set executor.ray.address=head:6379"],
         description="Build one split of a source into a scene cache. The synth source runs "
         "SUMO on four real road networks; navsim converts the real NAVSIM logs. An interrupted "
         "build resumes when the same command is rerun, and a rerun repairs any file that fails "
         "verification.",
-        note="The example is the smoke profile's test split: drift-ablate --profile smoke finds "
-        "it there and does not build it again. drift-data prepare builds every split of a profile.",
+        note="The first example is the smoke profile's test split: drift-ablate --profile smoke "
+        "finds it there and does not build it again. drift-data prepare builds every split of a "
+        "profile. The second builds one shard per Ray task on an existing cluster (or the one "
+        "RAY_ADDRESS names) into a folder every node sees; --executor slurm makes the shards a "
+        "SLURM job array. Either gives the content hash of a local build.",
     )  # fmt: skip
     build.add_argument("--source", default="synth", help="registered source: synth or navsim")
     build.add_argument(
@@ -70,9 +76,13 @@ def _add_build(sub: Any) -> None:
         "--seed", type=int, default=0, help="split seed: traffic demand, sampling, tokens"
     )
     build.add_argument("--out", required=True, help="cache directory (resumes if interrupted)")
-    build.add_argument("--workers", type=int, default=1, help="parallel shard builders, at least 1")
+    build.add_argument(
+        "--workers", type=int, default=1,
+        help="parallel shard builders, at least 1 (local; on ray / slurm the cluster decides)",
+    )  # fmt: skip
     add_profile(build)
     add_set(build, "the profile", "data.synth.shard_size=50")
+    add_executor(build)
     add_no_progress(build)
     add_wait(build)
     navsim = build.add_argument_group("navsim source (README: Real NAVSIM data)")
@@ -124,7 +134,9 @@ def _add_export_and_prepare(sub: Any) -> None:
 
     prepare = add_command(
         sub, "prepare", "build every split the profile needs into the data directory",
-        "drift-data prepare --profile smoke --workers 2",
+        ["drift-data prepare --profile smoke --workers 2",
+         "drift-data prepare --profile cpu --data-dir /shared/data --executor slurm "
+         "--set executor.slurm.partition=cpu"],
         description="Build every split the profile names (data.splits: train, val, test for "
         "synth) that the data directory does not hold yet, at data/<source>/<split> (cpu) or "
         "data/<source>/<profile>-<split>; each build says what it builds and about how long it "
@@ -134,8 +146,10 @@ def _add_export_and_prepare(sub: Any) -> None:
     add_set(prepare, "the profile", "data.synth.shard_size=50")
     add_data_dir(prepare)
     prepare.add_argument(
-        "--workers", type=int, default=2, help="parallel shard builders, at least 1"
-    )
+        "--workers", type=int, default=2,
+        help="parallel shard builders, at least 1 (local; on ray / slurm the cluster decides)",
+    )  # fmt: skip
+    add_executor(prepare)
     add_no_progress(prepare)
 
 
@@ -178,7 +192,9 @@ def _add_prior_and_stats(sub: Any) -> None:
     prior = add_command(
         sub, "prior",
         "unconditional prior: per scene, 32 diverse experts of other scenes (paper §IV-A)",
-        f"drift-data prior --scenes {SMOKE_TRAIN} --workers 2 --png prior.png",
+        [f"drift-data prior --scenes {SMOKE_TRAIN} --workers 2 --png prior.png",
+         f"drift-data prior --scenes {SMOKE_TRAIN} --executor ray "
+         "--set executor.ray.address=head:6379"],
         description="Compute the unconditional prior of a scene cache: per scene, 32 diverse "
         "expert trajectories of other scenes that stay inside its drivable area (paper §IV-A). "
         "The scene cache is only read: the prior is stored in the derived-data cache, "
@@ -193,11 +209,14 @@ def _add_prior_and_stats(sub: Any) -> None:
         "cache)",
     )  # fmt: skip
     prior.add_argument(
-        "--workers", type=int, default=1, help="processes, at least 1 (scenes grouped by map)"
-    )
+        "--workers", type=int, default=1,
+        help="processes, at least 1 (scenes grouped by map; local only, on ray / slurm the "
+        "cluster decides)",
+    )  # fmt: skip
     prior.add_argument("--seed", type=int, default=0, help="candidate subsets and FPS starts")
     prior.add_argument("--png", default=None, help="also draw one scene's set over its BEV map")
     prior.add_argument("--token", default=None, help="scene of --png (default: the first)")
+    add_executor(prior, with_set=True)
     add_no_progress(prior)
     add_wait(prior)
 
@@ -247,11 +266,20 @@ DERIVED = "derived-data cache ($DRIFT_DERIVED_CACHE)"  # where the prior goes: d
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from drift.cli import executor_from_args
     from drift.data.outdir import OutputLock, check_output, output
     from drift.data.workers import check_workers
+    from drift.executors.parallel import using
 
     if getattr(args, "workers", None) is not None:
         check_workers(args.workers)
+    # where the shards and chunks run: build and prepare take executor.* from their profile and
+    # --set; prior has no profile (cpu's) and a --set of executor.* keys only
+    executor = (
+        executor_from_args(args, only=args.command == "prior")
+        if hasattr(args, "executor")
+        else None
+    )
     if args.command == "build":
         from omegaconf import OmegaConf
 
@@ -272,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         from drift.experiments.splits import annotation_hook  # cache) after the checks above
 
         annotate, annotate_config = annotation_hook(cfg, args.split)
-        with output(args.out, "dir", "drift-data build", args.wait):
+        with output(args.out, "dir", "drift-data build", args.wait), using(executor):
             manifest = build_cache(
                 cfg.data.source, args.split, args.scenes or 0, args.seed, args.out,
                 cfg.data.image_width, source_config, args.workers, not args.no_progress,
@@ -298,7 +326,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.profile, args.overrides)
         root = data_root(args.data_dir, cfg.data.root)
         check_output(root, "dir", "--data-dir")
-        for split, path in ensure_splits(cfg, root, args.workers, not args.no_progress).items():
+        with using(executor):
+            paths = ensure_splits(cfg, root, args.workers, not args.no_progress)
+        for split, path in paths.items():
             print(f"{split}: {path}")
     elif args.command == "info":
         from drift.data.info import cache_info
@@ -323,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
             check_output(args.png, "file", "--png")
         path = prior_path(args.scenes)
         check_output(path, "file", DERIVED)
-        with OutputLock(path, "drift-data prior", args.wait, DERIVED):
+        with OutputLock(path, "drift-data prior", args.wait, DERIVED), using(executor):
             ensure_prior(
                 args.scenes, args.pool, seed=args.seed, workers=args.workers,
                 progress=not args.no_progress,

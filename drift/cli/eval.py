@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from drift.cli import add_no_progress, add_wait, make_parser, run
+from drift.cli import add_executor, add_no_progress, add_wait, make_parser, run
 
 GOLDEN_V1 = "tests/data/golden/golden_v1.json"  # 59 cases of official NAVSIM v1.1 outputs
 
@@ -57,7 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
             "drift-predict --agent constant_velocity --scenes data/synth/smoke-test --out cv.npz",
             "drift-eval --scenes data/synth/smoke-test --predictions cv.npz --out runs/cv/scores "
             "--workers 2",
+            "drift-eval --scenes data/synth/smoke-test --predictions cv.npz --out runs/cv/scores "
+            "--executor ray --set executor.ray.address=head:6379",
         ],
+        note="--executor ray scores chunks of scenes as Ray tasks, --executor slurm as a SLURM "
+        "job array; the scores are those of a local run.",
     )
     parser.add_argument("--scenes", required=True, help="scene cache directory")
     parser.add_argument(
@@ -76,7 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", required=True, help="directory for scores_<metric>.csv and summary.json"
     )
     parser.add_argument("--metrics", default="pdms,epdms", help="comma list of pdms, epdms")
-    parser.add_argument("--workers", type=int, default=1, help="scoring processes, at least 1")
+    parser.add_argument(
+        "--workers", type=int, default=1,
+        help="scoring processes, at least 1 (local; on ray / slurm the cluster decides)",
+    )  # fmt: skip
     parser.add_argument(
         "--allow-missing",
         action="store_true",
@@ -100,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --proposals: skip the prior-set coverage (no prior is computed)",
     )
+    add_executor(parser, with_set=True)
     add_no_progress(parser)
     add_wait(parser)
     return parser
@@ -110,11 +118,13 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "golden":
         return golden(argv[1:])
     args = build_parser().parse_args(argv)  # --help and bad flags before any import below
+    from drift.cli import executor_from_args
     from drift.data.cache import SceneCache
     from drift.data.navsim.submission import load_any_predictions
     from drift.data.outdir import output
     from drift.data.workers import check_workers
     from drift.errors import DriftError
+    from drift.executors.parallel import using
     from drift.scoring.evaluate import evaluate, write_scores
     from drift.scoring.proposals import (
         FILES,
@@ -127,12 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     if not metrics or set(metrics) - {"pdms", "epdms"}:
         raise DriftError(f"--metrics {args.metrics!r}: choose from pdms, epdms (comma separated)")
     check_workers(args.workers)
+    executor = executor_from_args(args, only=True)  # no profile: cpu's executor.* and --set
     if args.no_prior and not args.proposals:
         raise DriftError("--no-prior applies to --proposals only; add --proposals or drop it")
     if args.proposals:
         load_proposal_predictions(args.predictions)  # refused before any scoring
     # checked and locked before the scoring: one run per --out, never a failed write at the end
-    with output(args.out, "dir", "drift-eval", args.wait):
+    with output(args.out, "dir", "drift-eval", args.wait), using(executor):
         cache = SceneCache(args.scenes)
         predictions = load_any_predictions(args.predictions, args.submission_entry)
         results = evaluate(
