@@ -37,10 +37,9 @@ def ray_session(ray_cfg: Any) -> Iterator[Any]:
     kwargs: dict[str, Any] = {"runtime_env": {"env_vars": env}, "logging_level": logging.WARNING,
                               "log_to_driver": True, "include_dashboard": False}  # fmt: skip
     try:
-        if where == "local":
-            ray.init(**kwargs)
-        else:
-            ray.init(address=where, **kwargs)
+        # "local": a new instance for this command, not a `ray start` cluster ray.init() would
+        # join on its own (Ray's docs: address="local" always starts one)
+        ray.init(address=where, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DriftError(
