@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from drift.data.cache import SceneCache
-from tests.test_ablate import TINY, ablate_command
+from tests.test_ablate import ablate_command
 
 GRID = (
     "name: exec\nkind: ablation\nreference: full\ncells:\n"
@@ -68,17 +69,50 @@ def test_cell_dependencies_follow_training_and_stage1(tmp_path: Path, drt_cache:
         assert named[("no_decoder_road", seed)] == []
 
 
-def test_sbatch_script_has_the_resources_and_dependency(tmp_path: Path):
-    """What submitit would give sbatch on a cluster, from executor.slurm (paper defaults)."""
+FAKE_SLURM = {  # a cluster's commands as far as submitit uses them: submit, query, cancel
+    "sbatch": 'n=$(( $(cat "$FAKE_SLURM/counter" 2>/dev/null || echo 100) + 1 ))\n'
+    'echo $n > "$FAKE_SLURM/counter"\ncp "${@: -1}" "$FAKE_SLURM/job_$n.sh"\n'
+    'echo "Submitted batch job $n"\n',
+    "sacct": 'echo "JobID|State|NodeList"\nwhile [ $# -gt 0 ]; do\n'
+    '  if [ "$1" = -j ]; then echo "$2|PENDING|"; shift; fi; shift\ndone\n',
+    "scancel": 'echo "$@" >> "$FAKE_SLURM/cancelled"\n',
+    "srun": "exit 0\n",
+}
+
+
+@pytest.fixture
+def fake_slurm(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """sbatch / sacct / scancel / srun on PATH that record what submitit hands them: the real
+    SlurmExecutor path (submission file, job id parsing, dependency) without a cluster."""
+    root = tmp_path / "fake_slurm"
+    (root / "bin").mkdir(parents=True)
+    for name, body in FAKE_SLURM.items():
+        path = root / "bin" / name
+        path.write_text("#!/bin/bash\n" + body)
+        path.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{root / 'bin'}{os.pathsep}{os.environ['PATH']}")
+    monkeypatch.setenv("FAKE_SLURM", str(root))
+    return root
+
+
+def _noop() -> None:
+    return None
+
+
+def test_sbatch_script_has_the_resources_and_dependency(tmp_path: Path, fake_slurm: Path):
+    """What submitit gives sbatch for a job with executor.slurm's settings (paper defaults)."""
     from drift.config import load_config
-    from drift.executors.slurm import sbatch_script
+    from drift.executors.slurm import make_executor
 
     cfg = load_config("paper", [
         "executor.slurm.partition=gpu", "executor.slurm.account=proj",
         "executor.slurm.additional=[--constraint=a100,--exclusive]",
     ])  # fmt: skip
-    script = sbatch_script(cfg.executor.slurm, tmp_path / "%j", name="full-s0",
-                           tasks_per_node=2, dependency=["101", "102"])  # fmt: skip
+    executor = make_executor(cfg.executor.slurm, tmp_path / "jobs" / "%j", name="full-s0",
+                             tasks_per_node=2, dependency=["101", "102"])  # fmt: skip
+    job = executor.submit(_noop)
+    assert job.job_id == "101"
+    script = (fake_slurm / "job_101.sh").read_text()
     for line in ("--partition=gpu", "--account=proj", "--gpus-per-node=1", "--cpus-per-task=16",
                  "--mem=64GB", "--time=1440", "--ntasks-per-node=2", "--nodes=1",
                  "--dependency=afterok:101:102", "--constraint=a100", "--job-name=full-s0",
@@ -88,14 +122,63 @@ def test_sbatch_script_has_the_resources_and_dependency(tmp_path: Path):
     assert "srun" in script  # one srun task per DDP rank
 
 
-def test_bad_sbatch_line_is_one_line(tmp_path: Path):
+def test_bad_sbatch_line_is_one_line() -> None:
     from drift.config import load_config
     from drift.errors import ConfigError
-    from drift.executors.slurm import sbatch_script
+    from drift.executors.slurm import job_parameters
 
     cfg = load_config("smoke", ["executor.slurm.additional=[constraint=a100]"])
     with pytest.raises(ConfigError, match="not an sbatch option"):
-        sbatch_script(cfg.executor.slurm, tmp_path, name="x")
+        job_parameters(cfg.executor.slurm, name="x")
+
+
+def test_grid_on_slurm_submits_the_afterok_graph_and_reattaches(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path, fake_slurm: Path
+) -> None:
+    """drift-ablate --executor slurm on a (fake) cluster: every cell is queued at once, Mean of
+    48 and w/o Road after Full's job (afterok: the model; the stage 1), the agent after
+    nothing; a driver stopped and started again re-attaches to the queued jobs instead of
+    submitting them twice; --status lists them."""
+    grid = _grid(tmp_path)
+    slurm = ["--executor", "slurm", "--set=executor.slurm.poll_s=0.2"]
+    command = ablate_command(tmp_path, drt_cache.root, scored_cache, *slurm, grid=str(grid))
+    scripts = {}
+
+    def queued(count: int, driver: subprocess.Popen) -> dict[str, str]:
+        deadline = time.time() + 120
+        while time.time() < deadline and driver.poll() is None:
+            found = sorted(fake_slurm.glob("job_*.sh"))
+            if len(found) >= count:
+                break
+            time.sleep(0.2)
+        return {p.stem.removeprefix("job_"): p.read_text() for p in fake_slurm.glob("job_*.sh")}
+
+    driver = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    scripts = queued(4, driver)
+    time.sleep(1.0)
+    driver.send_signal(signal.SIGTERM)
+    driver.communicate(timeout=60)
+    names = {re.search(r"--job-name=(\S+)", text).group(1): job for job, text in scripts.items()}
+    assert set(names) == {"full-s0", "mean48-s0", "no_road-s0", "cv-s0"}, names
+    full = names["full-s0"]
+    for dependant in ("mean48-s0", "no_road-s0"):
+        assert f"--dependency=afterok:{full}\n" in scripts[names[dependant]]
+    for independent in ("full-s0", "cv-s0"):
+        assert "--dependency" not in scripts[names[independent]]
+    # a stopped driver leaves its jobs queued on the cluster (and says so); the next driver
+    # re-attaches to those still queued (sacct: PENDING) and submits nothing twice
+    assert not (fake_slurm / "cancelled").exists()
+    again = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(8.0)
+    again.send_signal(signal.SIGTERM)
+    again.communicate(timeout=60)
+    assert len(list(fake_slurm.glob("job_*.sh"))) == 4  # nothing submitted twice
+    status = subprocess.run([*ablate_command(tmp_path, drt_cache.root, scored_cache,
+                                             grid=str(grid)), "--status"],
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert status.returncode == 0, status.stderr
+    assert "0 of 4 cells done" in status.stdout
+    assert f"slurm job {full} (attempt 1)" in status.stdout
 
 
 def test_executor_is_not_hashed():
@@ -159,8 +242,9 @@ def test_killed_slurm_job_is_submitted_again(
             continue
         controller = int(json.loads(records.read_text())[0]["job_id"])  # LocalJob: its pid
         workers = _children(controller)
-        logs = list((records.parent.parent.parent / "_train").rglob("stage1/*"))
-        if workers and logs:  # the cell's training has started
+        train_root = tmp_path / "runs" / "_train"
+        started = list(train_root.rglob("stage1/*")) if train_root.exists() else []
+        if workers and started:  # the cell's training has started
             os.kill(workers[0], signal.SIGKILL)
             killed = workers[0]
     assert killed is not None, "the job never started"
@@ -171,3 +255,75 @@ def test_killed_slurm_job_is_submitted_again(
     assert [r["attempt"] for r in history] == [1, 2]
     assert "submitting it again" in err.decode()
     assert (tmp_path / "reports" / "exec-smoke.md").exists()
+
+
+@pytest.mark.slow  # one grid of two trainings with a preemption, ~1.5 min
+def test_preempted_slurm_job_checkpoints_requeues_and_resumes(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    """SIGUSR2 (SLURM's warning before a time limit or a preemption, --signal=USR2@120) to
+    Full's job after its first stage-2 epoch: submitit checkpoints it and requeues it in the
+    same job, whose training resumes from its last saved epoch (a stage2-resume log) and gives
+    the scores of an uninterrupted run."""
+    grid = _grid(tmp_path)
+    extra = [*SUBMITIT_LOCAL, "--set=train.stage2_epochs=4"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    preempted = tmp_path / "preempted"
+    command = ablate_command(preempted, drt_cache.root, scored_cache, *extra, grid=str(grid))
+    driver = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    records = preempted / "runs" / "exec-smoke" / "full" / "seed_0" / "jobs.json"
+    train_root = preempted / "runs" / "_train"
+    deadline = time.time() + 300
+    signalled = False
+    while not signalled and time.time() < deadline and driver.poll() is None:
+        time.sleep(0.1)
+        saved = list(train_root.rglob("stage2/last.ckpt")) if train_root.exists() else []
+        if not records.exists() or not saved:
+            continue
+        controller = int(json.loads(records.read_text())[0]["job_id"])
+        for worker in _children(controller):
+            os.kill(worker, signal.SIGUSR2)
+            signalled = True
+    assert signalled, "stage 2 never saved an epoch"
+    out, err = driver.communicate(timeout=900)
+    assert driver.returncode == 0, err.decode()[-3000:]
+    history = json.loads(records.read_text())
+    assert [r["state"] for r in history] == ["done"]  # requeued inside its job, not resubmitted
+    run = next(train_root.rglob("stage2/last.ckpt")).parents[2]
+    assert list(run.glob("logs/stage2-resume*")), "the requeued job did not resume"
+    _run(tmp_path / "straight", grid, drt_cache, scored_cache, "--jobs", "1",
+         "--set=train.stage2_epochs=4")  # fmt: skip
+    assert _tables(preempted) == _tables(tmp_path / "straight")
+
+
+@pytest.mark.parametrize("engine", ["slurm", "ray"])
+def test_sweep_trials_run_as_jobs(
+    engine: str, tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    """drift-sweep run --executor: one job (submitit's local stand-in) or Ray task per trial,
+    the study reaches --trials, and the best trial is re-scored on test."""
+    from optuna.trial import TrialState
+
+    from drift.experiments.sweep.study import create_study, load_sweep
+    from drift.experiments.sweep.worker import best_summary_path
+    from tests.test_sweep import REPO
+    from tests.test_sweep import TINY as SWEEP_TINY
+
+    storage = f"journal:{tmp_path / 'optuna.journal'}"
+    create_study(REPO / "sweeps" / "alpha_mix.yaml", storage, "jobs", "smoke", 0, SWEEP_TINY)
+    runs = tmp_path / "runs"
+    executor = (["--executor", "slurm", "--set=executor.slurm.cluster=local",
+                 "--set=executor.slurm.cpus_per_task=1"] if engine == "slurm" else RAY)  # fmt: skip
+    command = [sys.executable, "-m", "drift.cli.sweep", "run", "--storage", storage, "--study",
+               "jobs", "--trials", "2", "--runs", str(runs), "--train-scenes", str(drt_cache.root),
+               "--val-scenes", str(scored_cache), "--test-scenes", str(scored_cache),
+               "--no-progress", *executor]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
+    assert result.returncode == 0, result.stderr[-3000:]
+    trials = load_sweep(storage, "jobs")[0].get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
+    assert len({t.user_attrs["worker"]["pid"] for t in trials}) == 2  # a process per trial
+    assert best_summary_path(runs, "jobs").exists()
+    if engine == "slurm":
+        assert len(list((runs / "sweeps" / "jobs" / "slurm").glob("*/*_result.pkl"))) == 2

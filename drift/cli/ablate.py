@@ -96,7 +96,6 @@ def main(argv: list[str] | None = None) -> int:
     seeds = parse_seeds(args.seeds)
     # executor.* settings choose where cells run, never what they compute: kept out of the
     # grid's recorded overrides (grid.json, the report), as out of config hashes
-    executor = executor_from_args(args)
     overrides = [o for o in args.overrides if not o.strip().startswith("executor.")]
     if args.status:
         return print_status(grid, args.profile, seeds, overrides, Path(args.runs))
@@ -117,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                 SceneCache(path)
         splits = Splits(*(Path(p) if p else None for p in explicit.values()))
     cfg = load_config(args.profile, overrides)
+    executor = executor_from_args(args)
     if splits is None:
         needed = ("train", grid.split)  # the grid's scoring split; val only when it scores val
         splits = resolve_splits(cfg, args.data_dir, args.workers, not args.no_progress, needed)

@@ -139,14 +139,14 @@ def _run_on_executor(args: argparse.Namespace, splits, progress: bool) -> dict[s
     when the executor is local (this process is the worker)."""
     from drift.executors.trials import run_trials_on_executor
     from drift.experiments.sweep.study import load_sweep
-    from drift.experiments.sweep.worker import _default_splits
+    from drift.experiments.sweep.worker import default_splits
 
     sweep = load_sweep(args.storage, args.study)[1]
     executor = executor_from_args(args, profile=sweep.profile, only=True)
     if str(executor.kind) == "local":
         return None
     needed = ("train", "val") if args.no_best else ("train", "val", "test")
-    splits = splits or _default_splits(sweep, args.data_dir, args.workers, progress, needed)
+    splits = splits or default_splits(sweep, args.data_dir, args.workers, progress, needed)
     return run_trials_on_executor(executor, args.storage, args.study, args.trials, args.runs,
                                   splits, progress, best=not args.no_best)  # fmt: skip
 

@@ -13,10 +13,13 @@ it); a SLURM job at its time limit or preempted checkpoints and requeues itself 
 the training resumes from its last saved epoch (drift/train/run.py). Ray retries a task whose
 worker died by itself (``executor.ray.max_retries``).
 
+Stopping the driver (Ctrl-C, SIGTERM) stops its Ray tasks and local processes; SLURM jobs stay
+queued, and the command run again waits for them.
+
 Records: every submission is appended to ``<cell>/seed_<s>/jobs.json`` (executor, job id,
 attempt, state, log files); ``drift-ablate --status`` lists them. A driver stopped and
 started again re-attaches to its SLURM jobs still queued or running instead of submitting
-them twice.
+them twice. The engines are in ``engines.py``.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -168,151 +171,6 @@ def _join_training(task: Task, spec: CellSpec) -> None:
         train(task.cfg, run_dir, spec.splits.train, None, progress=False)
 
 
-def _checkpointable() -> type:
-    """submitit's Checkpointable around :func:`run_cell`: at a time-out or preemption the job
-    requeues itself with the same spec, and the cell resumes (training from its last epoch)."""
-    import submitit
-
-    class CellJob(submitit.helpers.Checkpointable):
-        def __call__(self, spec: CellSpec) -> str:
-            return run_cell(spec)
-
-    return CellJob
-
-
-# ---- engines ---------------------------------------------------------------------------------------
-@dataclass
-class Submitted:
-    handle: Any
-    job_id: str
-    attempt: int
-    record: dict = field(default_factory=dict)
-
-
-class SubmititEngine:
-    """SLURM jobs (or submitit's local processes) with afterok dependencies."""
-
-    kind = "slurm"
-
-    def __init__(self, slurm: Any) -> None:
-        self.slurm = slurm
-        self.cluster = str(slurm.cluster)
-        # SLURM holds a dependant until its dependency is done; the local stand-in cannot, so
-        # its dependants are submitted when their dependencies have finished
-        self.eager = self.cluster == "slurm"
-        self.job_class = _checkpointable()
-
-    def submit(self, task: Task, spec: CellSpec, after: list[Submitted]) -> tuple[Any, str, dict]:
-        from drift.executors.slurm import make_executor
-
-        cfg = task.cfg
-        devices = int(cfg.train.devices) if cfg is not None else 1
-        nodes = int(cfg.train.num_nodes) if cfg is not None else 1
-        gpus = int(self.slurm.gpus_per_node)
-        if cfg is not None and devices > 1 and gpus and gpus < devices:
-            raise DriftError(
-                f"cell {task.cell.name!r}: train.devices={devices} but "
-                f"executor.slurm.gpus_per_node={gpus}; ask for as many GPUs as DDP ranks"
-            )
-        name = f"{task.cell.name}-s{task.seed}"
-        executor = make_executor(
-            self.slurm, task.root / "slurm" / "%j", name=name, tasks_per_node=devices,
-            nodes=nodes, dependency=[s.job_id for s in after] or None,
-        )  # fmt: skip
-        job = executor.submit(self.job_class(), spec)
-        record = {"stdout": str(job.paths.stdout), "stderr": str(job.paths.stderr)}
-        return job, str(job.job_id), record
-
-    @staticmethod
-    def state(job: Any) -> str:
-        """running, done or failed."""
-        if not job.done():
-            return "running"
-        try:
-            job.result()
-        except Exception:  # the job's own error, a killed process, a node failure
-            return "failed"
-        return "done"
-
-    @staticmethod
-    def error(job: Any) -> str:
-        """One line: a Python error's last traceback line; a job that died without a result
-        (killed, node failure) submitit's first line, which names its state."""
-        import submitit
-
-        try:
-            job.result()
-        except submitit.core.utils.FailedJobError as exc:
-            lines = [line for line in str(exc).splitlines() if line.strip()]
-            return lines[-1].strip() if lines else type(exc).__name__
-        except Exception as exc:
-            lines = [line for line in str(exc).splitlines() if line.strip()]
-            return lines[0].strip() if lines else type(exc).__name__
-        return ""
-
-    @staticmethod
-    def cancel(job: Any) -> None:
-        job.cancel(check=False)
-
-    def reattach(self, record: dict, task: Task) -> Any | None:
-        """The SLURM job of a record still queued or running (a restarted driver), or None."""
-        if self.cluster != "slurm" or record.get("executor") != "slurm":
-            return None
-        import submitit
-
-        job = submitit.SlurmJob(folder=task.root / "slurm" / "%j", job_id=record["job_id"])
-        return job if job.state in ("PENDING", "RUNNING", "REQUEUED", "CONFIGURING") else None
-
-
-class RayEngine:
-    """Ray tasks; a dependant takes its dependencies' results as arguments (Ray runs it after
-    them). Ray itself retries a task whose worker process died."""
-
-    kind = "ray"
-    eager = True
-
-    def __init__(self, ray_module: Any, ray_cfg: Any) -> None:
-        self.ray = ray_module
-        self.remote = ray_module.remote(
-            num_cpus=float(ray_cfg.num_cpus), num_gpus=float(ray_cfg.num_gpus),
-            max_retries=int(ray_cfg.max_retries), retry_exceptions=False,
-        )(_ray_cell)  # fmt: skip
-
-    def submit(self, task: Task, spec: CellSpec, after: list[Submitted]) -> tuple[Any, str, dict]:
-        ref = self.remote.options(name=f"{task.cell.name}-s{task.seed}").remote(
-            spec, *[s.handle for s in after]
-        )
-        return ref, ref.hex(), {}
-
-    def state(self, ref: Any) -> str:
-        ready, _ = self.ray.wait([ref], timeout=0)
-        if not ready:
-            return "running"
-        try:
-            self.ray.get(ref)
-        except Exception:
-            return "failed"
-        return "done"
-
-    def error(self, ref: Any) -> str:
-        try:
-            self.ray.get(ref)
-        except Exception as exc:
-            text = str(exc).strip()
-            return text.splitlines()[-1] if text else type(exc).__name__
-        return ""
-
-    def cancel(self, ref: Any) -> None:
-        self.ray.cancel(ref, force=True)
-
-    def reattach(self, record: dict, task: Task) -> None:
-        return None  # a Ray task ends with its driver
-
-
-def _ray_cell(spec: CellSpec, *upstream: str) -> str:
-    return run_cell(spec)
-
-
 # ---- the driver ------------------------------------------------------------------------------------
 def _records(task: Task) -> list[dict]:
     path = task.root / JOBS_FILE
@@ -347,6 +205,8 @@ def run_grid_on_executor(
     overrides = list(overrides or [])
     runs = Path(runs)
     experiment_dir, tasks = prepare_experiment(grid, profile, seeds, overrides, runs)
+    from drift.executors.engines import RayEngine, SubmititEngine
+
     kind = str(executor.kind)
     if kind == "ray":
         from drift.executors.ray_cluster import ray_session
@@ -369,6 +229,8 @@ def run_grid_on_executor(
 
 def _drive(engine, tasks, grid, profile, seeds, runs, splits, overrides, threads,  # noqa: ANN001
            max_resubmits, poll_s, progress) -> None:  # fmt: skip
+    from drift.executors.engines import Submitted
+
     deps = cell_dependencies(tasks, runs, splits.train)
     done = {i for i, t in enumerate(tasks) if t.done}
     failures: dict[int, int] = {}
@@ -437,8 +299,14 @@ def _drive(engine, tasks, grid, profile, seeds, runs, splits, overrides, threads
                     tqdm.write(f"{task.cell.name} seed {task.seed}: job {submitted.job_id} "
                                f"failed ({error}); submitting it again", file=sys.stderr)  # fmt: skip
     except BaseException:
-        for submitted in flight.values():  # Ctrl-C: cancel what this driver started
-            engine.cancel(submitted.handle)
+        if engine.detached:  # SLURM jobs outlive their driver: a rerun re-attaches to them
+            ids = " ".join(s.job_id for s in flight.values())
+            if ids:
+                print(f"{len(flight)} SLURM job(s) stay queued or running ({ids}); rerun the same "
+                      f"command to wait for them again, or scancel {ids}", file=sys.stderr)  # fmt: skip
+        else:  # Ray tasks and local processes end with this driver: stop them now
+            for submitted in flight.values():
+                engine.cancel(submitted.handle)
         raise
     finally:
         bar.close()

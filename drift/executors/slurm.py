@@ -82,27 +82,3 @@ def make_executor(slurm: Any, folder: str | Path, **job: Any) -> Any:
         params["nodes"] = 1
     executor.update_parameters(**params)
     return executor
-
-
-def sbatch_script(
-    slurm: Any, folder: str | Path, command: str = "python -m job", **job: Any
-) -> str:
-    """The sbatch script submitit writes for such a job on a SLURM cluster (its own
-    ``_make_sbatch_string``, which needs no cluster): what the tests check and
-    ``drift-ablate --status`` shows."""
-    from submitit.slurm.slurm import _make_sbatch_string
-
-    params = {k.removeprefix("slurm_"): v for k, v in job_parameters(slurm, **job).items()}
-    return _make_sbatch_string(command=command, folder=str(folder), **_slurm_names(params))
-
-
-def _slurm_names(params: dict[str, Any]) -> dict[str, Any]:
-    """AutoExecutor's generic names → SlurmExecutor's (as submitit's auto.py maps them)."""
-    renamed = {"timeout_min": "time", "name": "job_name", "tasks_per_node": "ntasks_per_node",
-               "mem_gb": "mem"}  # fmt: skip
-    out = {}
-    for key, value in params.items():
-        if key == "mem_gb":
-            value = f"{int(value)}GB"
-        out[renamed.get(key, key)] = value
-    return out

@@ -120,7 +120,7 @@ def score_val(
     return write_scores(out_dir, {metric: [rows[t] for t in cache.tokens]}, meta)
 
 
-def _default_splits(
+def default_splits(
     sweep: Sweep, data_dir: str | None, workers: int, progress: bool, needed: tuple[str, ...]
 ) -> Splits:
     """The study's profile splits (built when missing from the data directory)."""
@@ -167,7 +167,7 @@ def run_worker(
     study, sweep = load_sweep(storage, study_name)
     space = sweep.space
     needed = ("train", "val", "test") if best else ("train", "val")
-    splits = splits or _default_splits(sweep, data_dir, workers, progress, needed)
+    splits = splits or default_splits(sweep, data_dir, workers, progress, needed)
     val_dir = splits.get("val")
     out_root = study_dir(runs, study_name)
     prune = space.kind == "inference"
@@ -263,7 +263,7 @@ def best_on_test(
             done = json.loads(out.read_text())
             if done.get("trial") == best.number and done.get("study") == study_name:
                 return done
-        splits = splits or _default_splits(sweep, data_dir, workers, progress, ("train", "test"))
+        splits = splits or default_splits(sweep, data_dir, workers, progress, ("train", "test"))
         test_dir = splits.get("test")
         cfg = sweep.train_config(best.params)
         run_dir = ensure_trained(cfg, runs, splits, progress)
