@@ -6,8 +6,9 @@ drift-latency-v2 (drift/experiments/bench/latency.py): the proposal module and t
 generators drift, diffusion and none, eager and torch.compile, fp32 and bf16, a K sweep; JSON for
 drift-report --bench.
 
-``drift-bench train-throughput [--profile P] [--device cpu|cuda] [--steps 30]`` times optimizer
-steps of training stage 2 on synthetic batches at the profile's batch size.
+``drift-bench train-throughput [--profile P] [--device cpu|cuda] [--steps 30] [--flops]`` times
+optimizer steps of training stage 2 (or ``--stage 1``) on synthetic batches at the profile's batch
+size; ``--flops`` also counts the FLOPs of one step (torch's FlopCounterMode).
 
 ``drift-bench scorer --scenes DIR [--limit N] [--agent NAME]`` scores an agent's trajectories on
 the scenes of a scene cache with the reference PDM scorer and with the fast one (v1 + v2), and
@@ -166,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_set(throughput, "the profile (the timed model)", "train.batch_size=32")
     throughput.add_argument("--quick", action="store_true", help="2 steps after 1 warm-up (tests)")
     throughput.add_argument("--out", default=None, help="write the JSON report here")
+    throughput.add_argument("--flops", action="store_true",
+                            help="also count the FLOPs of one more (untimed) step of the stage "
+                            "with torch's FlopCounterMode: flops_per_step, flops_per_scene")  # fmt: skip
 
     _add_startup(sub)
     _add_build(sub)
@@ -434,7 +438,7 @@ def main(argv: list[str] | None = None) -> int:
             profile=args.profile, device=args.device, steps=steps, warmup=warmup,
             batch_size=args.batch_size, stage=args.stage, precision=args.precision,
             threads=args.threads, seed=args.seed, overrides=list(args.overrides),
-            out=args.out,
+            out=args.out, flops=args.flops,
         )  # fmt: skip
         report["quick"] = bool(args.quick)
         print(format_throughput(report))

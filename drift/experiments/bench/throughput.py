@@ -10,10 +10,17 @@ scheduler step, ``zero_grad``; optionally under bf16 autocast. After ``warmup`` 
 each of ``steps`` steps is timed with ``time.perf_counter`` after a CUDA synchronize, and with
 ``time.process_time`` (this process's CPU seconds: on a shared CPU machine the figure other jobs
 do not inflate). Out of memory at a batch size halves it (down to 1) and says so.
+
+``flops=True`` (``--flops``) then counts the FLOPs of one more, untimed step of the same stage and
+batch (drift/experiments/bench/flops.py: FlopCounterMode; forward, backward, by part of the
+forward) and of the scene tokens' forward and backward alone (the encoder's share at this stage:
+stage 1 freezes the backbone by default, ``train.stage1_encoder``, so only its projection gets a
+backward), the machine-independent figure a GPU-hour estimate starts from.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 import time
@@ -28,6 +35,11 @@ from drift.errors import DriftError
 PROTOCOL = "drift-train-throughput-v1"
 PRIOR_SIZE = 32  # drift/train/data.py: 32 prior trajectories per scene (paper §IV-A)
 ROAD_SEGMENTS = 256  # boundary segments per scene: of the order the real caches hold
+FLOPS_NOTE = (
+    "torch.utils.flop_counter.FlopCounterMode: matrix products, convolutions and attention, "
+    "forward and backward, 2 FLOPs per multiply-add; elementwise ops (norms, activations, "
+    "losses) and the AdamW update (~15 FLOPs per trainable parameter) are not counted"
+)
 
 
 def synthetic_train_batch(cfg: Any, pca: Any, batch_size: int, seed: int) -> dict:
@@ -74,27 +86,48 @@ def synthetic_train_batch(cfg: Any, pca: Any, batch_size: int, seed: int) -> dic
     return bev_raster(cfg, batch, b, g)  # the BEV raster of a bev encoder, drawn last
 
 
-def _steps(module: Any, batch: dict, steps: int, warmup: int, device: torch.device,
-           precision: str, clip: float) -> list[float]:  # fmt: skip
+def _autocast(device: torch.device, precision: str) -> Any:
+    """The step's autocast context: bf16 autocast, or none."""
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def _forward(module: Any, batch: dict, index: int, device: torch.device,
+             precision: str) -> torch.Tensor:  # fmt: skip
+    """The loss of one step: ``training_step`` (Lightning's per-batch call) under its autocast."""
+    with _autocast(device, precision):
+        return module.training_step(batch, index)
+
+
+def _update(loss: torch.Tensor, params: list, optimizer: Any, scheduler: Any,
+            clip: float) -> None:  # fmt: skip
+    """The rest of one step: backward, gradient clipping, AdamW and scheduler step, zero_grad."""
+    loss.backward()
+    if clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, clip)
+    optimizer.step()
+    scheduler.step()
+    optimizer.zero_grad(set_to_none=True)
+
+
+def _optimizer(module: Any) -> tuple[list, Any, Any]:
+    """(trainable parameters, AdamW, its scheduler) as the module configures them."""
     params = [p for p in module.model.parameters() if p.requires_grad]
     optimizers = module.configure_optimizers()
-    optimizer, scheduler = optimizers["optimizer"], optimizers["lr_scheduler"]["scheduler"]
+    return params, optimizers["optimizer"], optimizers["lr_scheduler"]["scheduler"]
+
+
+def _steps(module: Any, batch: dict, steps: int, warmup: int, device: torch.device,
+           precision: str, clip: float) -> tuple[list[float], list[float]]:  # fmt: skip
+    params, optimizer, scheduler = _optimizer(module)
     times, cpu_times = [], []
     for index in range(warmup + steps):
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         start, cpu_start = time.perf_counter(), time.process_time()
-        if precision == "bf16":
-            with torch.autocast(device.type, dtype=torch.bfloat16):
-                loss = module.training_step(batch, index)
-        else:
-            loss = module.training_step(batch, index)
-        loss.backward()
-        if clip > 0:
-            torch.nn.utils.clip_grad_norm_(params, clip)
-        optimizer.step()
-        scheduler.step()
-        optimizer.zero_grad(set_to_none=True)
+        loss = _forward(module, batch, index, device, precision)
+        _update(loss, params, optimizer, scheduler, clip)
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         if index >= warmup:
@@ -103,13 +136,37 @@ def _steps(module: Any, batch: dict, steps: int, warmup: int, device: torch.devi
     return times, cpu_times
 
 
+def _flops(module: Any, batch: dict, index: int, device: torch.device, precision: str,
+           clip: float, size: int) -> dict[str, Any]:  # fmt: skip
+    """FLOPs of one more step (untimed, after the timed ones; drift/experiments/bench/flops.py)
+    and of the scene tokens' forward and backward alone (the encoder's share)."""
+    from drift.experiments.bench.flops import encoder_step_flops, step_flops
+
+    params, optimizer, scheduler = _optimizer(module)
+    counted = step_flops(
+        lambda: _forward(module, batch, index, device, precision),
+        lambda loss: _update(loss, params, optimizer, scheduler, clip),
+        module.model,
+    )  # fmt: skip
+    reads = getattr(module.model.encoder, "reads", "frames")
+    encoder = encoder_step_flops(module.model, batch[reads], lambda: _autocast(device, precision))
+    counted.update({
+        "batch_size": size,
+        "per_scene": counted["per_step"] / size,
+        "encoder_step": encoder,  # encoder + projection, forward and backward, at this stage
+        "counter": FLOPS_NOTE,
+    })  # fmt: skip
+    return counted
+
+
 def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 30,
                      warmup: int = 5, batch_size: int | None = None, stage: int = 2,
                      precision: str = "fp32", threads: int = 1, seed: int = 0,
-                     overrides: list[str] | None = None,
-                     out: str | None = None) -> dict[str, Any]:  # fmt: skip
+                     overrides: list[str] | None = None, out: str | None = None,
+                     flops: bool = False) -> dict[str, Any]:  # fmt: skip
     """Steps per second of ``stage`` at the profile's batch size (the report, a dict; also
-    written to ``out`` after every attempt, ``complete`` false until the end)."""
+    written to ``out`` after every attempt, ``complete`` false until the end); with ``flops``
+    also the FLOPs of one step (``flops_per_step``, ``flops_per_scene``, details in ``flops``)."""
     from drift.config import load_config
     from drift.data.atomic import atomic_write_json
     from drift.experiments.bench.protocol import hardware
@@ -204,6 +261,13 @@ def train_throughput(profile: str = "smoke", device: str = "cpu", steps: int = 3
             report["peak_memory_gib"] = round(
                 torch.cuda.max_memory_allocated(torch_device) / 2**30, 2
             )
+        if flops:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message=".*self.log.*")
+                counted = _flops(module, batch, warmup + steps, torch_device, precision,
+                                 float(cfg.train.grad_clip), size)  # fmt: skip
+            report.update({"flops_per_step": counted["per_step"],
+                           "flops_per_scene": counted["per_scene"], "flops": counted})  # fmt: skip
         report["hardware"]["load_average_end"] = (
             list(os.getloadavg()) if hasattr(os, "getloadavg") else None
         )
@@ -226,4 +290,20 @@ def format_throughput(report: dict[str, Any]) -> str:
             f"step median {1e3 * report['step_median_s']:.1f} ms, p90 "
             f"{1e3 * report['step_p90_s']:.1f} ms over {report['steps']} steps after "
             f"{report['warmup_steps']} warm-up; CPU {1e3 * report['step_cpu_median_s']:.1f} ms "
-            f"per step)\nhardware: {hardware_line(report)}")  # fmt: skip
+            f"per step){_flops_line(report)}\nhardware: {hardware_line(report)}")  # fmt: skip
+
+
+def _flops_line(report: dict[str, Any]) -> str:
+    """'; 1.23 TFLOP per step (…)' of a report with FLOPs, else ''."""
+    from drift.experiments.bench.flops import flop_text
+
+    counted = report.get("flops")
+    if not counted:
+        return ""
+    encoder = counted.get("encoder_step")
+    share = f", encoder {100 * encoder['per_step'] / counted['per_step']:.1f}%" if encoder else ""
+    return (
+        f"\nFLOPs (FlopCounterMode, one step): {flop_text(counted['per_step'])} per step, "
+        f"{flop_text(counted['per_scene'])} per scene (forward "
+        f"{flop_text(counted['forward'])}, backward {flop_text(counted['backward'])}{share})"
+    )
