@@ -4,7 +4,7 @@
 [--threads 1] [--out FILE.json] [--quick]`` times the planner at batch 1 under protocol
 drift-latency-v2 (drift/experiments/bench/latency.py): the proposal module and the full model,
 generators drift, diffusion and none, eager and torch.compile, fp32 and bf16, a K sweep; JSON for
-drift-report --bench.
+drift-report --bench. ``--flops`` also counts the FLOPs of one module and one full forward.
 
 ``drift-bench train-throughput [--profile P] [--device cpu|cuda] [--steps 30] [--flops]`` times
 optimizer steps of training stage 2 (or ``--stage 1``) on synthetic batches at the profile's batch
@@ -147,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     latency.add_argument("--budget-s", type=float, default=None,
                          help="start no new measurement after this many seconds (skipped rows "
                          "are marked)")  # fmt: skip
+    latency.add_argument("--flops", action="store_true",
+                         help="also count the FLOPs of one module and one full forward per "
+                         "generator (batch 1, torch's FlopCounterMode; untimed, before the rows)")  # fmt: skip
 
     throughput = add_command(
         sub, "train-throughput", "training steps per second (stage 2, synthetic batches)",
@@ -302,6 +305,7 @@ def latency_spec(args: argparse.Namespace) -> LatencySpec:
         seed=args.seed,
         overrides=list(args.overrides),
         budget_s=args.budget_s,
+        flops=args.flops,
     )
     spec.check()
     return spec

@@ -122,6 +122,8 @@ def _measure(spec: LatencySpec, device: torch.device, out: str | Path | None,
     log(f"drift-bench latency ({PROTOCOL}{', quick' if spec.quick else ''}): profile "
         f"{report['profile']}, {hardware_line(report)}")  # fmt: skip
     bench.references_and_check()
+    if spec.flops:
+        bench.count_flops()
     bench.eager_columns()
     bench.k_sweep()
     bench.compile_columns()

@@ -86,6 +86,24 @@ class LatencyRun:
         composed = self.references[(s0.name, "full")][0]
         self.report["full_matches_forward_m"] = max_distance(forward["trajectory"], composed)
 
+    def count_flops(self) -> None:
+        """``--flops``: FLOPs of one call of each subject's module and full callables (eager,
+        fp32, batch 1, on the fixed noise; drift/experiments/bench/flops.py), untimed, in
+        ``report["flops"]``; the encoder's share is full − module."""
+        from drift.experiments.bench.flops import INFERENCE_NOTE, forward_flops
+
+        counts = {}
+        for s in self.subjects:
+            scene_fn = self.scene_eager[id(s.model.encoder)]
+            counts[s.name] = {
+                part: forward_flops(self.part_fn(s, part, module_fn(s.model), scene_fn),
+                                    *self.args_for(s, part))
+                for part in PARTS
+            }  # fmt: skip
+            counts[s.name]["proposals"] = s.k
+        self.report["flops"] = {"counter": INFERENCE_NOTE, "batch_size": 1, "by_generator": counts}
+        self.save()
+
     def record(self, row: dict[str, Any], into: str = "results") -> None:
         self.report[into].append(row)
         self.save()

@@ -68,6 +68,7 @@ class LatencySpec:
     seed: int = 0
     overrides: list[str] = field(default_factory=list)
     budget_s: float | None = None  # no new measurement starts after this many seconds
+    flops: bool = False  # also count the FLOPs of one module and one full call (untimed)
 
     def check(self) -> None:
         check_device(self.device)

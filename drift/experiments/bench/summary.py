@@ -77,6 +77,12 @@ def format_latency(report: dict[str, Any]) -> str:
         if r["table"] == "results":
             lines.append(f"diffusion / drift, {r['part']} {r['compile']}/{r['precision']}: "
                          f"×{r['diffusion_over_drift']:.2f}")  # fmt: skip
+    if report.get("flops"):
+        from drift.experiments.bench.flops import flop_text
+
+        for name, counts in report["flops"]["by_generator"].items():
+            lines.append(f"FLOPs (FlopCounterMode, batch 1) {name}: module "
+                         f"{flop_text(counts['module'])}, full {flop_text(counts['full'])}")  # fmt: skip
     failed = [c for c in report["compile"] if "failed" in c]
     for c in failed:
         lines.append(f"compile {c['mode']}/{c['precision']} {c['target']} failed: {c['failed']}")
