@@ -50,8 +50,11 @@ class SlurmConfig:
     # cell's job keeps its own in <cell>/slurm/)
     folder: str = "runs/_slurm"
     # a job array (build shards, prior / scoring chunks) runs at most this many tasks at once
-    # (sbatch --array=…%N)
+    # (sbatch --array=…%N); each array task is single-process CPU work (SUMO and the renderer,
+    # the scorer): these resources, no GPU, not a training cell's
     array_parallelism: int = ranged(64, COUNT)
+    array_cpus_per_task: int = ranged(1, COUNT)
+    array_mem_gb: int = ranged(4, COUNT)
 
 
 @dataclass

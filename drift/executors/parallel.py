@@ -8,8 +8,8 @@ finishes; every item is its own seeded, self-contained job writing atomically to
   (drift/data/workers.py), or in this process when ``workers`` is 1;
 - ``ray``: one Ray task per item (``executor.ray.num_cpus`` each; the cluster's resources bound
   how many run at once, ``workers`` is not used);
-- ``slurm``: one submitit job array (``executor.slurm.*`` resources per array task, at most
-  ``array_parallelism`` at once).
+- ``slurm``: one submitit job array (``executor.slurm.array_cpus_per_task`` and
+  ``array_mem_gb`` per array task, no GPU, at most ``array_parallelism`` at once).
 
 ``initializer(*initargs)`` runs once per worker process before its first item (a pool's
 initializer; on Ray once per worker process and initializer; on SLURM once per array task).
@@ -150,7 +150,9 @@ def _slurm_map(fn, calls, initializer, initargs, name) -> Iterator[tuple[int, An
 
     slurm = active().slurm
     folder = Path(str(slurm.folder)) / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}" / "%j"
-    executor = make_executor(slurm, folder, name=name, gpus_per_node=0)
+    executor = make_executor(slurm, folder, name=name, gpus_per_node=0, nodes=1,
+                             cpus_per_task=int(slurm.array_cpus_per_task),
+                             mem_gb=int(slurm.array_mem_gb))  # fmt: skip
     n = len(calls)
     jobs = executor.map_array(_slurm_call, [initializer] * n, [initargs] * n, [fn] * n, list(calls))
     index = {job.job_id: i for i, job in enumerate(jobs)}

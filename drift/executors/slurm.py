@@ -41,15 +41,17 @@ def job_parameters(
     nodes: int | None = None,
     gpus_per_node: int | None = None,
     dependency: list[str] | None = None,
+    cpus_per_task: int | None = None,
+    mem_gb: int | None = None,
 ) -> dict[str, Any]:
     """submitit ``AutoExecutor.update_parameters`` keywords of one job (``slurm``: the
     ``executor.slurm`` section). ``dependency``: job ids this job starts after (``afterok``)."""
     params: dict[str, Any] = {
         "name": name,
         "timeout_min": int(slurm.time_min),
-        "mem_gb": int(slurm.mem_gb),
+        "mem_gb": int(mem_gb if mem_gb is not None else slurm.mem_gb),
         "nodes": int(nodes if nodes is not None else slurm.nodes),
-        "cpus_per_task": int(slurm.cpus_per_task),
+        "cpus_per_task": int(cpus_per_task if cpus_per_task is not None else slurm.cpus_per_task),
         "gpus_per_node": int(gpus_per_node if gpus_per_node is not None else slurm.gpus_per_node),
         "tasks_per_node": int(tasks_per_node),
         "slurm_signal_delay_s": SIGNAL_DELAY_S,
