@@ -122,6 +122,17 @@ def test_sbatch_script_has_the_resources_and_dependency(tmp_path: Path, fake_slu
     assert "srun" in script  # one srun task per DDP rank
 
 
+def test_slurm_without_a_cluster_is_one_line(tmp_path: Path, drt_cache: SceneCache,
+                                             scored_cache: Path) -> None:  # fmt: skip
+    command = ablate_command(tmp_path, drt_cache.root, scored_cache, "--executor", "slurm",
+                             grid=str(_grid(tmp_path)))  # fmt: skip
+    env = {**os.environ, "PATH": "/usr/bin:/bin"}  # no srun
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert "no SLURM on this machine" in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
 def test_bad_sbatch_line_is_one_line() -> None:
     from drift.config import load_config
     from drift.errors import ConfigError
@@ -278,6 +289,7 @@ def test_preempted_slurm_job_checkpoints_requeues_and_resumes(
     while not signalled and time.time() < deadline and driver.poll() is None:
         time.sleep(0.1)
         saved = list(train_root.rglob("stage2/last.ckpt")) if train_root.exists() else []
+        # Full trains first (w/o Road waits for its stage 1): the first stage-2 epoch is Full's
         if not records.exists() or not saved:
             continue
         controller = int(json.loads(records.read_text())[0]["job_id"])
@@ -289,7 +301,7 @@ def test_preempted_slurm_job_checkpoints_requeues_and_resumes(
     assert driver.returncode == 0, err.decode()[-3000:]
     history = json.loads(records.read_text())
     assert [r["state"] for r in history] == ["done"]  # requeued inside its job, not resubmitted
-    run = next(train_root.rglob("stage2/last.ckpt")).parents[2]
+    run = Path(json.loads((records.parent / "cell.json").read_text())["train_run"])
     assert list(run.glob("logs/stage2-resume*")), "the requeued job did not resume"
     _run(tmp_path / "straight", grid, drt_cache, scored_cache, "--jobs", "1",
          "--set=train.stage2_epochs=4")  # fmt: skip
@@ -327,3 +339,35 @@ def test_sweep_trials_run_as_jobs(
     assert best_summary_path(runs, "jobs").exists()
     if engine == "slurm":
         assert len(list((runs / "sweeps" / "jobs" / "slurm").glob("*/*_result.pkl"))) == 2
+
+
+@pytest.mark.slow  # one grid of two trainings with a kill, ~2 min
+def test_killed_ray_worker_is_retried_and_the_grid_completes(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    """SIGKILL the Ray worker process that runs Full's cell while it trains: Ray runs the task
+    again (executor.ray.max_retries), the cell resumes, the grid completes with every score."""
+    grid = _grid(tmp_path)
+    command = ablate_command(tmp_path, drt_cache.root, scored_cache, *RAY,
+                             "--set=train.stage2_epochs=4", grid=str(grid))  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    driver = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    train_root = tmp_path / "runs" / "_train"
+    deadline = time.time() + 300
+    killed = False
+    while not killed and time.time() < deadline and driver.poll() is None:
+        time.sleep(0.2)
+        if not (train_root.exists() and list(train_root.rglob("stage2/last.ckpt"))):
+            continue
+        found = subprocess.run(["pgrep", "-f", "ray::full-s0"], capture_output=True, text=True)
+        for pid in found.stdout.split():
+            os.kill(int(pid), signal.SIGKILL)
+            killed = True
+    assert killed, "Full's task was never seen training"
+    out, err = driver.communicate(timeout=900)
+    assert driver.returncode == 0, err.decode()[-3000:]
+    experiment = tmp_path / "runs" / "exec-smoke"
+    assert all((experiment / c / "seed_0" / "summary.json").exists()
+               for c in ("full", "mean48", "no_road", "cv"))  # fmt: skip
+    run = Path(json.loads((experiment / "full" / "seed_0" / "cell.json").read_text())["train_run"])
+    assert list(run.glob("logs/stage2-resume*")), "the retried task did not resume"

@@ -75,9 +75,16 @@ def make_executor(slurm: Any, folder: str | Path, **job: Any) -> Any:
     except ImportError:  # pragma: no cover - submitit is a dependency
         raise ConfigError("--executor slurm needs submitit: pip install submitit") from None
     cluster = str(slurm.cluster)
-    executor = submitit.AutoExecutor(
-        folder=str(folder), cluster=cluster, slurm_max_num_timeout=int(slurm.max_requeues)
-    )
+    try:
+        executor = submitit.AutoExecutor(
+            folder=str(folder), cluster=cluster, slurm_max_num_timeout=int(slurm.max_requeues)
+        )
+    except RuntimeError as exc:  # submitit: 'Could not detect "srun", are you indeed on a slurm…'
+        raise ConfigError(
+            f"--executor slurm: no SLURM on this machine ({str(exc).strip()}); run it on the "
+            "cluster's login node, or --set executor.slurm.cluster=local to run the jobs as "
+            "local processes"
+        ) from None
     params = job_parameters(slurm, **job)
     if cluster != "slurm":  # the local stand-in takes the generic keywords only
         params = {k: v for k, v in params.items() if not k.startswith("slurm_")}
