@@ -144,7 +144,8 @@ class TrainConfig:
     precision: str = "32-true"
     deterministic: bool = True  # the same seed gives the same scores
     wandb: bool = False  # CSVLogger always; wandb optional (needs the `wandb` extra)
-    wandb_mode: str = "offline"  # no network by default (ecosystem.md)
+    # no network by default (ecosystem.md); the run goes to <run dir>/wandb/ (train/tracking.py)
+    wandb_mode: str = one_of("offline", ("offline", "online"))
     wandb_project: str = "drift"
     log_every_n_steps: int = ranged(10, COUNT)
     # a fraction (≤ 1) or a count (> 1) of batches per epoch (debugging)

@@ -5,7 +5,8 @@ Layout written under the run directory (ARCHITECTURE.md):
   metrics.csv, train_time.json,
   checkpoints/stage{1,2}/last.ckpt (Lightning, resumable), checkpoints/stage{n}/done,
   checkpoints/model.pt (final weights: what drift-predict loads).
-  data.json (the train and val caches: a resume on other data is refused, drift/train/rundir.py).
+  data.json (the train and val caches: a resume on other data is refused, drift/train/rundir.py),
+  wandb/offline-run-*/ (train.wandb=true only: one wandb run per stage attempt, tracking.py).
 A killed run rerun with the same command resumes from the last finished epoch of its stage; Ctrl-C
 or SIGTERM stops it at the next batch with one line (:class:`TrainingInterrupted`).
 
@@ -55,6 +56,7 @@ from drift.train.rundir import (
     prepare_run_dir,
     write_stage_times,
 )
+from drift.train.tracking import require_wandb, wandb_logger
 
 # Lightning notices that are expected here and would bury the progress bars of a grid: no val
 # loader is given on purpose, a tiny epoch has fewer batches than the logging interval, workers
@@ -175,19 +177,8 @@ def _logger(cfg: DictConfig, root: Path, stage: int) -> list:
     attempt = len(_log_versions(root, stage))  # a resumed stage logs beside, never over, the old
     version = f"stage{stage}" if attempt == 0 else f"stage{stage}-resume{attempt}"
     loggers: list = [CSVLogger(str(root), name="logs", version=version)]
-    if cfg.train.wandb:
-        try:
-            from lightning.pytorch.loggers import WandbLogger
-        except ImportError:  # pragma: no cover - depends on the extra
-            raise DriftError("train.wandb=true needs wandb: pip install -e '.[wandb]'") from None
-        loggers.append(
-            WandbLogger(
-                project=cfg.train.wandb_project,
-                save_dir=str(root),
-                mode=cfg.train.wandb_mode,
-                name=f"{root.name}-stage{stage}",
-            )  # fmt: skip
-        )
+    if cfg.train.wandb:  # <run dir>/wandb/, one wandb run per stage attempt (tracking.py)
+        loggers.append(wandb_logger(cfg, root, version))
     return loggers
 
 
@@ -504,6 +495,7 @@ def _train(
     first = PlannerModule(cfg, pca, stages(cfg)[0][0], anchors)
     frozen = first.proposes and encoder_frozen_in_stage1(cfg, first.model.encoder_pretrained)
     del first
+    require_wandb(cfg)  # train.wandb=true without the extra: one line, nothing written
     train_set, val_set = _datasets(cfg, pca, scenes_dir, val_dir, progress)
     prepare_run_dir(root, cfg, data)
     if not (root / "pca.npz").exists():
