@@ -9,12 +9,15 @@ scores go to <out>/data/<experiment>.json.xz first and its tables are built from
 ``--sweeps STUDY [...]`` reports drift-sweep's Optuna studies from ``--storage`` instead
 (<out>/sweeps.{md,tex,csv}, <out>/data/sweeps.json.xz, figures; docs/sweeps.md); without it,
 the studies that drift-sweep best has scored under <runs>/sweeps are reported with the rest.
+``--wandb`` also logs every table written, with any of these, to one wandb run in
+<wandb-dir>/wandb/offline-run-*/ (default <runs>/wandb/; offline: ``wandb sync`` uploads it).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from drift.cli import add_wait, make_parser, run
 from drift.cli.sweep import DEFAULT_STORAGE
@@ -45,8 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--storage", default=DEFAULT_STORAGE,
                         help="the Optuna storage of --sweeps (as drift-sweep's --storage)")  # fmt: skip
     parser.add_argument("--no-figures", action="store_true", help="tables only, no figures")
-    parser.add_argument("--wandb", action="store_true", help="also log the tables to wandb")
-    parser.add_argument("--wandb-mode", default="offline", help="wandb mode: offline or online")
+    parser.add_argument("--wandb", action="store_true",
+                        help="also log the tables written to one wandb run")  # fmt: skip
+    parser.add_argument("--wandb-mode", default="offline", choices=("offline", "online"),
+                        help="wandb mode (offline: nothing leaves the machine)")  # fmt: skip
+    parser.add_argument("--wandb-dir", default=None, metavar="DIR",
+                        help="the wandb run goes to DIR/wandb/ (default: --runs)")  # fmt: skip
     add_wait(parser)
     return parser
 
@@ -56,18 +63,26 @@ def main(argv: list[str] | None = None) -> int:
 
     from drift.data.outdir import output
 
+    if args.wandb:  # before any table is written: without the extra, one line
+        from drift.experiments.report.tracking import require_wandb
+
+        require_wandb()
     # checked and locked first: a read-only --out is one line, two reports never interleave
     with output(args.out, "dir", "drift-report", args.wait):
-        return _report(args)
+        written = _report(args)
+        if args.wandb:
+            from drift.experiments.report.tracking import log_wandb
+
+            folder = log_wandb(written, args.wandb_dir or args.runs, mode=args.wandb_mode)
+            print(f"wrote {folder} (wandb, {args.wandb_mode})")
+    return 0
 
 
-def _report(args: argparse.Namespace) -> int:
-
-    from pathlib import Path
-
+def _report(args: argparse.Namespace) -> list[Path]:
+    """Write the report that the arguments ask for; returns the files written."""
     from drift.errors import DriftError
     from drift.experiments.report.bench import build_bench_report, find_bench
-    from drift.experiments.report.build import build_report, find_experiments, log_wandb
+    from drift.experiments.report.build import build_report, find_experiments
     from drift.experiments.report.sweeps import build_sweeps_report, studies_with_best
 
     if args.from_data:
@@ -79,7 +94,7 @@ def _report(args: argparse.Namespace) -> int:
         from drift.experiments.report.report_data import find_experiment_data
         from drift.experiments.report.sweeps import build_sweeps_report_from_data, read_sweeps_data
 
-        files = []
+        files, written = [], []
         for item in args.from_data:
             found_data = find_experiment_data(item) if Path(item).is_dir() else [Path(item)]
             if not found_data:
@@ -94,23 +109,23 @@ def _report(args: argparse.Namespace) -> int:
             )
             for path in rebuilt:
                 print(f"wrote {path}")
-        return 0
+            written += rebuilt
+        return written
     if args.sweeps:
         if args.bench or args.experiment:
             raise DriftError("--sweeps reports Optuna studies only: drop --bench / --experiment")
         studies = [(args.storage, name) for name in dict.fromkeys(args.sweeps)]
-        for path in build_sweeps_report(studies, args.out, args.runs, not args.no_figures):
+        written = build_sweeps_report(studies, args.out, args.runs, not args.no_figures)
+        for path in written:
             print(f"wrote {path}")
-        return 0
+        return written
     if args.bench:
         if args.experiment:
             raise DriftError("--bench and --experiment: give one of them")
         written = build_bench_report(args.bench, args.out)
         for path in written:
             print(f"wrote {path}")
-        if args.wandb:
-            log_wandb(written, mode=args.wandb_mode)
-        return 0
+        return written
     found = find_experiments(args.runs)
     if args.experiment:
         wanted = set(args.experiment)
@@ -135,9 +150,7 @@ def _report(args: argparse.Namespace) -> int:
         written += build_report(experiment, args.out, figures=not args.no_figures)
     for path in written:
         print(f"wrote {path}")
-    if args.wandb:
-        log_wandb(written, mode=args.wandb_mode)
-    return 0
+    return written
 
 
 def entry() -> None:

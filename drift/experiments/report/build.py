@@ -1,13 +1,11 @@
 """drift-report's entry points: an experiment folder (or its report data) to .md / .tex / .csv
-and figures; sweep and bench reports; optional wandb upload."""
+and figures; sweep and bench reports (the wandb copy of the tables: tracking.py)."""
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 from drift.data.atomic import atomic_write_bytes
-from drift.errors import DriftError
 from drift.experiments.report.experiment import Experiment, common_tokens, load_experiment
 from drift.experiments.report.render import csv_text, latex, markdown
 from drift.experiments.report.tables import (
@@ -152,19 +150,3 @@ def write_tables(experiment: Experiment, out: Path, made: list[Path]) -> list[Pa
 
 def find_experiments(runs: str | Path) -> list[Path]:
     return sorted(p.parent for p in Path(runs).glob("*/grid.json"))
-
-
-def log_wandb(paths: list[Path], project: str = "drift", mode: str = "offline") -> None:
-    """The same tables as wandb Tables (offline by default, ecosystem.md)."""
-    try:
-        import wandb
-    except ImportError:
-        raise DriftError("--wandb needs wandb: pip install -e '.[wandb]'") from None
-    run = wandb.init(project=project, mode=mode, job_type="report")
-    for path in paths:
-        if path.suffix == ".csv":
-            with open(path, newline="") as handle:
-                rows = [r for r in csv.reader(handle) if r]
-            if rows:
-                run.log({path.stem: wandb.Table(columns=rows[0], data=rows[1:])})
-    run.finish()
