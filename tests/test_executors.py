@@ -36,7 +36,7 @@ def _grid(tmp_path: Path) -> Path:
     return path
 
 
-def _run(root: Path, grid: Path, drt: SceneCache, test: Path, *extra: str) -> None:
+def _run(root: Path, grid: Path | str, drt: SceneCache, test: Path, *extra: str) -> None:
     command = ablate_command(root, drt.root, test, *extra, grid=str(grid))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     result = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
@@ -202,30 +202,35 @@ def test_executor_is_not_hashed():
     assert config_hash(local) == config_hash(remote)
 
 
-@pytest.mark.slow  # three grids of two trainings each, ~3 min on 2 cores
+@pytest.mark.slow  # Table IV three times (four trainings each, tiny), ~6 min on 2 cores
 def test_slurm_and_ray_write_the_same_tables_as_local(
     tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
 ) -> None:
-    grid = _grid(tmp_path)
+    """drift-ablate --grid component_table --profile smoke on local workers, on submitit's
+    LocalExecutor standing in for SLURM, and on a local Ray instance: the same report tables
+    (md, tex, csv), byte for byte."""
+    grid = "component_table"
     _run(tmp_path / "local", grid, drt_cache, scored_cache, "--jobs", "1")
     _run(tmp_path / "slurm", grid, drt_cache, scored_cache, *SUBMITIT_LOCAL,
          f"--set=executor.slurm.folder={tmp_path / 'sub'}")  # fmt: skip
     _run(tmp_path / "ray", grid, drt_cache, scored_cache, *RAY)
     local = _tables(tmp_path / "local")
-    assert local and any(name.endswith(".md") for name in local)
+    assert set(local) == {"component_table-smoke.md", "component_table-smoke.tex",
+                          "component_table-smoke.csv"}  # fmt: skip
     assert _tables(tmp_path / "slurm") == local
     assert _tables(tmp_path / "ray") == local
-    experiment = tmp_path / "slurm" / "runs" / "exec-smoke"
+    experiment = tmp_path / "slurm" / "runs" / "component_table-smoke"
     records = json.loads((experiment / "mean48" / "seed_0" / "jobs.json").read_text())
     full = json.loads((experiment / "full" / "seed_0" / "jobs.json").read_text())
     assert records[-1]["state"] == "done" and records[-1]["executor"] == "slurm"
+    assert records[-1]["after_cells"] == ["full/seed_0"]
     assert full[-1]["stdout"].startswith(str(experiment / "full" / "seed_0" / "slurm"))
     status = subprocess.run(
-        [*ablate_command(tmp_path / "slurm", drt_cache.root, scored_cache, grid=str(grid)),
+        [*ablate_command(tmp_path / "slurm", drt_cache.root, scored_cache, grid=grid),
          "--status"], capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert status.returncode == 0, status.stderr
-    assert "4 of 4 cells done" in status.stdout and "slurm job" in status.stdout
+    assert "5 of 5 cells done" in status.stdout and "slurm job" in status.stdout
 
 
 def _children(pid: int) -> list[int]:
