@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from drift.data.cache import SceneCache
+from tests.conftest import in_process
 from tests.test_ablate import ablate_command
 
 GRID = (
@@ -122,12 +123,13 @@ def test_sbatch_script_has_the_resources_and_dependency(tmp_path: Path, fake_slu
     assert "srun" in script  # one srun task per DDP rank
 
 
-def test_slurm_without_a_cluster_is_one_line(tmp_path: Path, drt_cache: SceneCache,
-                                             scored_cache: Path) -> None:  # fmt: skip
+def test_slurm_without_a_cluster_is_one_line(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     command = ablate_command(tmp_path, drt_cache.root, scored_cache, "--executor", "slurm",
                              grid=str(_grid(tmp_path)))  # fmt: skip
-    env = {**os.environ, "PATH": "/usr/bin:/bin"}  # no srun
-    result = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")  # no srun
+    result = in_process("drift.cli.ablate", *command[3:])
     assert result.returncode == 2, result.stderr[-2000:]
     assert "no SLURM on this machine" in result.stderr and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
@@ -180,13 +182,12 @@ def test_grid_on_slurm_submits_the_afterok_graph_and_reattaches(
     # re-attaches to those still queued (sacct: PENDING) and submits nothing twice
     assert not (fake_slurm / "cancelled").exists()
     again = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(8.0)
+    time.sleep(5.0)  # planned, re-attached and polled a few times: long enough to submit
     again.send_signal(signal.SIGTERM)
     again.communicate(timeout=60)
     assert len(list(fake_slurm.glob("job_*.sh"))) == 4  # nothing submitted twice
-    status = subprocess.run([*ablate_command(tmp_path, drt_cache.root, scored_cache,
-                                             grid=str(grid)), "--status"],
-                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    status = in_process("drift.cli.ablate", *ablate_command(
+        tmp_path, drt_cache.root, scored_cache, grid=str(grid))[3:], "--status")  # fmt: skip
     assert status.returncode == 0, status.stderr
     assert "0 of 4 cells done" in status.stdout
     assert f"slurm job {full} (attempt 1)" in status.stdout
@@ -313,7 +314,8 @@ def test_preempted_slurm_job_checkpoints_requeues_and_resumes(
     assert _tables(preempted) == _tables(tmp_path / "straight")
 
 
-@pytest.mark.parametrize("engine", ["slurm", "ray"])
+# Ray's start-up makes its case ~70 s on 2 cores: slow (the grid and data tests cover Ray in CI)
+@pytest.mark.parametrize("engine", ["slurm", pytest.param("ray", marks=pytest.mark.slow)])
 def test_sweep_trials_run_as_jobs(
     engine: str, tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
 ) -> None:

@@ -547,9 +547,12 @@ def _train(
             # sys.exit(1) after a KeyboardInterrupt, or our stop at a batch: all interrupts
             if isinstance(exc, SystemExit) and not trainer.interrupted:
                 raise
-            if type(exc) is SystemExit and request.signum is None and not trainer.received_sigterm:
-                # another handler's exit, not a stop of ours: submitit's requeue at a SLURM time
-                # limit or preemption exits with its own code, which must reach submitit
+            if (type(exc) is SystemExit and request.signum is None
+                    and not trainer.received_sigterm
+                    and not isinstance(exc.__context__, KeyboardInterrupt)):  # fmt: skip
+                # another handler's exit, not a stop (Lightning turns a Ctrl-C into exit(1)
+                # while handling it): submitit's requeue at a SLURM time limit or preemption
+                # exits with its own code, which must reach submitit
                 raise
             signum = getattr(exc, "signum", None) or request.signum
             if signum is None:
