@@ -51,7 +51,7 @@ class SimLog:
     teleported: set[str]
 
 
-def _yaw(angle_deg: np.ndarray) -> np.ndarray:
+def yaw_of_angle(angle_deg: np.ndarray) -> np.ndarray:
     """SUMO angle: degrees clockwise from north → yaw CCW from +x (sumo.md pitfalls)."""
     return np.pi / 2 - np.radians(angle_deg)
 
@@ -71,34 +71,20 @@ def simulate(
     import libsumo
     from libsumo import constants as tc
 
-    rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory(prefix="drift-sumo-") as tmp:
-        files = write_demand(
-            Path(tmp), rng, region_edges, all_edges, walk_edges, edge_length, first_lane, demand
+        files = demand_files(
+            Path(tmp),
+            network,
+            seed,
+            region_edges,
+            all_edges,
+            walk_edges,
+            edge_length,
+            first_lane,
+            demand,
         )
-        files[0] = _route_trips(network, files[0], seed)
         end = warmup_s + demand.duration_s
-        libsumo.start(
-            [
-                "sumo",
-                "-n", str(network_path(network)),
-                "-r", ",".join(str(f) for f in files),
-                "--step-length", str(STEP_LENGTH),
-                "--lateral-resolution", "0.8",  # sublane model: smooth lane changes (sumo.md)
-                "--time-to-teleport", "-1",  # no teleports (sumo.md)
-                "--seed", str(seed % 2**31),
-                "--begin", "0",
-                "--end", str(end),
-                "--collision.action", "warn",
-                "--max-depart-delay", "30",
-                "--ignore-route-errors", "true",
-                "--no-step-log", "true",
-                "--no-warnings", "true",
-                "--xml-validation", "never",
-                "--device.rerouting.probability", "0",
-                "--threads", "1",
-            ]
-        )  # fmt: skip
+        libsumo.start(sumo_args(network, files, seed, end))
         collect = gc.isenabled()  # the loop makes no reference cycles: no collector passes
         gc.disable()  # over its millions of short-lived result objects
         try:
@@ -107,6 +93,63 @@ def simulate(
             if collect:
                 gc.enable()
             libsumo.close()
+
+
+def demand_files(
+    out_dir: Path,
+    network: str,
+    seed: int,
+    region_edges: list[str],
+    all_edges: list[str],
+    walk_edges: list[str],
+    edge_length: dict[str, float],
+    first_lane: dict[str, str],
+    demand: DemandConfig,
+) -> list[Path]:
+    """The seeded, routed demand files of one simulation (routes first), written to ``out_dir``.
+
+    simulate() and the closed loop's live re-run (drift/closed_loop/sumo_run.py) both call this,
+    so that a re-run drives the very vehicles of the recorded one."""
+    rng = np.random.default_rng(seed)
+    files = write_demand(
+        out_dir, rng, region_edges, all_edges, walk_edges, edge_length, first_lane, demand
+    )
+    files[0] = _route_trips(network, files[0], seed)
+    return files
+
+
+def sumo_args(network: str, files: list[Path], seed: int, end: float) -> list[str]:
+    """libsumo.start's argument list of a simulation ending at ``end`` s: one function for
+    simulate() and the closed loop, which re-runs a recorded simulation past its end; SUMO's
+    dynamics before ``end`` do not depend on it (measured bit-equal, issue 18 design §0)."""
+    return [
+        "sumo",
+        "-n", str(network_path(network)),
+        "-r", ",".join(str(f) for f in files),
+        "--step-length", str(STEP_LENGTH),
+        "--lateral-resolution", "0.8",  # sublane model: smooth lane changes (sumo.md)
+        "--time-to-teleport", "-1",  # no teleports (sumo.md)
+        "--seed", str(seed % 2**31),
+        "--begin", "0",
+        "--end", str(end),
+        "--collision.action", "warn",
+        "--max-depart-delay", "30",
+        "--ignore-route-errors", "true",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--xml-validation", "never",
+        "--device.rerouting.probability", "0",
+        "--threads", "1",
+    ]  # fmt: skip
+
+
+def vehicle_dims(libsumo, vehicle_id: str) -> tuple[float, float, float]:  # noqa: ANN001 (libsumo module)
+    """Length, width, height of a vehicle: its demand type's (demand.py), else SUMO's with a
+    1.5 m height; the recorded log and the live frames (closed loop) take them from here."""
+    known = TYPE_BY_ID.get(libsumo.vehicle.getTypeID(vehicle_id))
+    if known:
+        return (known.length, known.width, known.height)
+    return (libsumo.vehicle.getLength(vehicle_id), libsumo.vehicle.getWidth(vehicle_id), 1.5)
 
 
 def _route_trips(network: str, trips: Path, seed: int) -> Path:
@@ -138,7 +181,9 @@ def _route_trips(network: str, trips: Path, seed: int) -> Path:
     return routes
 
 
-def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 (libsumo module)
+def subscription_vars(tc) -> tuple[list[int], list[int]]:  # noqa: ANN001 (libsumo.constants)
+    """The variables subscribed per vehicle and per person: a row's columns (SimLog.row_state),
+    and a vehicle's lane; the recording and the live frames (closed loop) subscribe these."""
     vehicle_vars = [
         tc.VAR_POSITION,
         tc.VAR_ANGLE,
@@ -147,7 +192,11 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
         tc.VAR_ACCELERATION,
         tc.VAR_LANE_ID,
     ]
-    person_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    return vehicle_vars, [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+
+
+def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 (libsumo module)
+    vehicle_vars, person_vars = subscription_vars(tc)
     agent_index: dict[str, int] = {}
     names, kinds, vtypes, dims, routes = [], [], [], [], []
     lane_index: dict[str, int] = {}
@@ -164,12 +213,7 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
         kinds.append(kind)
         if kind == KIND_VEHICLE:
             vtype = libsumo.vehicle.getTypeID(sumo_id)
-            known = TYPE_BY_ID.get(vtype)
-            dims.append(
-                (known.length, known.width, known.height)
-                if known
-                else (libsumo.vehicle.getLength(sumo_id), libsumo.vehicle.getWidth(sumo_id), 1.5)
-            )
+            dims.append(vehicle_dims(libsumo, sumo_id))
             routes.append(list(libsumo.vehicle.getRoute(sumo_id)))
             vtypes.append(vtype)
         else:
@@ -234,7 +278,7 @@ def _record(libsumo, tc, network: str, n_steps: int) -> SimLog:  # noqa: ANN001 
         tl_states.append([libsumo.trafficlight.getRedYellowGreenState(t) for t in tl_ids])
     states = np.concatenate(blocks) if blocks else np.zeros((0, 6), dtype=np.float64)
     del blocks
-    states[:, 2] = _yaw(states[:, 2])
+    states[:, 2] = yaw_of_angle(states[:, 2])
 
     return SimLog(
         network=network,

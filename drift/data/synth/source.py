@@ -17,7 +17,7 @@ from drift.data.synth.camera import CameraModel, render_front_camera
 from drift.data.synth.demand import DemandConfig
 from drift.data.synth.regions import SPLITS, Regions, build_regions
 from drift.data.synth.scenes import FRAME_STEPS, TIMESTAMP_BASE_US, SceneCutter
-from drift.data.synth.simulate import simulate
+from drift.data.synth.simulate import SimLog, simulate
 from drift.data.synth.sumo_map import NetworkIndex, build_network_index
 from drift.errors import DriftError
 
@@ -98,7 +98,7 @@ def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> li
                 split=split,
                 seed=seed,
                 network=network,
-                demand_seed=_seed_of("demand", split, seed, index),
+                demand_seed=demand_seed(split, seed, index),
                 first_index=first,
                 count=size,
                 image_width=image_width,
@@ -240,9 +240,39 @@ def _select(
     return chosen
 
 
-def _network_inputs(network: str, split: str, synth: dict) -> tuple:
+@dataclass(frozen=True)
+class SimInputs:
+    """What simulate() takes besides the network and seed, for one network and split.
+
+    build_shard and the closed loop's re-simulation (drift/closed_loop/provenance.py) both take
+    it from simulation_inputs(), so a scene's log re-simulates bit for bit from build.json."""
+
+    index: NetworkIndex
+    regions: Regions
+    edges: list[str]  # the split's passenger edges: trips start and end here
+    walk: list[str]  # the split's sidewalks: walkers start and end here
+    first_lane: dict[str, str]  # SUMO edge → its first map lane
+    demand: DemandConfig
+    warmup_s: float
+
+    def simulate(self, network: str, seed: int) -> SimLog:
+        ix = self.index
+        return simulate(
+            network,
+            seed,
+            self.edges,
+            ix.passenger_edges,
+            self.walk,
+            ix.edge_length,
+            self.first_lane,
+            self.demand,
+            self.warmup_s,
+        )
+
+
+def simulation_inputs(network: str, split: str, synth: dict) -> SimInputs:
     """A network's index, regions, the split's edges, its walkways (walkers start and end on
-    sidewalks inside the split's region) and the first lane of every edge."""
+    sidewalks inside the split's region), the first lane of every edge and the demand."""
     ix = network_index(network)
     regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
     edges = region_edges(network, split, synth)
@@ -255,7 +285,30 @@ def _network_inputs(network: str, split: str, synth: dict) -> tuple:
         e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
         for e in ix.roadblock_of_edge
     }
-    return ix, regions, edges, walk, first_lane
+    demand = DemandConfig(
+        duration_s=synth["sim_duration_s"],
+        trips_per_km_hour=synth["trips_per_km_hour"],
+        through_fraction=synth["through_fraction"],
+        stop_probability=synth["stop_probability"],
+        pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
+    )
+    return SimInputs(ix, regions, edges, walk, first_lane, demand, synth["warmup_s"])
+
+
+def demand_seed(split: str, seed: int, index: int) -> int:
+    """The seed of shard ``index``'s demand and selection (ShardJob.demand_seed)."""
+    return _seed_of("demand", split, seed, index)
+
+
+def simulation_seed(demand_seed: int, network: str, attempt: int, balanced: bool) -> int:
+    """The seed of a shard's ``attempt``-th simulation on ``network``: pass 1 (balanced) and
+    pass 2 draw different seeds for the same attempt number (build_shard)."""
+    return _seed_of(demand_seed, network, attempt if balanced else MAX_SIMULATIONS + attempt)
+
+
+def log_name(network: str, split: str, seed: int, index: int, attempt: int) -> str:
+    """A simulation's log name in its scenes (drift/closed_loop/provenance.py parses it)."""
+    return f"synth-{network}-{split}-s{seed}-{index:05d}-{attempt}"
 
 
 def build_shard(
@@ -278,34 +331,16 @@ def build_shard(
     for balanced in (True, False):
         for network in (job.network, *job.fallbacks):
             with stage("setup"):
-                ix, regions, edges, walk, first_lane = _network_inputs(network, job.split, synth)
-            if not edges:
+                inputs = simulation_inputs(network, job.split, synth)
+            if not inputs.edges:
                 continue
-            demand = DemandConfig(
-                duration_s=synth["sim_duration_s"],
-                trips_per_km_hour=synth["trips_per_km_hour"],
-                through_fraction=synth["through_fraction"],
-                stop_probability=synth["stop_probability"],
-                pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
-            )
+            ix, regions = inputs.index, inputs.regions
             for attempt in range(MAX_SIMULATIONS):
-                sim_seed = _seed_of(
-                    job.demand_seed, network, attempt if balanced else MAX_SIMULATIONS + attempt
-                )
+                sim_seed = simulation_seed(job.demand_seed, network, attempt, balanced)
                 with stage("simulate"):
-                    log = simulate(
-                        network,
-                        sim_seed,
-                        edges,
-                        ix.passenger_edges,
-                        walk,
-                        ix.edge_length,
-                        first_lane,
-                        demand,
-                        synth["warmup_s"],
-                    )
+                    log = inputs.simulate(network, sim_seed)
                 stats["simulations"] += 1
-                log_name = f"synth-{network}-{job.split}-s{job.seed}-{job.index:05d}-{attempt}"
+                name = log_name(network, job.split, job.seed, job.index, attempt)
                 wanted = -(-(job.count - len(scenes)) // run_length)
                 # with curation some scenes are dropped: take spare runs, used only while scenes are missing
                 spare = 2 if keep is not None else 1
@@ -331,7 +366,7 @@ def build_shard(
                         token = scene_token("synth", job.split, job.seed, index)
                         with stage("cut"):
                             scene, extra = cutter.cut(
-                                cand, offset, token, predecessor, log_name, synth["agent_radius_m"]
+                                cand, offset, token, predecessor, name, synth["agent_radius_m"]
                             )
                         stats["candidates"] += 1
                         if (
