@@ -1,0 +1,183 @@
+"""Where a cached synth scene came from: its simulation's inputs, seed and the ego's SUMO id.
+
+The cache does not store the simulation, but everything needed to run it again: build.json's
+``source_config`` (also the manifest's) is the complete synth config, and a scene's
+``log_name`` names the network, split, build seed, shard index and attempt. Re-simulating with
+those inputs gives the very log the scene was cut from, bit for bit (issue 18 design §1, 12/12
+scenes measured), provided SUMO is the same version. The ego's SUMO id is not stored (agent
+tokens hash only the other agents); it is found as the one ego-type vehicle whose rear-axle
+states equal the scene's exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from drift.data.cache import SceneCache
+from drift.data.scene import NUM_PAST_STATES, NUM_STATES, Scene
+from drift.data.synth.demand import EGO_TYPE
+from drift.data.synth.regions import SPLITS
+from drift.data.synth.scenes import TIMESTAMP_BASE_US, SceneCutter
+from drift.data.synth.simulate import STEP_LENGTH, SimLog
+from drift.data.synth.source import demand_seed, simulation_inputs, simulation_seed
+from drift.errors import DriftError
+
+# source.log_name's format, parsed from the right: the split, seed, index and attempt are fixed
+# fields, so a network name may hold any characters
+LOG_NAME = re.compile(
+    rf"^synth-(?P<network>.+)-(?P<split>{'|'.join(SPLITS)})"
+    r"-s(?P<seed>\d+)-(?P<index>\d{5,})-(?P<attempt>\d+)$"
+)
+STEP_US = int(round(STEP_LENGTH * 1_000_000))  # a scene's timestamp counts 0.1 s steps
+
+
+@dataclass(frozen=True)
+class LogName:
+    """The fields of a synth log name (source.log_name)."""
+
+    network: str  # the network actually simulated (a shard's fallback network included)
+    split: str
+    seed: int  # the build's seed
+    index: int  # the shard index
+    attempt: int  # the simulation's number within its pass
+
+
+@dataclass(frozen=True)
+class SimRef:
+    """One scene's simulation and ego: enough to start the same SUMO run (sumo_run.LiveSim)."""
+
+    network: str
+    split: str
+    seed: int  # the build's seed
+    index: int  # the shard index
+    attempt: int
+    balanced: bool  # build_shard's pass 1 (True) or pass 2: they share log names
+    sim_seed: int  # simulate()'s seed
+    step: int  # the scene's current step, SimLog numbering (state after step + 1 SUMO steps)
+    ego_id: str  # the ego's SUMO vehicle id
+    log_name: str
+
+
+def parse_log_name(name: str) -> LogName:
+    """The fields of a synth scene's ``log_name``; a DriftError for any other name (a navsim
+    scene's log has no simulation behind it and cannot be driven closed loop)."""
+    match = LOG_NAME.match(name)
+    if match is None:
+        raise DriftError(
+            f"log name {name!r} is not a synth simulation's "
+            "(synth-<network>-<split>-s<seed>-<index>-<attempt>): only synth scenes can be "
+            "driven closed loop"
+        )
+    return LogName(
+        network=match["network"],
+        split=match["split"],
+        seed=int(match["seed"]),
+        index=int(match["index"]),
+        attempt=int(match["attempt"]),
+    )
+
+
+def scene_step(scene: Scene) -> int:
+    """The scene's current step in its SimLog (scenes.cut sets the timestamp from it)."""
+    return (scene.timestamp_us - TIMESTAMP_BASE_US) // STEP_US
+
+
+def source_config(cache: SceneCache) -> dict:
+    """The synth config the cache was built with (build.json's ``source_config``, which the
+    manifest repeats); a DriftError for a cache of another source."""
+    source = cache.manifest.get("source")
+    if source != "synth":
+        raise DriftError(
+            f"{cache.root}: a cache of source {source!r}; only synth caches can be driven "
+            "closed loop (they keep the simulation's seeds)"
+        )
+    return cache.manifest["source_config"]
+
+
+_last: dict[tuple, tuple[SimLog, SceneCutter]] = {}  # the last re-simulation (see _simulated)
+
+
+def _simulated(network: str, split: str, sim_seed: int, synth: dict) -> tuple[SimLog, SceneCutter]:
+    """The log and cutter of one simulation, re-run unless it is the one resolved last: the
+    scenes of a cache come in runs from one log, and a log is seconds of SUMO (design §0); only
+    one is kept, as a log of the cpu profile holds hundreds of MB. Callers must not change it."""
+    key = (network, split, sim_seed, json.dumps(synth, sort_keys=True))
+    if key not in _last:
+        _last.clear()
+        inputs = simulation_inputs(network, split, synth)
+        log = inputs.simulate(network, sim_seed)
+        cutter = SceneCutter(
+            log,
+            inputs.index,
+            inputs.regions.lanes,
+            split,
+            synth["warmup_s"],
+            synth["allow_turnarounds"],
+        )
+        _last[key] = (log, cutter)
+    return _last[key]
+
+
+def match_ego(cutter: SceneCutter, scene: Scene, step: int) -> tuple[int, np.ndarray] | None:
+    """(agent index, its rows from step − 1.5 s to + 5.0 s) of the ego-type vehicle whose
+    rear-axle states equal ``scene.ego_states`` exactly, or None. Exact, not nearest: the
+    states are the same computation on the same log (unique in every case measured, design §1)."""
+    log = cutter.log
+    for agent, rows in cutter.agent_rows.items():
+        if log.agent_vtype[agent] != EGO_TYPE:
+            continue
+        k = np.flatnonzero(log.row_step[rows] == step)
+        if not len(k) or k[0] < NUM_PAST_STATES or k[0] - NUM_PAST_STATES + NUM_STATES > len(rows):
+            continue
+        window = rows[k[0] - NUM_PAST_STATES : k[0] - NUM_PAST_STATES + NUM_STATES]
+        if np.array_equal(cutter.ego_states(agent, window, context=True), scene.ego_states):
+            return agent, window
+    return None
+
+
+def resolve(cache: SceneCache, token: str) -> tuple[SimRef, SimLog, SceneCutter]:
+    """The simulation and ego of scene ``token``, its re-simulated log and the log's cutter.
+
+    A log name holds the attempt but not the pass (build_shard's pass 2 reuses the attempt
+    numbers with other seeds): pass 1 is tried first, pass 2 when no ego matches, and the exact
+    ego match is the check that the right simulation was found. Simulates with libsumo in this
+    process: call it before a LiveSim starts (libsumo runs one simulation per process)."""
+    import libsumo
+
+    synth = source_config(cache)
+    scene = cache.scene(token)
+    if scene.source != "synth":
+        raise DriftError(
+            f"scene {token} is from source {scene.source!r}: only synth scenes can be driven "
+            "closed loop"
+        )
+    name = parse_log_name(scene.log_name)
+    step = scene_step(scene)
+    shard_seed = demand_seed(name.split, name.seed, name.index)
+    for balanced in (True, False):
+        sim_seed = simulation_seed(shard_seed, name.network, name.attempt, balanced)
+        log, cutter = _simulated(name.network, name.split, sim_seed, synth)
+        hit = match_ego(cutter, scene, step)
+        if hit is not None:
+            ref = SimRef(
+                network=name.network,
+                split=name.split,
+                seed=name.seed,
+                index=name.index,
+                attempt=name.attempt,
+                balanced=balanced,
+                sim_seed=sim_seed,
+                step=step,
+                ego_id=log.agent_names[hit[0]],
+                log_name=scene.log_name,
+            )
+            return ref, log, cutter
+    raise DriftError(
+        f"scene {token}: no vehicle of the re-simulated log {scene.log_name} (build passes 1 "
+        f"and 2) has the scene's ego states at step {step}; was the cache built with another "
+        f"SUMO version (this is {libsumo.getVersion()[1]}) or another synth config?"
+    )
