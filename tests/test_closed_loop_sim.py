@@ -1,0 +1,168 @@
+"""Closed loop, part A: a cached scene's simulation found again and run live (issue 18).
+
+On tiny_cache (20 bs3d test scenes): every scene re-simulates and re-cuts bit for bit; a live
+re-run equals the recorded log; the ego moved along its own logged track leaves every other
+vehicle on its log; an ego held still makes its follower stop behind it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from drift.closed_loop.frames import recorded_frame, remove_from_frame
+from drift.closed_loop.provenance import (
+    match_ego,
+    parse_log_name,
+    resolve,
+    scene_step,
+    source_config,
+)
+from drift.closed_loop.sumo_run import LiveSim
+from drift.data.cache import SceneCache
+from drift.data.scene import Scene
+from drift.data.synth.camera import CameraModel
+from drift.data.synth.scenes import Candidate
+from drift.data.synth.source import _render
+from drift.errors import DriftError
+
+FOLLOWED = "345db0e339dd593d"  # tiny_cache's scene whose ego (v5) has a follower (v8) 19 m behind
+REPLAY_STEPS = 50  # 5 s of the ego driven along its own log
+
+
+def assert_frames_equal(live, recorded) -> None:  # noqa: ANN001 (AgentFrame)
+    for f in fields(live):
+        a, b = getattr(live, f.name), getattr(recorded, f.name)
+        same = np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+        assert same, f"step {recorded.step}: {f.name} differs"
+
+
+def test_every_scene_resolves_and_recuts_bit_for_bit(tiny_cache: SceneCache) -> None:
+    synth = source_config(tiny_cache)
+    camera = CameraModel.cam_f0(tiny_cache.manifest["image_width"])
+    for token in tiny_cache.tokens:
+        scene = tiny_cache.scene(token)
+        ref, log, cutter = resolve(tiny_cache, token)
+        assert (ref.step, ref.log_name) == (scene_step(scene), scene.log_name)
+        assert ref.balanced  # every scene of this cache came from pass 1
+        agent, window = match_ego(cutter, scene, ref.step)
+        assert log.agent_names[agent] == ref.ego_id
+        again, extra = cutter.cut(
+            Candidate(agent, ref.step, window), 0, token, scene.predecessor_token,
+            scene.log_name, synth["agent_radius_m"],
+        )  # fmt: skip
+        for f in fields(Scene):
+            if f.name == "extras":  # the metric cache's fields, added after the cut
+                continue
+            a, b = getattr(scene, f.name), getattr(again, f.name)
+            same = np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+            assert same, f"scene {token}: {f.name} differs after the re-cut"
+        images = _render(cutter, again, extra["patch"], camera)
+        assert np.array_equal(images, tiny_cache.images(token)), token
+
+
+def test_no_matching_ego_is_one_line(
+    tiny_cache: SceneCache, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scene = tiny_cache.scene(FOLLOWED)
+    moved = dataclasses.replace(scene, ego_states=scene.ego_states + 1e-9)
+    monkeypatch.setattr(tiny_cache, "scene", lambda token: moved)
+    with pytest.raises(DriftError, match="another SUMO version") as info:
+        resolve(tiny_cache, FOLLOWED)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "log-2021.05.12.22.00.38_veh-35_01008_01518",  # a navsim log
+        "synth-bs3d-test-s0-0000-0",  # index of four digits
+        "synth-bs3d-dev-s0-00000-0",  # no such split
+        "synth-bs3d-test-0-00000-0",  # seed without its s
+        "",
+    ],
+)
+def test_malformed_log_name_is_one_line(name: str) -> None:
+    with pytest.raises(DriftError, match="only synth scenes") as info:
+        parse_log_name(name)
+    assert "\n" not in str(info.value)
+
+
+def test_log_name_parses_from_the_right() -> None:
+    name = parse_log_name("synth-my-net-val-s7-00012-3")
+    assert (name.network, name.split, name.seed, name.index, name.attempt) == (
+        "my-net", "val", 7, 12, 3,
+    )  # fmt: skip
+
+
+def test_live_frames_equal_the_log(tiny_cache: SceneCache) -> None:
+    """Untouched, the live re-run is the recorded one: every agent and light, bit for bit."""
+    synth = source_config(tiny_cache)
+    ref, log, _ = resolve(tiny_cache, tiny_cache.tokens[0])
+    with LiveSim(ref, synth, extra_s=5.0) as sim:
+        for step in range(ref.step - 15, ref.step + 51, 5):  # the scene's window
+            sim.step_to(step)
+            frame = sim.frame()
+            assert frame.step == step
+            assert len(frame.names) > 1
+            assert_frames_equal(frame, recorded_frame(log, step))
+        with pytest.raises(DriftError, match="past"):
+            sim.step_to(ref.step)
+        with pytest.raises(DriftError, match="already open"):
+            LiveSim(ref, synth, extra_s=5.0).start()
+    with pytest.raises(DriftError, match="not open"):
+        sim.frame()
+
+
+def test_ego_driven_along_its_log_leaves_traffic_on_the_log(tiny_cache: SceneCache) -> None:
+    """Placed at its logged rear-axle pose each step, the ego is where SUMO had it, and every
+    other agent (its follower v8 included) stays exactly on its log (design §0: 0.0 m)."""
+    ref, log, cutter = resolve(tiny_cache, FOLLOWED)
+    ego = log.agent_names.index(ref.ego_id)
+    rows = cutter.agent_rows[ego]
+    track = cutter.rear_axle_track(ego)
+    k = int(np.flatnonzero(log.row_step[rows] == ref.step)[0])
+    with LiveSim(ref, source_config(tiny_cache), extra_s=REPLAY_STEPS / 10) as sim:
+        sim.step_to(ref.step)
+        sim.take_over(ref.ego_id)
+        for n in range(1, REPLAY_STEPS + 1):
+            sim.place(ref.ego_id, *track[k + n])
+            sim.step()
+            frame = sim.frame()
+            front = frame.state[frame.names.index(ref.ego_id), :2]
+            np.testing.assert_allclose(front, log.row_state[rows[k + n], :2], rtol=0, atol=1e-9)
+            if sim.current_step % 5 == 0:
+                assert "v8" in frame.names
+                assert_frames_equal(
+                    remove_from_frame(frame, ref.ego_id),
+                    remove_from_frame(recorded_frame(log, sim.current_step), ref.ego_id),
+                )
+
+
+def test_follower_stops_behind_an_ego_held_still(tiny_cache: SceneCache) -> None:
+    """Reactive traffic: the ego held at its pose, its follower (9 m/s, 19 m behind, still
+    driving on in the log) brakes to a stop behind it without touching it."""
+    import libsumo
+
+    ref, log, cutter = resolve(tiny_cache, FOLLOWED)
+    ego = log.agent_names.index(ref.ego_id)
+    k = int(np.flatnonzero(log.row_step[cutter.agent_rows[ego]] == ref.step)[0])
+    pose = cutter.rear_axle_track(ego)[k]
+    hold = 100  # 10 s
+    with LiveSim(ref, source_config(tiny_cache), extra_s=hold / 10) as sim:
+        sim.step_to(ref.step)
+        assert libsumo.vehicle.getFollower(ref.ego_id, 80.0)[0] == "v8"
+        sim.take_over(ref.ego_id)
+        for _ in range(hold):
+            sim.place(ref.ego_id, *pose)
+            sim.step()
+            follower, gap = libsumo.vehicle.getFollower(ref.ego_id, 80.0)
+            assert follower == "v8" and gap > 0.0  # never closer than touching
+        frame = sim.frame()
+    live = frame.state[frame.names.index("v8")]
+    logged = recorded_frame(log, ref.step + hold)
+    assert live[3] < 0.1  # stopped
+    assert logged.state[logged.names.index("v8"), 3] > 5.0  # in the log it drives on
