@@ -192,39 +192,21 @@ class SceneCutter:
         return str(self.lane_map[self.log.row_lane[row]])
 
     def route(self, agent: int, rows: np.ndarray) -> tuple[list[str], list[str]]:
-        """Route roadblocks (from two edges back, about 400 m ahead) and their lane ids."""
-        edges = self.log.agent_route[agent]
+        """Route roadblocks (from two edges back, about 400 m ahead) and their lane ids, from the
+        edge of the first non-internal lane at or after the current row (a junction's internal
+        lane belongs to no edge: the edge it leads to counts)."""
         current = None
         for row in rows[NUM_PAST_STATES:]:
             name = self.log.lane_names[self.log.row_lane[row]]
             if not name.startswith(":"):
                 current = name.rsplit("_", 1)[0]
                 break
-        ri = edges.index(current) if current in edges else 0
-        blocks: list[str] = []
-        ahead = 0.0
-        for i in range(max(0, ri - 2), len(edges)):
-            if edges[i] not in self.index.roadblock_of_edge:
-                break
-            if blocks and i > 0:
-                rbc = self.index.roadblock_connector_of.get((edges[i - 1], edges[i]))
-                if rbc is None:
-                    break
-                blocks.append(rbc)
-            blocks.append(self.index.roadblock_of_edge[edges[i]])
-            if i >= ri:
-                ahead += self.index.edge_length.get(edges[i], 0.0)
-                if ahead > ROUTE_AHEAD_M:
-                    break
-        lanes = [lane for rb in blocks for lane in self.layers.roadblocks[rb].lane_ids]
-        return blocks, lanes
+        return route_from_edges(self.index, self.log.agent_route[agent], current)
 
     def command_at(
         self, row: int, ego_pose: np.ndarray, blocks: list[str], lanes: list[str]
     ) -> tuple[int, np.ndarray]:
-        start = starting_lane(self.layers, ego_pose, self.start_lane(row), lanes)
-        centerline = route_centerline(self.layers, start, blocks, lanes)
-        return driving_command(centerline, ego_pose), centerline
+        return command_from_lane(self.layers, self.start_lane(row), ego_pose, blocks, lanes)
 
     # ---- agents and lights ----------------------------------------------------------------
     def agents_at(self, step: int, ego_agent: int, ego_xy: np.ndarray, radius: float):
@@ -236,26 +218,16 @@ class SceneCutter:
             np.hypot(state[:, 0] - ego_xy[0], state[:, 1] - ego_xy[1]) < radius
         )
         agents, state = agents[keep], state[keep]
-        dims = log.agent_dims[agents]
-        yaw = state[:, 2]
-        direction = np.column_stack([np.cos(yaw), np.sin(yaw)])
-        vehicle = log.agent_kind[agents] != KIND_PEDESTRIAN
-        centre = state[:, :2] - np.where(vehicle, dims[:, 0] / 2, 0.0)[:, None] * direction
-        normal = np.column_stack([-direction[:, 1], direction[:, 0]])
-        velocity = state[:, 3:4] * direction + state[:, 4:5] * normal
-        boxes = np.column_stack([centre, wrap_angle(yaw), dims])
-        types = np.where(vehicle, 0, 1).astype(np.int8)  # AGENT_TYPES: vehicle, pedestrian
+        boxes, velocity, types = boxes_from_states(
+            state, log.agent_dims[agents], log.agent_kind[agents]
+        )
         return agents, boxes, velocity, types
 
     def light_states(self, connector_ids: list[str], steps: np.ndarray) -> np.ndarray:
         """(len(steps), C) uint8 TL_* of each controlled connector."""
-        out = np.full((len(steps), len(connector_ids)), TL_GREEN, dtype=np.uint8)
-        for j, cid in enumerate(connector_ids):
-            t, link = self.tl_of_connector[cid]
-            for i, step in enumerate(steps):
-                state = self.log.tl_states[step][t]
-                out[i, j] = TL_CODE.get(state[link], TL_GREEN) if link < len(state) else TL_GREEN
-        return out
+        return light_codes(
+            self.tl_of_connector, connector_ids, [self.log.tl_states[step] for step in steps]
+        )
 
     def signal_heads(self, connector_ids: list[str], states: np.ndarray) -> np.ndarray:
         """(L, 3) x, y, state of one signal head per controlled incoming lane, at its stop line."""
@@ -351,3 +323,78 @@ class SceneCutter:
             route_centerline=centerline,
         )
         return scene, {"patch": patch}
+
+
+def boxes_from_states(
+    state: np.ndarray, dims: np.ndarray, kind: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Scene boxes of agents from their SUMO states: (boxes (n, 6) global centre x, y, heading,
+    length, width, height; velocity (n, 2) global; types (n,) int8 AGENT_TYPES index).
+
+    ``state`` (n, 6) is the SimLog row (front-bumper x, y, yaw, speed, lateral speed, accel),
+    ``dims`` (n, 3) and ``kind`` (n,) KIND_*. SUMO places a vehicle at its front bumper, so the
+    box centre is half a length behind it; a person's position is its centre. Pure, so that
+    the cut scenes and the closed loop's live scenes (drift/closed_loop/observe.py) make the
+    same boxes from the same states."""
+    yaw = state[:, 2]
+    direction = np.column_stack([np.cos(yaw), np.sin(yaw)])
+    vehicle = kind != KIND_PEDESTRIAN
+    centre = state[:, :2] - np.where(vehicle, dims[:, 0] / 2, 0.0)[:, None] * direction
+    normal = np.column_stack([-direction[:, 1], direction[:, 0]])
+    velocity = state[:, 3:4] * direction + state[:, 4:5] * normal
+    boxes = np.column_stack([centre, wrap_angle(yaw), dims])
+    types = np.where(vehicle, 0, 1).astype(np.int8)  # AGENT_TYPES: vehicle, pedestrian
+    return boxes, velocity, types
+
+
+def route_from_edges(
+    index: NetworkIndex, edges: list[str], current: str | None
+) -> tuple[list[str], list[str]]:
+    """Route roadblocks and their lane ids along the SUMO route ``edges``: from two edges before
+    ``current`` (the ego's edge; its first occurrence, the route's start when absent) to about
+    ``ROUTE_AHEAD_M`` ahead, stopping where the map has no roadblock or connector for an edge.
+    Shared by the cutter and the closed loop, which knows the edge only from the live lane."""
+    ri = edges.index(current) if current in edges else 0
+    blocks: list[str] = []
+    ahead = 0.0
+    for i in range(max(0, ri - 2), len(edges)):
+        if edges[i] not in index.roadblock_of_edge:
+            break
+        if blocks and i > 0:
+            rbc = index.roadblock_connector_of.get((edges[i - 1], edges[i]))
+            if rbc is None:
+                break
+            blocks.append(rbc)
+        blocks.append(index.roadblock_of_edge[edges[i]])
+        if i >= ri:
+            ahead += index.edge_length.get(edges[i], 0.0)
+            if ahead > ROUTE_AHEAD_M:
+                break
+    lanes = [lane for rb in blocks for lane in index.layers.roadblocks[rb].lane_ids]
+    return blocks, lanes
+
+
+def command_from_lane(
+    layers: MapLayers, hint: str, ego_pose: np.ndarray, blocks: list[str], lanes: list[str]
+) -> tuple[int, np.ndarray]:
+    """(driving command index, route centerline) at ``ego_pose``; ``hint`` is the map lane of
+    the ego's SUMO lane (``starting_lane`` searches around it)."""
+    start = starting_lane(layers, ego_pose, hint, lanes)
+    centerline = route_centerline(layers, start, blocks, lanes)
+    return driving_command(centerline, ego_pose), centerline
+
+
+def light_codes(
+    tl_of_connector: dict[str, tuple[int, int]],
+    connector_ids: list[str],
+    tl_states: list[list[str]],
+) -> np.ndarray:
+    """(len(tl_states), C) uint8 TL_* of each connector, from per-step lists of SUMO state
+    strings (one per traffic light, SimLog.tl_ids order); a link the string lacks is green."""
+    out = np.full((len(tl_states), len(connector_ids)), TL_GREEN, dtype=np.uint8)
+    for j, cid in enumerate(connector_ids):
+        t, link = tl_of_connector[cid]
+        for i, states in enumerate(tl_states):
+            state = states[t]
+            out[i, j] = TL_CODE.get(state[link], TL_GREEN) if link < len(state) else TL_GREEN
+    return out
