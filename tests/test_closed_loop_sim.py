@@ -26,7 +26,7 @@ from drift.data.cache import SceneCache
 from drift.data.scene import Scene
 from drift.data.synth.camera import CameraModel
 from drift.data.synth.scenes import Candidate
-from drift.data.synth.source import _render
+from drift.data.synth.source import render_frames
 from drift.errors import DriftError
 
 FOLLOWED = "345db0e339dd593d"  # tiny_cache's scene whose ego (v5) has a follower (v8) 19 m behind
@@ -60,7 +60,7 @@ def test_every_scene_resolves_and_recuts_bit_for_bit(tiny_cache: SceneCache) -> 
             a, b = getattr(scene, f.name), getattr(again, f.name)
             same = np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
             assert same, f"scene {token}: {f.name} differs after the re-cut"
-        images = _render(cutter, again, extra["patch"], camera)
+        images = render_frames(cutter, again, extra["patch"], camera)
         assert np.array_equal(images, tiny_cache.images(token)), token
 
 

@@ -6,7 +6,7 @@ driven states of the last 1.5 s and the live ``AgentFrame``s of the 4 history fr
 −1.0, −0.5, 0 s) and returns the Scene the cutter (drift/data/synth/scenes.py ``SceneCutter.cut``)
 would cut there, with the same arithmetic (the shared pure functions ``boxes_from_states``,
 ``route_from_edges``, ``command_from_lane``, ``light_codes``), and the frames rendered as the
-builder renders them (source.py ``_render``). At the scene's own step, with the logged ego
+builder renders them (source.py ``render_frames``). At the scene's own step, with the logged ego
 states and the logged frames, the result equals the cached scene's history and its images bit
 for bit (tests/test_closed_loop_observe.py); the one exception is the edge the route counts
 from when the ego is inside a junction (``LiveObserver._current_edge``).
@@ -50,7 +50,7 @@ from drift.data.synth.scenes import (
     stable_hex,
 )
 from drift.data.synth.simulate import FRAME_STEPS
-from drift.data.synth.source import _render
+from drift.data.synth.source import render_frames
 from drift.data.synth.sumo_map import NetworkIndex
 from drift.errors import DriftError
 from drift.scoring.constants import AX, AY, STATE_SIZE, VX, VY, X
@@ -106,7 +106,7 @@ class LiveObserver:
     build.json's ``source_config["agent_radius_m"]``.
 
     Keeps the frames rendered at earlier decisions of the episode and reuses one when its instant
-    and map patch are the same (source.py ``_render``'s rule): one new frame per decision
+    and map patch are the same (source.py ``render_frames``'s rule): one new frame per decision
     instead of four while the patch holds.
     """
 
@@ -135,7 +135,7 @@ class LiveObserver:
         self._route_edges: list[str] | None = None
         self._route_lanes: set[str] = set()  # every lane and connector of the whole route
         self._edge_of_roadblock = {rb: e for e, rb in cutter.index.roadblock_of_edge.items()}
-        self._rendered: dict = {}  # (step, patch key) → frame, source.py _render's ``frames``
+        self._rendered: dict = {}  # (step, patch key) → frame, source.py render_frames's ``frames``
 
     # ---- the public call ------------------------------------------------------------------
     def observe(
@@ -237,7 +237,7 @@ class LiveObserver:
             route_centerline=centerline,
         )
         self._forget_before(step - CURRENT_STATE)
-        return live, _render(self.cutter, live, patch, self.camera, self._rendered)
+        return live, render_frames(self.cutter, live, patch, self.camera, self._rendered)
 
     # ---- pieces ---------------------------------------------------------------------------
     def _check_frames(self, frames: list[AgentFrame]) -> None:

@@ -385,7 +385,9 @@ def build_shard(
                                 predecessor = ""  # the next scene of the run loses its predecessor
                                 continue
                         with stage("render"):
-                            images.append(_render(cutter, scene, extra["patch"], camera, frames))
+                            images.append(
+                                render_frames(cutter, scene, extra["patch"], camera, frames)
+                            )
                         scenes.append(scene)
                         straight_kept += scene.command == "straight"
                         predecessor = token
@@ -401,7 +403,7 @@ def build_shard(
     )
 
 
-def _render(
+def render_frames(
     cutter: SceneCutter,
     scene: Scene,
     patch: MapLayers,
