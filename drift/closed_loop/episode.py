@@ -1,0 +1,161 @@
+"""One closed-loop episode: a planner drives a scene's ego in its re-simulated SUMO run.
+
+The scene's simulation is re-run exactly as its build ran it (provenance.py) up to the scene's
+current step. From there, for ``seconds`` (default 15) or until the ego's route ends:
+- every 0.5 s (a decision) the planner gets the live scene and its camera frames, made from the
+  live state as the scene builder makes them (observe.py);
+- between decisions the plan is tracked at 10 Hz with the scorer's LQR and kinematic bicycle
+  (track.py, navsim.md §3.2);
+- ``reactive``: the ego is moved in SUMO to each tracked pose (``moveToXY``), so the other
+  vehicles, pedestrians and signals react to it as SUMO's models do;
+- ``log-replay``: SUMO runs the original simulation untouched, its own ego included, and the
+  planner's ego is a ghost the others do not see (NAVSIM's non-reactive setting, navsim.md §3).
+
+A planner that raises, or returns a non-finite or mis-shaped plan, ends the episode with the
+``planner_error`` reason and its message; the run goes on (planners.py ``check_plan``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drift.closed_loop.frames import AgentFrame
+from drift.closed_loop.planners import Decision, EpisodePlanner, check_plan
+from drift.data.scene import NUM_PAST_STATES, Scene
+from drift.errors import DriftError
+
+MODES = ("reactive", "log-replay")
+DECISION_STEPS = 5  # a decision every 0.5 s of 0.1 s steps (NAVSIM's 2 Hz planning)
+HISTORY_FRAMES = (-15, -10, -5, 0)  # the 4 camera frames' steps relative to now (−1.5 … 0 s)
+DEFAULT_SECONDS = 15.0
+
+
+def build_request(cache: Any) -> dict:
+    """The cache's build.json: the source, its config and the image width the scenes were
+    built with (what a re-simulation and a re-render need)."""
+    path = Path(cache.root) / "build.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DriftError(f"{path}: cannot read the build request ({type(exc).__name__}); "
+                         "closed loop re-simulates a cache from it") from None  # fmt: skip
+
+
+def driven_history(scene: Scene) -> np.ndarray:
+    """(16, 11) the scene's logged ego states of −1.5 … 0 s as scorer state vectors: what the
+    ego had driven at the takeover."""
+    from drift.closed_loop.track import state_vectors
+
+    return state_vectors(scene.ego_states[: NUM_PAST_STATES + 1])
+
+
+def _as_scene_states(rows: list[np.ndarray]) -> np.ndarray:
+    """Driven states as a scene states them: the tracker's kinematic bicycle keeps AY at 0, a
+    scene's lateral acceleration is speed × yaw rate (SceneCutter.ego_states)."""
+    from drift.scoring.constants import ANGULAR_VELOCITY, AY, VX
+
+    out = np.array(rows, dtype=np.float64)
+    tracked = out[:, AY] == 0.0
+    out[tracked, AY] = out[tracked, VX] * out[tracked, ANGULAR_VELOCITY]
+    return out
+
+
+def run_episode(
+    cache: Any,
+    token: str,
+    planner: EpisodePlanner,
+    mode: str = "reactive",
+    seconds: float = DEFAULT_SECONDS,
+    seed: int = 0,
+) -> Any:
+    """The :class:`EpisodeRecord` (metrics.py) of ``planner`` driving scene ``token``."""
+    from drift.closed_loop.metrics import EpisodeRecord, red_connectors
+    from drift.closed_loop.observe import LiveObserver, frame_box_dicts
+    from drift.closed_loop.provenance import resolve
+    from drift.closed_loop.sumo_run import LiveSim
+    from drift.closed_loop.track import initial_state, track_plan
+    from drift.data.synth.camera import CameraModel
+
+    if mode not in MODES:
+        raise DriftError(f"closed loop: mode {mode!r}; use one of {', '.join(MODES)}")
+    scene = cache.scene(token)
+    ref, log, cutter = resolve(cache, token)
+    layers = cache.map(scene.map_name)
+    request = build_request(cache)
+    camera = CameraModel.cam_f0(int(request["image_width"]))
+    reactive = mode == "reactive"
+    observer = LiveObserver(scene, cutter, layers, camera, ghost=not reactive,
+                            agent_radius=float(request["source_config"]["agent_radius_m"]))  # fmt: skip
+    steps = int(round(seconds / 0.1))
+    decisions = math.ceil(steps / DECISION_STEPS)
+    agent = log.agent_names.index(ref.ego_id)
+    track = cutter.rear_axle_track(agent)  # the logged ego's rear axle, a row per 0.1 s step
+    first_step = int(log.row_step[cutter.agent_rows[agent][0]])
+    states = [row for row in driven_history(scene)]
+    boxes: list[list[dict]] = []
+    red: list[set[str]] = []
+    plans: list[np.ndarray] = []
+    end_reason, error = "time", ""
+    with LiveSim(ref, request["source_config"], extra_s=seconds + 1.0) as sim:
+        frames: dict[int, AgentFrame] = {}
+        for offset in HISTORY_FRAMES:
+            sim.step_to(ref.step + offset)
+            frames[ref.step + offset] = sim.frame()
+        if reactive:
+            sim.take_over(ref.ego_id)
+        state = initial_state(scene)
+        step = ref.step
+        # row 0 of the episode is the takeover: the others' boxes and red lights of now
+        boxes.append(frame_box_dicts(frames[step], ref.log_name, ref.ego_id))
+        red.append(red_connectors(cutter, frames[step]))
+        for index in range(decisions):
+            history = [frames[step + offset] for offset in HISTORY_FRAMES]
+            live, images = observer.observe(_as_scene_states(states[-16:]), history, ref.ego_id)
+            decision = Decision(index, step, layers, track, first_step)
+            try:
+                plan = check_plan(planner.plan(live, images, decision))
+            except Exception as exc:  # any planner fault ends this episode, not the run
+                end_reason, error = "planner_error", f"{type(exc).__name__}: {exc}".strip()
+                break
+            plans.append(plan)
+            tracked = track_plan(state, plan)
+            for row in tracked[1 : DECISION_STEPS + 1]:
+                if reactive:
+                    if not sim.ego_present(ref.ego_id):
+                        end_reason = "route_end"
+                        break
+                    sim.place(ref.ego_id, *row[:3])
+                sim.step()
+                step += 1
+                frame = sim.frame()
+                states.append(row)
+                boxes.append(frame_box_dicts(frame, ref.log_name, ref.ego_id))
+                red.append(red_connectors(cutter, frame))
+                if (step - ref.step) % DECISION_STEPS == 0:
+                    frames[step] = frame
+                if len(boxes) > steps:
+                    break
+            if end_reason != "time" or len(boxes) > steps:
+                break
+            state = tracked[DECISION_STEPS]
+    driven = np.asarray(states[NUM_PAST_STATES:])  # from the takeover on (row 0 = now)
+    human_rows = np.arange(len(driven)) + (ref.step - first_step)
+    human = track[np.minimum(human_rows, len(track) - 1)]
+    return EpisodeRecord(
+        token=token, planner=planner.name, mode=mode, seed=int(seed), states=driven,
+        boxes=boxes, red_connectors=red, route_lane_ids=list(scene.route_lane_ids),
+        human_states=human, plans=np.asarray(plans).reshape(-1, 8, 3), end_reason=end_reason,
+        error=error,
+    )  # fmt: skip
+
+
+def write_episode(path: Path, summary: dict) -> None:
+    """One episode's metrics, atomically (a killed run resumes at the first missing file)."""
+    from drift.data.atomic import atomic_write_bytes
+
+    atomic_write_bytes(path, (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode())

@@ -1,0 +1,141 @@
+"""drift-sim's library function: drive every scene of a cache closed loop, score, aggregate.
+
+Layout of ``out``: ``episodes/<token>.json`` (one episode's metrics, end reason, planner, mode,
+SUMO version) and ``episodes/<token>.npz`` (the driven states and the plans, for figures),
+written atomically per episode, so a killed run continues at the first missing episode; then
+``episodes.csv`` (one row per scene) and ``summary.json`` (means, infraction rates and the
+closed-loop score, each with a seeded bootstrap 95 % interval, drift/scoring/evaluate.py).
+Episodes run in ``workers`` spawn processes (libsumo holds one simulation per process).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from drift.data.atomic import atomic_write_bytes, atomic_write_json
+from drift.errors import DriftError
+
+EPISODES = "episodes"
+# the per-episode numbers the summary averages (metrics.py names them)
+SUMMARY_COLUMNS = (
+    "score", "no_at_fault_collisions", "drivable_area_compliance",
+    "driving_direction_compliance", "traffic_light_compliance", "ego_progress_m",
+    "progress_ratio", "time_to_collision", "comfort",
+)  # fmt: skip
+
+
+def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, seed: int,
+             overrides: list[str], out: str) -> str:  # fmt: skip
+    """One episode in a worker: run, score, write its two files; returns the token."""
+    import libsumo
+
+    from drift.closed_loop.episode import run_episode, write_episode
+    from drift.closed_loop.metrics import closed_loop_score, episode_metrics
+    from drift.data.atomic import atomic_open
+    from drift.data.cache import SceneCache
+
+    cache = SceneCache(scenes_dir)
+    planner = _planner(spec, seed, overrides)
+    record = run_episode(cache, token, planner, mode, seconds, seed)
+    metrics = episode_metrics(record, cache.map(cache.scene(token).map_name))
+    metrics["score"] = closed_loop_score(metrics)
+    summary = {"token": token, "planner": record.planner, "mode": mode, "seed": seed,
+               "seconds": seconds, "end_reason": record.end_reason, "error": record.error,
+               "steps": int(len(record.states) - 1), "sumo": libsumo.getVersion()[1],
+               **metrics}  # fmt: skip
+    folder = Path(out) / EPISODES
+    with atomic_open(folder / f"{token}.npz") as handle:
+        np.savez(handle, states=record.states, plans=record.plans, human=record.human_states)
+    write_episode(folder / f"{token}.json", summary)  # last: an episode with it is done
+    return token
+
+
+_PLANNERS: dict[tuple, Any] = {}  # a worker's planner, loaded once (a checkpoint takes seconds)
+
+
+def _planner(spec: str, seed: int, overrides: list[str]) -> Any:
+    from drift.closed_loop.planners import make_planner
+
+    key = (spec, seed, tuple(overrides))
+    if key not in _PLANNERS:
+        _PLANNERS[key] = make_planner(spec, seed, overrides)
+    return _PLANNERS[key]
+
+
+def run_closed_loop(
+    scenes_dir: str | Path,
+    planner: str,
+    out: str | Path,
+    mode: str = "reactive",
+    seconds: float = 15.0,
+    seed: int = 0,
+    overrides: list[str] | None = None,
+    workers: int = 1,
+    limit: int | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Every (or the first ``limit``) scene of the cache driven by ``planner``; the summary."""
+    from drift.closed_loop.episode import MODES
+    from drift.closed_loop.planners import make_planner
+    from drift.data.cache import SceneCache
+    from drift.executors.parallel import parallel_map
+
+    if mode not in MODES:
+        raise DriftError(f"--mode {mode}: use one of {', '.join(MODES)}")
+    if not seconds > 0:
+        raise DriftError(f"--seconds {seconds}: need a positive episode length")
+    from drift.closed_loop.episode import build_request
+
+    cache = SceneCache(scenes_dir)
+    if build_request(cache).get("source") != "synth":
+        raise DriftError(f"{scenes_dir}: closed loop needs an embedded (synth) cache; NAVSIM's "
+                         "logs cannot be re-simulated")  # fmt: skip
+    make_planner(planner, seed, overrides)  # a bad planner is one line before any episode
+    tokens = cache.tokens[:limit] if limit else cache.tokens
+    out = Path(out)
+    (out / EPISODES).mkdir(parents=True, exist_ok=True)
+    pending = [t for t in tokens if not (out / EPISODES / f"{t}.json").exists()]
+    calls = [(str(Path(scenes_dir).resolve()), t, planner, mode, float(seconds), int(seed),
+              list(overrides or []), str(out.resolve())) for t in pending]  # fmt: skip
+    with tqdm(total=len(tokens), initial=len(tokens) - len(pending), desc=f"episodes {planner}",
+              unit="episode", disable=not progress) as bar:  # fmt: skip
+        for _ in parallel_map(_episode, calls, workers, name="closed-loop"):
+            bar.update(1)
+    return write_summary(out, tokens, planner, mode, seconds, seed)
+
+
+def write_summary(out: Path, tokens: list[str], planner: str, mode: str, seconds: float,
+                  seed: int) -> dict[str, Any]:  # fmt: skip
+    """episodes.csv and summary.json from the episode files of ``tokens``."""
+    from drift.scoring.evaluate import bootstrap_ci
+
+    rows = [json.loads((out / EPISODES / f"{t}.json").read_text()) for t in tokens]
+    columns = ["token", "end_reason", *SUMMARY_COLUMNS, "first_infraction_s"]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow(["" if row.get(c) is None else row.get(c) for c in columns])
+    atomic_write_bytes(out / "episodes.csv", buffer.getvalue().encode())
+    summary: dict[str, Any] = {"planner": planner, "mode": mode, "seconds": seconds,
+                               "seed": seed, "episodes": len(rows)}  # fmt: skip
+    for column in SUMMARY_COLUMNS:
+        values = np.asarray([r[column] for r in rows if r.get(column) is not None], float)
+        low, high = bootstrap_ci(values)
+        summary[column] = {"mean": float(values.mean()) if len(values) else None,
+                           "ci95": [low, high], "n": int(len(values))}  # fmt: skip
+    infraction = np.asarray([r.get("first_infraction_s") is not None for r in rows], float)
+    low, high = bootstrap_ci(infraction)
+    summary["infraction_rate"] = {"mean": float(infraction.mean()) if len(rows) else None,
+                                  "ci95": [low, high], "n": len(rows)}  # fmt: skip
+    summary["end_reasons"] = {k: sum(r["end_reason"] == k for r in rows)
+                              for k in sorted({r["end_reason"] for r in rows})}  # fmt: skip
+    atomic_write_json(out / "summary.json", summary)
+    return summary

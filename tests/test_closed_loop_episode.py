@@ -1,0 +1,137 @@
+"""Closed-loop episodes end to end on a real re-simulated SUMO run (issue 18): the sanity checks
+of the issue (the logged human reproduces its log, constant velocity drives worse than
+PDM-Closed, the same seed gives the same episode), planner faults, and drift-sim's resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drift.data.cache import SceneCache
+from tests.conftest import in_process
+
+SECONDS = 4.0  # short episodes: every test scene has this much logged future
+
+
+def _episode(cache: SceneCache, token: str, planner, mode: str = "reactive", seconds=SECONDS):  # noqa: ANN001, ANN202
+    from drift.closed_loop.episode import run_episode
+
+    return run_episode(cache, token, planner, mode, seconds)
+
+
+def _tokens(cache: SceneCache, n: int) -> list[str]:
+    """``n`` scenes of different egos' runs (one per log, then the rest in order)."""
+    by_log: dict[str, str] = {}
+    for token in cache.tokens:
+        by_log.setdefault(cache.scene(token).log_name, token)
+    first = list(by_log.values())
+    rest = [t for t in cache.tokens if t not in first]
+    return (first + rest)[:n]
+
+
+@pytest.mark.parametrize("mode", ["log-replay", "reactive"])
+def test_logged_human_reproduces_its_log(drt_cache: SceneCache, mode: str) -> None:
+    """The logged human tracked by the LQR stays within 2 m of the logged rear-axle track, and
+    its episode has no infraction that the logged track itself has not."""
+    from drift.closed_loop.metrics import episode_metrics
+    from drift.closed_loop.planners import LoggedHuman
+
+    token = _tokens(drt_cache, 1)[0]
+    record = _episode(drt_cache, token, LoggedHuman(), mode)
+    assert record.end_reason == "time", record.error
+    assert len(record.states) == int(SECONDS / 0.1) + 1
+    gap = np.linalg.norm(
+        record.states[:, :2] - record.human_states[: len(record.states), :2], axis=1
+    )
+    assert gap.max() < 2.0, gap.max()
+    layers = drt_cache.map(drt_cache.scene(token).map_name)
+    driven = episode_metrics(record, layers)
+    logged = episode_metrics(_with_states(record, drt_cache.scene(token)), layers)
+    for key in ("no_at_fault_collisions", "drivable_area_compliance",
+                "traffic_light_compliance"):  # fmt: skip
+        assert driven[key] >= logged[key], key
+
+
+def _with_states(record, scene):  # noqa: ANN001, ANN202
+    """The record with the scene's logged ego (its 10 Hz states from now on) as the driven one:
+    the logged track scored in the same world."""
+    import dataclasses
+
+    from drift.closed_loop.track import state_vectors
+    from drift.data.scene import NUM_PAST_STATES
+
+    n = len(record.states)
+    logged = state_vectors(scene.ego_states[NUM_PAST_STATES : NUM_PAST_STATES + n])
+    return dataclasses.replace(record, states=logged)
+
+
+def test_same_seed_same_episode(drt_cache: SceneCache) -> None:
+    from drift.closed_loop.planners import make_planner
+
+    token = _tokens(drt_cache, 1)[0]
+    first = _episode(drt_cache, token, make_planner("constant_velocity"))
+    second = _episode(drt_cache, token, make_planner("constant_velocity"))
+    assert np.array_equal(first.states, second.states)
+    assert np.array_equal(first.plans, second.plans)
+    assert first.boxes == second.boxes
+
+
+def test_planner_fault_ends_the_episode_not_the_run(drt_cache: SceneCache) -> None:
+    class Broken:
+        name = "broken"
+
+        def plan(self, scene, images, decision):  # noqa: ANN001, ANN201
+            if decision.index == 2:
+                return np.full((8, 3), np.nan)
+            return np.zeros((8, 3))
+
+    record = _episode(drt_cache, _tokens(drt_cache, 1)[0], Broken())
+    assert record.end_reason == "planner_error"
+    assert "non-finite" in record.error
+    assert len(record.plans) == 2
+
+
+@pytest.mark.slow  # 2 planners × 6 scenes × 8 s, PDM-Closed live at every decision: ~1.5 min
+def test_constant_velocity_drives_worse_than_pdm_closed(drt_cache: SceneCache) -> None:
+    from drift.closed_loop.metrics import episode_metrics
+    from drift.closed_loop.planners import make_planner
+
+    def infractions(spec: str) -> int:
+        planner = make_planner(spec)
+        count = 0
+        for token in _tokens(drt_cache, 6):
+            record = _episode(drt_cache, token, planner, "reactive", 8.0)
+            layers = drt_cache.map(drt_cache.scene(token).map_name)
+            count += episode_metrics(record, layers)["first_infraction_s"] is not None
+        return count
+
+    assert infractions("constant_velocity") > infractions("pdm_closed")
+
+
+def test_drift_sim_writes_episodes_and_resumes(drt_cache: SceneCache, tmp_path: Path) -> None:
+    out = tmp_path / "cv"
+    args = ["--scenes", str(drt_cache.root), "--planner", "constant_velocity", "--seconds",
+            "2", "--out", str(out), "--no-progress"]  # fmt: skip
+    first = in_process("drift.cli.sim", *args, "--limit", "1")
+    assert first.returncode == 0, first.stderr
+    done = sorted((out / "episodes").glob("*.json"))
+    assert len(done) == 1
+    stamp = done[0].stat().st_mtime_ns
+    second = in_process("drift.cli.sim", *args, "--limit", "2")
+    assert second.returncode == 0, second.stderr
+    assert done[0].stat().st_mtime_ns == stamp  # the finished episode was not run again
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 2 and 0.0 <= summary["score"]["mean"] <= 1.0
+    assert "closed-loop score" in second.stdout
+    lines = (out / "episodes.csv").read_text().splitlines()
+    assert len(lines) == 3 and lines[0].startswith("token,end_reason,score")
+
+
+def test_drift_sim_bad_input_is_one_line(drt_cache: SceneCache, tmp_path: Path) -> None:
+    result = in_process("drift.cli.sim", "--scenes", str(drt_cache.root), "--planner", "human",
+                        "--out", str(tmp_path / "x"))  # fmt: skip
+    assert result.returncode == 2
+    assert "logged_human" in result.stderr and "Traceback" not in result.stderr
