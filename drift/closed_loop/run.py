@@ -1,7 +1,8 @@
 """drift-sim's library function: drive every scene of a cache closed loop, score, aggregate.
 
 Layout of ``out``: ``episodes/<token>.json`` (one episode's metrics, end reason, planner, mode,
-SUMO version) and ``episodes/<token>.npz`` (the driven states and the plans, for figures),
+SUMO version) and ``episodes/<token>.npz`` (the driven states, the plans, the logged ego and the other agents'
+boxes x, y, heading, length, width per 0.1 s step, for figures),
 written atomically per episode, so a killed run continues at the first missing episode; then
 ``episodes.csv`` (one row per scene) and ``summary.json`` (means, infraction rates and the
 closed-loop score, each with a seeded bootstrap 95 % interval, drift/scoring/evaluate.py).
@@ -51,8 +52,13 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
                "steps": int(len(record.states) - 1), "sumo": libsumo.getVersion()[1],
                **metrics}  # fmt: skip
     folder = Path(out) / EPISODES
+    steps = [np.full(len(b), i) for i, b in enumerate(record.boxes)]
+    rows = [[x[k] for k in ("x", "y", "heading", "length", "width")] for b in record.boxes
+            for x in b]  # fmt: skip
     with atomic_open(folder / f"{token}.npz") as handle:
-        np.savez(handle, states=record.states, plans=record.plans, human=record.human_states)
+        np.savez(handle, states=record.states, plans=record.plans, human=record.human_states,
+                 box_step=np.concatenate(steps).astype(np.int32) if steps else np.zeros(0, np.int32),
+                 boxes=np.asarray(rows, np.float64).reshape(-1, 5))  # fmt: skip
     write_episode(folder / f"{token}.json", summary)  # last: an episode with it is done
     return token
 
