@@ -70,7 +70,7 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
     history frames, the ego with its past and the human's 4 s future."""
     scene = cache.scene(token)
     origin = scene.ego_pose
-    _draw_map(ax, scene, cache.map_patch(scene), origin)
+    draw_map(ax, scene, cache.map_patch(scene), origin)
     _draw_agents(ax, scene, origin)
     _draw_ego(ax, scene)
     x0, x1, y0, y1 = VIEW_M
@@ -83,7 +83,12 @@ def draw_bev(ax, cache: SceneCache, token: str) -> None:  # noqa: ANN001
     ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
 
 
-def _draw_map(ax, scene: Scene, patch: MapLayers, origin: np.ndarray) -> None:  # noqa: ANN001
+def draw_map(  # noqa: ANN001 (ax: a matplotlib Axes)
+    ax, scene: Scene, patch: MapLayers, origin: np.ndarray, lights: bool = True
+) -> None:
+    """``patch`` in the frame of ``origin`` (x forward drawn up): walkways, road, intersections,
+    crosswalks, lanes, ``scene``'s route lanes and centerline and, with ``lights``, its red and
+    yellow lane connectors at t = 0 (the closed-loop figures draw later moments without them)."""
     for area in patch.areas.values():
         if area.layer == WALKWAY:
             _poly(ax, area.polygon, origin, facecolor=COLORS["walk"], edgecolor="none", zorder=1)
@@ -136,11 +141,12 @@ def _draw_map(ax, scene: Scene, patch: MapLayers, origin: np.ndarray) -> None:  
         ax.plot(line[:, 0], line[:, 1], **style)
     # red / yellow lane connectors at t = 0
     for cid, state in zip(scene.tl_connector_ids, scene.tl_state[CURRENT_STATE], strict=True):
-        if state in (TL_RED, TL_YELLOW) and cid in patch.lanes:
+        if lights and state in (TL_RED, TL_YELLOW) and cid in patch.lanes:
             line = _xy(patch.lanes[cid].centerline, origin)
             color = COLORS["red"] if state == TL_RED else COLORS["yellow"]
             ax.plot(line[:, 0], line[:, 1], color=color, lw=1.0, alpha=0.75, zorder=5)
-    ax.plot([], [], color=COLORS["red"], lw=1.0, label="red lane connector")
+    if lights:
+        ax.plot([], [], color=COLORS["red"], lw=1.0, label="red lane connector")
     centerline = _xy(scene.route_centerline, origin)
     ax.plot(
         centerline[:, 0],
