@@ -135,3 +135,40 @@ def test_drift_sim_bad_input_is_one_line(drt_cache: SceneCache, tmp_path: Path) 
                         "--out", str(tmp_path / "x"))  # fmt: skip
     assert result.returncode == 2
     assert "logged_human" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_closed_loop_grid_writes_the_comparison_and_correlation(
+    tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
+) -> None:
+    """drift-ablate on a grid with ``closed_loop``: every cell driven in both modes beside its
+    open-loop PDMS, the report's comparison and rank-correlation tables, re-derivable."""
+    from tests.test_ablate import ablate
+
+    grid = tmp_path / "cl.yaml"
+    grid.write_text(
+        "name: cl\nkind: comparison\nreference: mlp\nsplit: test\n"
+        "closed_loop: {modes: [reactive, log-replay], seconds: 2, scenes: 3}\ncells:\n"
+        "  - {name: human, label: Human, agent: human, privileged: true}\n"
+        "  - {name: pdm, label: PDM-Closed, agent: pdm_closed, privileged: true}\n"
+        "  - {name: cv, label: Constant velocity, agent: constant_velocity}\n"
+        "  - {name: mlp, label: MLP, train: [model.planner=ego_mlp]}\n"
+    )
+    result = ablate(tmp_path, drt_cache.root, scored_cache, "--jobs", "1", grid=str(grid))
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = (tmp_path / "reports" / "cl-smoke.md").read_text()
+    assert "## Open-loop PDMS against closed-loop driving" in report
+    assert "## Does open-loop PDMS rank closed-loop driving?" in report
+    assert "| CL score (reactive) |" in report and "| CL score (log-replay) |" in report
+    for mode in ("reactive", "log-replay"):
+        episodes = tmp_path / "runs" / "cl-smoke" / "mlp" / "seed_0" / "closed_loop" / mode
+        assert len(list((episodes / "episodes").glob("*.json"))) == 3
+        summary = json.loads((tmp_path / "runs" / "cl-smoke" / "mlp" / "seed_0" /
+                              "summary.json").read_text())  # fmt: skip
+        assert summary["closed_loop"][mode]["episodes"] == 3
+    csv_text = (tmp_path / "reports" / "cl-smoke.csv").read_text()
+    assert "spearman" in csv_text and "cl_score_reactive" in csv_text
+    again = in_process("drift.cli.report", "--from-data", str(tmp_path / "reports" / "data"),
+                       "--out", str(tmp_path / "again"), "--no-figures")  # fmt: skip
+    assert again.returncode == 0, again.stderr[-2000:]
+    rebuilt = (tmp_path / "again" / "cl-smoke.md").read_text()
+    assert rebuilt.split("![")[0].rstrip() == report.split("![")[0].rstrip()

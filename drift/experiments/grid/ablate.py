@@ -55,12 +55,17 @@ class Task:
     root: Path
     diagnose: bool = False  # the grid asks for proposal diagnostics (grid key ``proposals``)
 
+    closed_loop: Any = None  # the grid's ClosedLoopSpec (grid key ``closed_loop``), or None
+
     @property
     def done(self) -> bool:
         path = self.root / "summary.json"
         if not path.exists():
             return False
-        return not self.diagnose or "proposals" in json.loads(path.read_text())
+        summary = json.loads(path.read_text())
+        if self.diagnose and "proposals" not in summary:
+            return False
+        return self.closed_loop is None or "closed_loop" in summary
 
 
 def cell_config(cell: Cell, profile: str, overrides: list[str], seed: int) -> DictConfig:
@@ -92,6 +97,7 @@ def plan_tasks(
     tasks = []
     for cell in grid.cells:
         diagnose = grid.proposals and not cell.latency
+        closed_loop = None if cell.latency else grid.closed_loop
         path_name(cell.name, "cell name")  # <experiment>/<cell>/ (a Grid built in code too)
         if cell.agent is not None:
             if cell.inference or cell.latency:  # as load_grid: an agent has no model to set
@@ -104,13 +110,14 @@ def plan_tasks(
                     f"cell {cell.name!r}: unknown agent {cell.agent!r}; valid agents: "
                     f"{', '.join(AGENTS.names())}"
                 )
-            tasks.append(Task(cell, 0, None, experiment_dir / cell.name / "seed_0", diagnose))
+            tasks.append(Task(cell, 0, None, experiment_dir / cell.name / "seed_0", diagnose,
+                              closed_loop))  # fmt: skip
             continue
         for seed in seeds:
             cfg = cell_config(cell, profile, overrides, seed)
             check_inference(cell, cfg)
             root = experiment_dir / cell.name / f"seed_{seed}"
-            tasks.append(Task(cell, seed, cfg, root, diagnose))
+            tasks.append(Task(cell, seed, cfg, root, diagnose, closed_loop))
     return tasks
 
 
@@ -160,9 +167,13 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
 
     scenes = splits.get(grid.split)
     done = task.root / "summary.json"
-    if done.exists():  # done before the grid asked for proposal diagnostics: add them only
+    if done.exists():  # done before the grid asked for diagnostics or closed loop: add them only
         summary = json.loads(done.read_text())
-        summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
+        if task.diagnose and "proposals" not in summary:
+            summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
+        if task.closed_loop is not None and "closed_loop" not in summary:
+            summary["closed_loop"] = drive_cell(task, scenes, _train_dir(task, runs, splits),
+                                                progress)  # fmt: skip
         atomic_write_json(done, summary)
         return
     train_dir = None
@@ -196,10 +207,39 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
         summary.update({k: scores[k] for k in ("pdms", "epdms")})
         if task.diagnose:
             summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
+        if task.closed_loop is not None:
+            summary["closed_loop"] = drive_cell(task, scenes, train_dir, progress)
     if train_dir is not None:
         times = train_dir / "train_time.json"
         summary["train_time"] = json.loads(times.read_text()) if times.exists() else {}
     atomic_write_json(task.root / "summary.json", summary)
+
+
+def _train_dir(task: Task, runs: Path, splits: Splits) -> Path | None:
+    from drift.experiments.runs import train_run_dir
+
+    return None if task.cfg is None else train_run_dir(runs, task.cfg, splits.train)
+
+
+def drive_cell(task: Task, scenes: Path, train_dir: Path | None, progress: bool) -> dict:
+    """The cell's closed-loop episodes (drift-sim's run_closed_loop) per mode, in
+    ``closed_loop/<mode>/``; their summaries. The human cell drives as the logged human, PDM-Closed
+    replans live, a trained cell is its checkpoint with the cell's inference overrides."""
+    from drift.closed_loop.run import run_closed_loop
+
+    spec = task.closed_loop
+    if task.cell.agent is not None:
+        planner = {"human": "logged_human"}.get(task.cell.agent, task.cell.agent)
+    else:
+        planner = f"checkpoint:{train_dir}"
+    out = {}
+    for mode in spec.modes:
+        out[mode] = run_closed_loop(
+            scenes, planner, task.root / "closed_loop" / mode, mode, spec.seconds,
+            task.cell.predict_seed, list(task.cell.inference), limit=spec.scenes or None,
+            progress=progress,
+        )  # fmt: skip
+    return out
 
 
 def write_grid_record(

@@ -8,6 +8,7 @@ A grid file::
     reference: full         # rows get a paired bootstrap interval of their difference to it
     split: test             # the split every cell is scored on
     proposals: true         # also diagnose every cell's proposals (drift/scoring/proposals.py)
+    closed_loop: {modes: [reactive], seconds: 15, scenes: 50}   # also drive every cell in SUMO
     cells:
       - {name: full, label: Full DRIFT}
       - {name: mean48, label: Mean of 48 proposals, from: full,
@@ -37,13 +38,25 @@ from drift.names import path_name
 KINDS = ("ablation", "comparison", "robustness", "sweep", "latency")
 GRID_KEYS = {
     "name", "title", "kind", "reference", "split", "cells", "paper_table", "x_label", "proposals",
+    "closed_loop",
 }  # fmt: skip
+CLOSED_LOOP_KEYS = {"modes", "seconds", "scenes"}
 CELL_KEYS = {
     "name", "label", "train", "from", "inference", "predict_seed", "agent", "privileged",
     "latency", "x",
 }  # fmt: skip
 ABLATIONS_DIR = "ablations"
 SPLITS = ("train", "val", "test")  # drift/experiments/runs.py Splits
+
+
+@dataclass(frozen=True)
+class ClosedLoopSpec:
+    """Grid key ``closed_loop``: drive every cell's planner in SUMO on the grid's split
+    (drift/closed_loop/, drift-sim) besides scoring it open loop (issue 18)."""
+
+    modes: tuple[str, ...] = ("reactive",)  # reactive | log-replay
+    seconds: float = 15.0  # episode length
+    scenes: int = 0  # the first N scenes of the split (0: all)
 
 
 @dataclass(frozen=True)
@@ -71,6 +84,7 @@ class Grid:
     paper_table: str = ""
     x_label: str = ""
     proposals: bool = False  # issue 16: score every proposal, diversity, where the plan lies
+    closed_loop: ClosedLoopSpec | None = None  # issue 18: closed-loop episodes of every cell
     raw: dict = field(default_factory=dict, compare=False)
 
     def cell(self, name: str) -> Cell:
@@ -123,6 +137,31 @@ def _overrides(value: Any, where: str) -> tuple[str, ...]:
     if not isinstance(value, list) or not all(isinstance(v, str) and "=" in v for v in value):
         raise ConfigError(f"{where}: expected a list of 'key=value' overrides, got {value!r}")
     return tuple(value)
+
+
+def _closed_loop(value: Any, where: str) -> ClosedLoopSpec | None:
+    """The ``closed_loop`` mapping ({modes, seconds, scenes}; ``true`` takes the defaults)."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return ClosedLoopSpec()
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: a mapping {{modes, seconds, scenes}} or true")
+    unknown = sorted(set(value) - CLOSED_LOOP_KEYS)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; valid: "
+                          f"{', '.join(sorted(CLOSED_LOOP_KEYS))}")  # fmt: skip
+    modes = value.get("modes", ["reactive"])
+    if (not isinstance(modes, list) or not modes
+            or any(m not in ("reactive", "log-replay") for m in modes)):  # fmt: skip
+        raise ConfigError(f"{where}.modes: a list of reactive / log-replay, got {modes!r}")
+    seconds = value.get("seconds", 15.0)
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds > 0:
+        raise ConfigError(f"{where}.seconds: a positive episode length, got {seconds!r}")
+    scenes = value.get("scenes", 0)
+    if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 0:
+        raise ConfigError(f"{where}.scenes: a scene count ≥ 0 (0: all), got {scenes!r}")
+    return ClosedLoopSpec(tuple(dict.fromkeys(modes)), float(seconds), scenes)
 
 
 def load_grid(name_or_path: str | Path) -> Grid:
@@ -213,6 +252,7 @@ def load_grid(name_or_path: str | Path) -> Grid:
     # <runs>/<grid>/ and <reports>/<grid>.md: a folder and file name (drift/names.py)
     grid_name = path_name(_text(raw.get("name", path.stem), f"{path}: name"), f"{path}: grid name")
     proposals = _typed(raw.get("proposals", False), bool, f"{path}: proposals")
+    closed_loop = _closed_loop(raw.get("closed_loop"), f"{path}: closed_loop")
     split = raw.get("split", "test")
     if split not in SPLITS:
         raise ConfigError(f"{path}: split {split!r}; valid: {', '.join(SPLITS)}")
@@ -227,5 +267,6 @@ def load_grid(name_or_path: str | Path) -> Grid:
         paper_table=_text(raw.get("paper_table", ""), f"{path}: paper_table"),
         x_label=_text(raw.get("x_label", ""), f"{path}: x_label"),
         proposals=proposals,
+        closed_loop=closed_loop,
         raw=raw,
     )

@@ -136,6 +136,9 @@ def write_tables(experiment: Experiment, out: Path, made: list[Path]) -> list[Pa
     from drift.experiments.report.proposals import proposal_tables
 
     tables += proposal_tables(experiment)  # a grid with proposals: true (issue 16)
+    from drift.experiments.report.closed_loop import closed_loop_tables
+
+    tables += closed_loop_tables(experiment)  # a grid with closed_loop (issue 18)
     written = []
     for suffix, text in (
         (".md", markdown(tables, meta, made, out, data_source(experiment.name))),

@@ -38,6 +38,15 @@ SCORE_FILES = {"pdms": "scores_pdms.csv", "epdms": "scores_epdms.csv"}
 # per-scene proposal diagnostics of a grid with ``proposals: true`` (drift/scoring/proposals.py),
 # read as one more "metric" of a cell: scores["proposals"][seed][token] = {column: value}
 PROPOSALS = ("proposals", "proposals.csv")
+# per-scene closed-loop episodes of a grid with ``closed_loop`` (drift/closed_loop/run.py), one
+# more "metric" per mode: scores["closed_loop_reactive"][seed][token] = {column: value}
+CLOSED_LOOP = ("closed_loop", "episodes.csv")
+CLOSED_LOOP_MODES = ("reactive", "log-replay")
+TEXT_COLUMNS = ("end_reason",)  # not numbers: left out of the per-scene rows
+
+
+def closed_loop_metric(mode: str) -> str:
+    return f"closed_loop_{mode}"
 
 
 def _value(text: str) -> float:
@@ -57,7 +66,8 @@ def read_scores(path: Path) -> dict[str, dict[str, float]]:
             token = row["token"]
             if token.startswith("average"):
                 continue
-            out[token] = {k: _value(v) for k, v in row.items() if k not in ("", "token", "valid")}
+            out[token] = {k: _value(v) for k, v in row.items()
+                          if k not in ("", "token", "valid", *TEXT_COLUMNS)}  # fmt: skip
     return out
 
 
@@ -162,6 +172,12 @@ def load_experiment(root: str | Path) -> Experiment:
             path = seed_dir / folder / split / filename
             if path.exists():
                 cell.scores.setdefault(folder, {})[seed] = read_scores(path)
+            folder, filename = CLOSED_LOOP
+            for mode in CLOSED_LOOP_MODES:
+                path = seed_dir / folder / mode / filename
+                if path.exists():
+                    metric = closed_loop_metric(mode)
+                    cell.scores.setdefault(metric, {})[seed] = read_scores(path)
         cells.append(cell)
     return Experiment(root, root.name, record, cells)
 

@@ -1,0 +1,19 @@
+# Closed loop (issue 18): every planner of the main comparison driven in SUMO for 15 s on the
+# test scenes, the others reacting (reactive) or replaying the original simulation (log-replay),
+# beside its open-loop PDMS on the same scenes; the report adds the rank correlation between
+# the two (drift/experiments/report/closed_loop.py). Human drives its logged path, PDM-Closed
+# replans live (both privileged).
+name: closed_loop
+title: Open loop against closed loop
+kind: comparison
+reference: drift
+split: test
+closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30}   # 420 episodes, ~20 min on 2 cores (smoke)
+cells:
+  - {name: human, label: Human (logged path), agent: human, privileged: true}
+  - {name: pdm_closed, label: PDM-Closed, agent: pdm_closed, privileged: true}
+  - {name: constant_velocity, label: Constant velocity, agent: constant_velocity}
+  - {name: ego_mlp, label: Ego Status MLP, train: [model.planner=ego_mlp]}
+  - {name: regression, label: "Regression (no generator)", train: [model.generator.name=none]}
+  - {name: diffusion, label: "Truncated diffusion (DiffusionDrive-style)", train: [model.generator.name=diffusion]}
+  - {name: drift, label: DRIFT}
