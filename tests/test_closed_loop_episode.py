@@ -172,3 +172,14 @@ def test_closed_loop_grid_writes_the_comparison_and_correlation(
     assert again.returncode == 0, again.stderr[-2000:]
     rebuilt = (tmp_path / "again" / "cl-smoke.md").read_text()
     assert rebuilt.split("![")[0].rstrip() == report.split("![")[0].rstrip()
+
+
+def test_bench_prints_episodes_per_minute(drt_cache: SceneCache, tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    result = in_process("drift.cli.bench", "closed-loop", "--scenes", str(drt_cache.root),
+                        "--episodes", "1", "--seconds", "1", "--json", str(out))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "episodes/min" in result.stdout
+    report = json.loads(out.read_text())
+    assert report["episodes"] == 1 and report["episodes_per_minute"] > 0
+    assert report["episode_median_s"] > 0 and report["machine"]["usable_cpus"] >= 1

@@ -27,6 +27,9 @@ stage's share (simulate, select, cut, curate, render, write), with the machine.
 ``drift-bench startup [--repeats 5]`` starts every console script in fresh processes with
 --help and with a first cheap call and prints the median seconds of each, with the machine.
 
+``drift-bench closed-loop --scenes DIR [--planner P] [--episodes 4] [--workers W]`` runs
+closed-loop episodes in SUMO (drift-sim) and prints episodes per minute, with the machine.
+
 ``drift-bench scaling --sizes 100,300,1000 --out reports/scaling.md`` measures build, prior,
 training and scoring cost at each size in fresh processes, fits and extrapolates them to navtest
 and navtrain sizes (drift/experiments/bench/scaling.py).
@@ -176,6 +179,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_startup(sub)
     _add_build(sub)
+    closed = add_command(
+        sub, "closed-loop", "closed-loop episodes per minute (drift-sim)",
+        "drift-bench closed-loop --scenes data/synth/smoke-test --episodes 4",
+        description="Run closed-loop episodes of a planner on the first scenes of an embedded "
+        "cache into a temporary folder (drift/closed_loop/bench.py) and print episodes per "
+        "minute and the median episode time, with the machine.",
+    )  # fmt: skip
+    closed.add_argument("--scenes", required=True, help="embedded (synth) scene cache")
+    closed.add_argument("--planner", default="constant_velocity", help="as drift-sim --planner")
+    closed.add_argument("--episodes", type=int, default=4, help="scenes to drive")
+    closed.add_argument("--seconds", type=float, default=15.0, help="episode length")
+    closed.add_argument("--mode", default="reactive", choices=("reactive", "log-replay"),
+                        help="as drift-sim --mode")  # fmt: skip
+    closed.add_argument("--workers", type=int, default=1, help="episode processes")
+    closed.add_argument("--json", dest="json_out", default=None, help="also write the report here")
     return parser
 
 
@@ -471,6 +489,20 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "build":
         return _run_build(args)
+    if args.command == "closed-loop":
+        from drift.closed_loop.bench import bench_closed_loop, format_closed_loop
+
+        check_workers(args.workers)
+        if args.episodes < 1:
+            raise DriftError(f"--episodes {args.episodes}: at least 1")
+        report = bench_closed_loop(args.scenes, args.planner, args.episodes, args.seconds,
+                                   args.mode, args.workers)  # fmt: skip
+        print(format_closed_loop(report))
+        if args.json_out:
+            from drift.data.atomic import atomic_write_json
+
+            atomic_write_json(args.json_out, report)
+        return 0
     if args.command == "startup":
         from drift.experiments.bench.startup import startup_command
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
     from drift.data.atomic import atomic_open
     from drift.data.cache import SceneCache
 
+    start = time.perf_counter()
     cache = SceneCache(scenes_dir)
     planner = _planner(spec, seed, overrides)
     record = run_episode(cache, token, planner, mode, seconds, seed)
@@ -50,7 +52,7 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
     summary = {"token": token, "planner": record.planner, "mode": mode, "seed": seed,
                "seconds": seconds, "end_reason": record.end_reason, "error": record.error,
                "steps": int(len(record.states) - 1), "sumo": libsumo.getVersion()[1],
-               **metrics}  # fmt: skip
+               "wall_s": time.perf_counter() - start, **metrics}  # fmt: skip
     folder = Path(out) / EPISODES
     steps = [np.full(len(b), i) for i, b in enumerate(record.boxes)]
     rows = [[x[k] for k in ("x", "y", "heading", "length", "width")] for b in record.boxes
