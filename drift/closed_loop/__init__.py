@@ -6,5 +6,6 @@ camera frames from the live state; ``planners.py`` puts agents, live PDM-Closed,
 human and checkpoints behind one call; ``track.py`` tracks a plan with the scorer's LQR and
 kinematic bicycle; ``episode.py`` runs one episode (reactive or log-replay); ``metrics.py``
 scores it (NAVSIM's rules over the episode, nuPlan's closed-loop score); ``run.py`` is
-drift-sim's library function (every scene, resumable, aggregated). docs/closed_loop.md.
+drift-sim's library function (every scene, resumable, aggregated); ``figures.py`` draws
+episodes as BEV strips and GIFs (drift-sim --figures). docs/closed_loop.md.
 """
