@@ -5,6 +5,8 @@ scene's time and drives for --seconds (default 15), replanning every 0.5 s; the 
 (--mode reactive) or follow the original simulation (--mode log-replay). Per-episode metrics go
 to OUT/episodes/, the table to OUT/episodes.csv, means and intervals to OUT/summary.json
 (docs/closed_loop.md). A killed run continues at the first missing episode.
+With --figures N, OUT/figures/episodes.png draws N episodes (worst, median, best score) as
+BEV strips of the driven path, the plans and the traffic (drift/closed_loop/figures.py).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import argparse
 import sys
 
 from drift.cli import add_executor, add_no_progress, add_set, make_parser, run
+from drift.errors import DriftError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,6 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--limit", type=int, default=None, help="the first N scenes only")
     parser.add_argument("--out", required=True, help="output folder (resumes if interrupted)")
     parser.add_argument("--workers", type=int, default=1, help="episode processes, at least 1")
+    parser.add_argument("--figures", type=int, default=0, metavar="N",
+                        help="after the run, draw N episodes to OUT/figures/episodes.png")  # fmt: skip
     add_set(parser, "a checkpoint's inference", "model.aggregator.name=mean")
     add_executor(parser)
     add_no_progress(parser)
@@ -54,6 +59,8 @@ def main(argv: list[str] | None = None) -> int:
     from drift.executors.parallel import using
 
     check_workers(args.workers)
+    if args.figures < 0:
+        raise DriftError(f"--figures {args.figures}: need a count of episodes, 0 or more")
     executor_overrides = [o for o in args.overrides if o.strip().startswith("executor.")]
     planner_overrides = [o for o in args.overrides if not o.strip().startswith("executor.")]
     args.overrides = executor_overrides
@@ -62,6 +69,15 @@ def main(argv: list[str] | None = None) -> int:
             args.scenes, args.planner, args.out, args.mode, args.seconds, args.seed,
             planner_overrides, args.workers, args.limit, progress=not args.no_progress,
         )  # fmt: skip
+    if args.figures > 0:
+        from pathlib import Path
+
+        from drift.closed_loop.figures import episode_figure, pick_episodes
+
+        png = Path(args.out) / "figures" / "episodes.png"
+        episode_figure(args.scenes, args.out, pick_episodes(args.out, args.figures), png,
+                       title=f"{args.planner} ({args.mode}): worst to best score")  # fmt: skip
+        print(f"figure: {png}")
     score = summary["score"]
     low, high = score["ci95"]
     print(f"{args.planner} ({args.mode}, {summary['episodes']} episodes of {args.seconds:g} s): "
