@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from drift.cli import ablate, bench, data, predict, report, sweep, train
+from drift.cli import ablate, bench, data, predict, report, sim, sweep, train
 from drift.cli import eval as eval_cli
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,6 +30,7 @@ BUILDERS: dict[str, Callable[[], argparse.ArgumentParser]] = {
     "drift-report": report.build_parser,
     "drift-sweep": sweep.build_parser,
     "drift-bench": bench.build_parser,
+    "drift-sim": sim.build_parser,
 }
 NOISE = (
     "(default: None)",
@@ -67,14 +68,14 @@ def test_every_console_script_and_subcommand_is_walked() -> None:
     scripts = {
         e.name for e in entry_points(group="console_scripts") if e.value.startswith("drift.")
     }
-    assert len(scripts) == 8
+    assert len(scripts) == 9
     assert scripts <= set(PARSERS)
     for name in ("build", "export-navsim", "prepare", "info", "show", "verify", "prior",
                  "curation-stats"):  # fmt: skip
         assert f"drift-data {name}" in PARSERS
     for name in ("create", "run", "best"):
         assert f"drift-sweep {name}" in PARSERS
-    for name in ("scorer", "latency", "train-throughput"):
+    for name in ("scorer", "latency", "train-throughput", "closed-loop"):
         assert f"drift-bench {name}" in PARSERS
 
 

@@ -25,8 +25,8 @@ from drift.closed_loop.sumo_run import LiveSim
 from drift.data.cache import SceneCache
 from drift.data.scene import Scene
 from drift.data.synth.camera import CameraModel
+from drift.data.synth.scene_frames import render_frames
 from drift.data.synth.scenes import Candidate
-from drift.data.synth.source import render_frames
 from drift.errors import DriftError
 
 FOLLOWED = "345db0e339dd593d"  # tiny_cache's scene whose ego (v5) has a follower (v8) 19 m behind

@@ -17,7 +17,7 @@ from drift.data.map import LANE, ROADBLOCK, ROADBLOCK_CONNECTOR, MapLayers
 from drift.data.navsim.gpkg import NUPLAN_LAYERS, REQUIRED_LAYERS, local_crs
 from drift.data.navsim.gpkg_reader import read_gpkg
 from drift.data.navsim.gpkg_writer import write_gpkg
-from drift.data.synth.source import network_index
+from drift.data.synth.sim_inputs import network_index
 from drift.errors import CacheError, DriftError
 
 # pytest-xdist (pyproject.toml): the module on one worker, its GPKG written once

@@ -22,7 +22,7 @@ from drift.data.route import driving_command, route_centerline
 from drift.data.scene import CURRENT_FRAME, CURRENT_STATE, NUM_FRAMES, NUM_STATES
 from drift.data.synth.networks import NETWORKS
 from drift.data.synth.regions import SPLITS, deal_cells
-from drift.data.synth.source import network_index, network_regions, region_edges
+from drift.data.synth.sim_inputs import network_index, network_regions, region_edges
 from drift.errors import ConfigError
 from tests.conftest import tiny_synth_config
 

@@ -8,7 +8,8 @@ from omegaconf import OmegaConf
 
 from drift.config import load_config
 from drift.data.synth.networks import NETWORKS
-from drift.data.synth.source import allocate, network_index, plan, region_edges
+from drift.data.synth.sim_inputs import network_index, region_edges
+from drift.data.synth.source import allocate, plan
 
 
 def _synth(profile: str, **changes) -> dict:

@@ -177,8 +177,13 @@ def build_parser() -> argparse.ArgumentParser:
                             help="also count the FLOPs of one more (untimed) step of the stage "
                             "with torch's FlopCounterMode: flops_per_step, flops_per_scene")  # fmt: skip
 
-    _add_startup(sub)
-    _add_build(sub)
+    for add in (_add_startup, _add_build, _add_closed_loop):
+        add(sub)
+    return parser
+
+
+def _add_closed_loop(sub: argparse._SubParsersAction) -> None:
+    """drift-bench closed-loop (drift/closed_loop/bench.py)."""
     closed = add_command(
         sub, "closed-loop", "closed-loop episodes per minute (drift-sim)",
         "drift-bench closed-loop --scenes data/synth/smoke-test --episodes 4",
@@ -194,7 +199,6 @@ def build_parser() -> argparse.ArgumentParser:
                         help="as drift-sim --mode")  # fmt: skip
     closed.add_argument("--workers", type=int, default=1, help="episode processes")
     closed.add_argument("--json", dest="json_out", default=None, help="also write the report here")
-    return parser
 
 
 def _add_build(sub: argparse._SubParsersAction) -> None:

@@ -40,6 +40,7 @@ from drift.data.scene import (
     Scene,
 )
 from drift.data.synth.camera import CameraModel
+from drift.data.synth.scene_frames import render_frames
 from drift.data.synth.scenes import (
     TIMESTAMP_BASE_US,
     SceneCutter,
@@ -50,7 +51,6 @@ from drift.data.synth.scenes import (
     stable_hex,
 )
 from drift.data.synth.simulate import FRAME_STEPS
-from drift.data.synth.source import render_frames
 from drift.data.synth.sumo_map import NetworkIndex
 from drift.errors import DriftError
 from drift.scoring.constants import AX, AY, STATE_SIZE, VX, VY, X

@@ -22,8 +22,9 @@ from drift.data.scene import NUM_PAST_STATES, NUM_STATES, Scene
 from drift.data.synth.demand import EGO_TYPE
 from drift.data.synth.regions import SPLITS
 from drift.data.synth.scenes import TIMESTAMP_BASE_US, SceneCutter
+from drift.data.synth.sim_inputs import simulation_inputs
 from drift.data.synth.simulate import STEP_LENGTH, SimLog
-from drift.data.synth.source import demand_seed, simulation_inputs, simulation_seed
+from drift.data.synth.source import demand_seed, simulation_seed
 from drift.errors import DriftError
 
 # source.log_name's format, parsed from the right: the split, seed, index and attempt are fixed

@@ -22,6 +22,7 @@ import numpy as np
 from drift.closed_loop.frames import AgentFrame
 from drift.closed_loop.provenance import SimRef
 from drift.data.scene import EGO_FRONT_LENGTH
+from drift.data.synth.sim_inputs import simulation_inputs
 from drift.data.synth.simulate import (
     KIND_PEDESTRIAN,
     KIND_VEHICLE,
@@ -33,7 +34,6 @@ from drift.data.synth.simulate import (
     vehicle_dims,
     yaw_of_angle,
 )
-from drift.data.synth.source import simulation_inputs
 from drift.errors import DriftError
 
 KEEP_ROUTE_FREE = 2  # moveToXY: map onto the nearest lane of any edge (design §2: followers

@@ -36,6 +36,6 @@ class SynthSource:
         return job_cost(job)
 
     def map_layers(self, name: str) -> MapLayers:
-        from drift.data.synth.source import network_index
+        from drift.data.synth.sim_inputs import network_index
 
         return network_index(name).layers

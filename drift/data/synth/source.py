@@ -6,19 +6,17 @@ import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from fractions import Fraction
-from functools import lru_cache
 
 import numpy as np
 
 from drift.data.map import MapLayers
-from drift.data.scene import CURRENT_FRAME, NUM_HISTORY_FRAMES, NUM_PAST_STATES, Scene, scene_token
+from drift.data.scene import NUM_PAST_STATES, Scene, scene_token
 from drift.data.stages import stage
-from drift.data.synth.camera import CameraModel, render_front_camera
-from drift.data.synth.demand import DemandConfig
-from drift.data.synth.regions import SPLITS, Regions, build_regions
-from drift.data.synth.scenes import FRAME_STEPS, TIMESTAMP_BASE_US, SceneCutter
-from drift.data.synth.simulate import SimLog, simulate
-from drift.data.synth.sumo_map import NetworkIndex, build_network_index
+from drift.data.synth.camera import CameraModel
+from drift.data.synth.regions import SPLITS
+from drift.data.synth.scene_frames import render_frames
+from drift.data.synth.scenes import SceneCutter
+from drift.data.synth.sim_inputs import network_index, region_edges, simulation_inputs
 from drift.errors import DriftError
 
 STATIONARY_SPEED = 0.5  # m/s: an ego below this at the current frame counts as standing
@@ -44,27 +42,6 @@ class ShardJob:
 
 def _seed_of(*parts: object) -> int:
     return int(hashlib.sha256("|".join(map(str, parts)).encode()).hexdigest()[:12], 16)
-
-
-@lru_cache(maxsize=8)
-def network_index(name: str) -> NetworkIndex:
-    return build_network_index(name)
-
-
-@lru_cache(maxsize=32)
-def network_regions(name: str, cell: float, fractions: tuple[float, float, float]) -> Regions:
-    ix = network_index(name)
-    return build_regions(ix.layers, ix.junction_xy, cell, fractions, ix.tl_links)
-
-
-def region_edges(name: str, split: str, synth: dict) -> list[str]:
-    ix = network_index(name)
-    regions = network_regions(name, synth["region_cell_m"], tuple(synth["split_fractions"]))
-    return [
-        e
-        for e, rb in ix.roadblock_of_edge.items()
-        if regions.lanes[ix.layers.roadblocks[rb].lane_ids[0]] == split
-    ]
 
 
 def plan(split: str, count: int, seed: int, image_width: int, synth: dict) -> list[ShardJob]:
@@ -240,61 +217,6 @@ def _select(
     return chosen
 
 
-@dataclass(frozen=True)
-class SimInputs:
-    """What simulate() takes besides the network and seed, for one network and split.
-
-    build_shard and the closed loop's re-simulation (drift/closed_loop/provenance.py) both take
-    it from simulation_inputs(), so a scene's log re-simulates bit for bit from build.json."""
-
-    index: NetworkIndex
-    regions: Regions
-    edges: list[str]  # the split's passenger edges: trips start and end here
-    walk: list[str]  # the split's sidewalks: walkers start and end here
-    first_lane: dict[str, str]  # SUMO edge → its first map lane
-    demand: DemandConfig
-    warmup_s: float
-
-    def simulate(self, network: str, seed: int) -> SimLog:
-        ix = self.index
-        return simulate(
-            network,
-            seed,
-            self.edges,
-            ix.passenger_edges,
-            self.walk,
-            ix.edge_length,
-            self.first_lane,
-            self.demand,
-            self.warmup_s,
-        )
-
-
-def simulation_inputs(network: str, split: str, synth: dict) -> SimInputs:
-    """A network's index, regions, the split's edges, its walkways (walkers start and end on
-    sidewalks inside the split's region), the first lane of every edge and the demand."""
-    ix = network_index(network)
-    regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
-    edges = region_edges(network, split, synth)
-    walk = [
-        e
-        for e in ix.pedestrian_edges
-        if regions.point_split(np.asarray(ix.edge_midpoint[e])) == split
-    ]
-    first_lane = {
-        e: ix.layers.lanes[ix.layers.roadblocks[ix.roadblock_of_edge[e]].lane_ids[0]].name
-        for e in ix.roadblock_of_edge
-    }
-    demand = DemandConfig(
-        duration_s=synth["sim_duration_s"],
-        trips_per_km_hour=synth["trips_per_km_hour"],
-        through_fraction=synth["through_fraction"],
-        stop_probability=synth["stop_probability"],
-        pedestrians_per_km_hour=synth["pedestrians_per_km_hour"] if walk else 0.0,
-    )
-    return SimInputs(ix, regions, edges, walk, first_lane, demand, synth["warmup_s"])
-
-
 def demand_seed(split: str, seed: int, index: int) -> int:
     """The seed of shard ``index``'s demand and selection (ShardJob.demand_seed)."""
     return _seed_of("demand", split, seed, index)
@@ -401,36 +323,3 @@ def build_shard(
         f"{len(scenes)} of {job.count} scenes after {stats['simulations']} simulations; "
         "raise data.synth.trips_per_km_hour or sim_duration_s"
     )
-
-
-def render_frames(
-    cutter: SceneCutter,
-    scene: Scene,
-    patch: MapLayers,
-    camera: CameraModel,
-    frames: dict | None = None,
-) -> np.ndarray:
-    """(4, H, W, 3) uint8 front-camera frames of the history, each from that frame's ego pose.
-
-    ``frames`` holds the frames already rendered for other scenes of the same ego run: the
-    scenes of a run overlap by 3 of 4 history frames, and a frame is taken from there when all
-    its inputs are the same (the instant, so the ego pose, agents and signal states; and the map
-    patch, which is centred on each scene's current pose: the same objects, in the same order).
-    Frames of scenes whose patches differ are rendered anew (they can differ in pixels)."""
-    key = (tuple(patch.lanes), tuple(patch.roadblocks), tuple(patch.areas))
-    step = (scene.timestamp_us - TIMESTAMP_BASE_US) // 100_000  # the current step (scenes.cut)
-    out = []
-    for f in range(NUM_HISTORY_FRAMES):
-        instant = (int(step) + (f - CURRENT_FRAME) * FRAME_STEPS, key)
-        if frames is not None and instant in frames:
-            out.append(frames[instant])
-            continue
-        boxes, _, types, tracks = scene.agents_at(f)
-        ids = np.array([int(scene.agent_tokens[t][:8], 16) for t in tracks], dtype=np.int64)
-        state_index = NUM_PAST_STATES + (f - CURRENT_FRAME) * FRAME_STEPS
-        signals = cutter.signal_heads(scene.tl_connector_ids, scene.tl_state[state_index])
-        frame = render_front_camera(camera, scene.ego_poses[f], patch, boxes, types, ids, signals)
-        if frames is not None:
-            frames[instant] = frame
-        out.append(frame)
-    return np.stack(out)

@@ -69,6 +69,8 @@ CASES = (
           "--runs", "{tmp}/runs"), 2),
     Case("drift-report", "drift.cli.report", ("--runs", MISSING, "--out", "{tmp}/rep"), 2),
     Case("drift-bench", "drift.cli.bench", ("latency", "--profile", "missing"), 2),
+    Case("drift-sim", "drift.cli.sim",
+         ("--scenes", MISSING, "--planner", "constant_velocity", "--out", "{tmp}/sim"), 2),
 )  # fmt: skip
 
 
