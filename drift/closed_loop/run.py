@@ -65,6 +65,19 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
     return token
 
 
+def _crash_record(call: tuple, exit_code: int | None) -> None:
+    """The episode file of an episode whose process died (a SUMO crash): no metrics, its end
+    reason and exit code; summaries count it in end_reasons, not in the means."""
+    from drift.closed_loop.episode import write_episode
+
+    scenes_dir, token, spec, mode, seconds, seed, overrides, out = call
+    write_episode(Path(out) / EPISODES / f"{token}.json", {
+        "token": token, "planner": spec, "mode": mode, "seed": seed, "seconds": seconds,
+        "end_reason": "simulator_crash",
+        "error": f"the episode's process died (exit code {exit_code}): SUMO crashed",
+    })  # fmt: skip
+
+
 _PLANNERS: dict[tuple, Any] = {}  # a worker's planner, loaded once (a checkpoint takes seconds)
 
 
@@ -91,9 +104,10 @@ def run_closed_loop(
 ) -> dict[str, Any]:
     """Every (or the first ``limit``) scene of the cache driven by ``planner``; the summary."""
     from drift.closed_loop.episode import MODES
+    from drift.closed_loop.isolate import isolated_map
     from drift.closed_loop.planners import make_planner
     from drift.data.cache import SceneCache
-    from drift.executors.parallel import parallel_map
+    from drift.executors.parallel import active, parallel_map
 
     if mode not in MODES:
         raise DriftError(f"--mode {mode}: use one of {', '.join(MODES)}")
@@ -114,8 +128,14 @@ def run_closed_loop(
               list(overrides or []), str(out.resolve())) for t in pending]  # fmt: skip
     with tqdm(total=len(tokens), initial=len(tokens) - len(pending), desc=f"episodes {planner}",
               unit="episode", disable=not progress) as bar:  # fmt: skip
-        for _ in parallel_map(_episode, calls, workers, name="closed-loop"):
-            bar.update(1)
+        if str(active().kind) == "local":  # a SUMO crash ends its episode, not the run
+            for i, kind, value in isolated_map(_episode, calls, workers):
+                if kind == "crash":
+                    _crash_record(calls[i], value)
+                bar.update(1)
+        else:  # Ray retries a task whose worker died; SLURM array tasks fail on their own
+            for _ in parallel_map(_episode, calls, workers, name="closed-loop"):
+                bar.update(1)
     return write_summary(out, tokens, planner, mode, seconds, seed)
 
 
@@ -139,10 +159,11 @@ def write_summary(out: Path, tokens: list[str], planner: str, mode: str, seconds
         low, high = bootstrap_ci(values)
         summary[column] = {"mean": float(values.mean()) if len(values) else None,
                            "ci95": [low, high], "n": int(len(values))}  # fmt: skip
-    infraction = np.asarray([r.get("first_infraction_s") is not None for r in rows], float)
+    scored = [r for r in rows if r.get("score") is not None]  # a crashed episode has no metrics
+    infraction = np.asarray([r.get("first_infraction_s") is not None for r in scored], float)
     low, high = bootstrap_ci(infraction)
-    summary["infraction_rate"] = {"mean": float(infraction.mean()) if len(rows) else None,
-                                  "ci95": [low, high], "n": len(rows)}  # fmt: skip
+    summary["infraction_rate"] = {"mean": float(infraction.mean()) if len(scored) else None,
+                                  "ci95": [low, high], "n": len(scored)}  # fmt: skip
     summary["end_reasons"] = {k: sum(r["end_reason"] == k for r in rows)
                               for k in sorted({r["end_reason"] for r in rows})}  # fmt: skip
     atomic_write_json(out / "summary.json", summary)

@@ -82,17 +82,22 @@ def comparison_table(experiment: Experiment) -> Table | None:
         for mode in modes:
             metric = closed_loop_metric(mode)
             score = _matrix(cell, metric, "score", tokens)
+            # rates over the scored episodes (a simulator crash has no metrics: NaN score)
+            unscored = np.isnan(score)
             infractions = _rate(_matrix(cell, metric, "first_infraction_s", tokens))
             collisions = (_matrix(cell, metric, "no_at_fault_collisions", tokens) < 1).astype(float)
             off_road = (_matrix(cell, metric, "drivable_area_compliance", tokens) < 1).astype(float)
+            for rate in (infractions, collisions, off_road):
+                rate[unscored] = np.nan
             progress = _matrix(cell, metric, "progress_ratio", tokens)
             row += [pct(np.nanmean(score)), interval(*hierarchical_ci(score)),
-                    pct(infractions.mean()), pct(collisions.mean()), pct(off_road.mean()),
+                    pct(np.nanmean(infractions)), pct(np.nanmean(collisions)),
+                    pct(np.nanmean(off_road)),
                     pct(np.nanmean(progress))]  # fmt: skip
             record |= {f"cl_score_{mode}": float(np.nanmean(score)),
-                       f"infraction_rate_{mode}": float(infractions.mean()),
-                       f"collision_rate_{mode}": float(collisions.mean()),
-                       f"off_road_rate_{mode}": float(off_road.mean()),
+                       f"infraction_rate_{mode}": float(np.nanmean(infractions)),
+                       f"collision_rate_{mode}": float(np.nanmean(collisions)),
+                       f"off_road_rate_{mode}": float(np.nanmean(off_road)),
                        f"progress_ratio_{mode}": float(np.nanmean(progress))}  # fmt: skip
         rows.append(row)
         csv_rows.append(record)
@@ -106,7 +111,9 @@ def comparison_table(experiment: Experiment) -> Table | None:
             "SUMO, the planner replanning every 0.5 s, scored as nuPlan's closed-loop score "
             "(docs/closed_loop.md); reactive: SUMO's drivers react to the ego; log-replay: they "
             "follow the original simulation. Infractions: an at-fault collision, leaving the "
-            "drivable area, driving against traffic or through a red light. † privileged "
+            "drivable area, driving against traffic or through a red light; rates are over the "
+            "scored episodes (one whose SUMO process crashed has no metrics; summary.json counts "
+            "them in end_reasons). † privileged "
             "(map, route, agents; the human row drives the logged path)."
         ),
         header=header, rows=rows, csv_rows=csv_rows,
