@@ -52,9 +52,15 @@ def _matrix(cell: CellRuns, metric: str, column: str, tokens: list[str]) -> np.n
 
 
 def _tokens(cells: list[CellRuns], modes: list[str]) -> list[str]:
+    """The scenes every cell has an open-loop score and a scored episode of every mode for (an
+    episode whose SUMO process crashed has no score: that scene leaves every row, paired)."""
     shared = set(common_tokens(cells, "pdms"))
     for mode in modes:
-        shared &= set(common_tokens(cells, closed_loop_metric(mode)))
+        metric = closed_loop_metric(mode)
+        shared &= set(common_tokens(cells, metric))
+        for cell in cells:
+            for rows in cell.scores.get(metric, {}).values():
+                shared -= {t for t, row in rows.items() if math.isnan(row.get("score", math.nan))}
     return [t for t in common_tokens(cells, "pdms") if t in shared]
 
 
@@ -82,8 +88,7 @@ def comparison_table(experiment: Experiment) -> Table | None:
         for mode in modes:
             metric = closed_loop_metric(mode)
             score = _matrix(cell, metric, "score", tokens)
-            # rates over the scored episodes (a simulator crash has no metrics: NaN score)
-            unscored = np.isnan(score)
+            unscored = np.isnan(score)  # none left by _tokens; kept as a guard
             infractions = _rate(_matrix(cell, metric, "first_infraction_s", tokens))
             collisions = (_matrix(cell, metric, "no_at_fault_collisions", tokens) < 1).astype(float)
             off_road = (_matrix(cell, metric, "drivable_area_compliance", tokens) < 1).astype(float)
@@ -111,9 +116,9 @@ def comparison_table(experiment: Experiment) -> Table | None:
             "SUMO, the planner replanning every 0.5 s, scored as nuPlan's closed-loop score "
             "(docs/closed_loop.md); reactive: SUMO's drivers react to the ego; log-replay: they "
             "follow the original simulation. Infractions: an at-fault collision, leaving the "
-            "drivable area, driving against traffic or through a red light; rates are over the "
-            "scored episodes (one whose SUMO process crashed has no metrics; summary.json counts "
-            "them in end_reasons). † privileged "
+            "drivable area, driving against traffic or through a red light. A scene where any "
+            "row's episode crashed SUMO (no metrics; summary.json counts it in end_reasons) is "
+            "left out of every row. † privileged "
             "(map, route, agents; the human row drives the logged path)."
         ),
         header=header, rows=rows, csv_rows=csv_rows,
