@@ -47,6 +47,7 @@ def _figures(experiment: Experiment, out: Path) -> list[Path]:
     from drift.experiments.report.proposals import proposal_figures
 
     made += proposal_figures(experiment, figure_dir)  # none without proposal diagnostics
+    made += _episode_figures(experiment, figure_dir)  # a grid with closed_loop (issue 18)
     if experiment.kind == "sweep":
         cells = [c for c in experiment.done_cells() if "pdms" in c.scores]
         tokens = common_tokens(cells, "pdms")
@@ -62,6 +63,26 @@ def _figures(experiment: Experiment, out: Path) -> list[Path]:
             figures.curve_figure(rows, "x", path, experiment.grid.get("x_label", "cell"),
                                  experiment.grid.get("title", experiment.name), categorical)  # fmt: skip
             made.append(path)
+    return made
+
+
+def _episode_figures(experiment: Experiment, figure_dir: Path) -> list[Path]:
+    """The worst, median and best reactive episode of the reference cell and of PDM-Closed
+    (drift/closed_loop/figures.py), when their episode files and scene cache are here."""
+    from drift.closed_loop.figures import episode_figure, pick_episodes
+
+    made = []
+    reference = experiment.reference
+    for cell in [c for c in experiment.done_cells() if c is reference or c.name == "pdm_closed"]:
+        seed = cell.seeds[0]
+        folder = experiment.root / cell.name / f"seed_{seed}" / "closed_loop" / "reactive"
+        scenes = cell.records.get(seed, {}).get("scenes", {}).get(
+            experiment.record["grid"].get("split", "test"))  # fmt: skip
+        if not (folder / "episodes").is_dir() or not scenes or not Path(scenes).exists():
+            continue
+        path = figure_dir / f"{experiment.name}_episodes_{cell.name}.png"
+        made.append(episode_figure(scenes, folder, pick_episodes(folder, 3), path,
+                                   title=f"{cell.label}, closed loop (reactive)"))  # fmt: skip
     return made
 
 
