@@ -66,33 +66,17 @@ def frame_box_dicts(frame: AgentFrame, log_name: str, ego_id: str | None) -> lis
     """Every agent of ``frame`` but ``ego_id`` as the scorer's box dicts (metric_cache.py
     ``frame_boxes`` / ``observation_from_tracks``: token, type, is_agent, x, y, heading, length,
     width, vx, vy), with the boxes and track tokens the live scenes give them."""
-    from drift.data.scene import AGENT_TYPES
-    from drift.scoring.metric_cache import AGENT_CLASSES
+    from drift.scoring.metric_cache import box_dict
 
     keep = np.array([name != ego_id for name in frame.names], dtype=bool)
     boxes, velocity, types = boxes_from_states(
         frame.state[keep], frame.dims[keep], frame.kind[keep]
     )
     names = [n for n, k in zip(frame.names, keep, strict=True) if k]
-    out = []
-    for name, box, v, kind in zip(names, boxes, velocity, types, strict=True):
-        label = AGENT_TYPES[int(kind)]
-        agent = label in AGENT_CLASSES
-        out.append(
-            {
-                "token": stable_hex("track", log_name, name),
-                "type": label,
-                "is_agent": agent,
-                "x": float(box[0]),
-                "y": float(box[1]),
-                "heading": float(box[2]),
-                "length": float(box[3]),
-                "width": float(box[4]),
-                "vx": float(v[0]) if agent else None,
-                "vy": float(v[1]) if agent else None,
-            }
-        )
-    return out
+    return [
+        box_dict(stable_hex("track", log_name, name), kind, box, v)
+        for name, box, v, kind in zip(names, boxes, velocity, types, strict=True)
+    ]
 
 
 class LiveObserver:

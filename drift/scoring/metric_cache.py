@@ -262,29 +262,32 @@ def centre_of(rear_axle: np.ndarray) -> np.ndarray:
     )
 
 
-def frame_boxes(scene, frame: int) -> list[dict]:  # noqa: ANN001 (Scene)
+def box_dict(token: str, kind: int, box: np.ndarray, velocity: np.ndarray) -> dict:
+    """One box as :func:`observation_from_tracks` takes it; velocity for agents only."""
     from drift.data.scene import AGENT_TYPES
 
+    name = AGENT_TYPES[int(kind)]
+    agent = name in AGENT_CLASSES
+    return {
+        "token": token,
+        "type": name,
+        "is_agent": agent,
+        "x": float(box[0]),
+        "y": float(box[1]),
+        "heading": float(box[2]),
+        "length": float(box[3]),
+        "width": float(box[4]),
+        "vx": float(velocity[0]) if agent else None,
+        "vy": float(velocity[1]) if agent else None,
+    }
+
+
+def frame_boxes(scene, frame: int) -> list[dict]:  # noqa: ANN001 (Scene)
     boxes, velocities, types, tracks = scene.agents_at(frame)
-    out = []
-    for box, velocity, kind, track in zip(boxes, velocities, types, tracks, strict=True):
-        name = AGENT_TYPES[int(kind)]
-        agent = name in AGENT_CLASSES
-        out.append(
-            {
-                "token": scene.agent_tokens[int(track)],
-                "type": name,
-                "is_agent": agent,
-                "x": float(box[0]),
-                "y": float(box[1]),
-                "heading": float(box[2]),
-                "length": float(box[3]),
-                "width": float(box[4]),
-                "vx": float(velocity[0]) if agent else None,
-                "vy": float(velocity[1]) if agent else None,
-            }
-        )
-    return out
+    return [
+        box_dict(scene.agent_tokens[int(track)], kind, box, velocity)
+        for box, velocity, kind, track in zip(boxes, velocities, types, tracks, strict=True)
+    ]
 
 
 def red_light_steps(
