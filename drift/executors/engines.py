@@ -132,14 +132,7 @@ class RayEngine:
         return ref, ref.hex(), {}
 
     def state(self, ref: Any) -> str:
-        ready, _ = self.ray.wait([ref], timeout=0)
-        if not ready:
-            return "running"
-        try:
-            self.ray.get(ref)
-        except Exception:
-            return "failed"
-        return "done"
+        return ray_task_state(self.ray, ref)
 
     def error(self, ref: Any) -> str:
         try:
@@ -154,6 +147,18 @@ class RayEngine:
 
     def reattach(self, record: dict, task: Task) -> None:
         return None  # a Ray task ends with its driver
+
+
+def ray_task_state(ray: Any, ref: Any) -> str:
+    """running, done or failed, of a Ray task's result ``ref`` (without waiting)."""
+    ready, _ = ray.wait([ref], timeout=0)
+    if not ready:
+        return "running"
+    try:
+        ray.get(ref)
+    except Exception:
+        return "failed"
+    return "done"
 
 
 def _ray_cell(spec: CellSpec, *upstream: str) -> str:

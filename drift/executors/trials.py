@@ -105,6 +105,8 @@ def run_trials_on_executor(
 
 def _engine(kind: str, executor: Any, folder: Path):  # noqa: ANN202
     """(submit, state, cancel, close) for one trial job on ``kind``."""
+    from drift.executors.engines import SubmititEngine, ray_task_state
+
     if kind == "slurm":
         from drift.executors.slurm import make_executor
 
@@ -114,16 +116,7 @@ def _engine(kind: str, executor: Any, folder: Path):  # noqa: ANN202
         def submit(args: tuple) -> Any:
             return jobs.submit(run_trial, *args)
 
-        def state(job: Any) -> str:
-            if not job.done():
-                return "running"
-            try:
-                job.result()
-            except Exception:
-                return "failed"
-            return "done"
-
-        return submit, state, (lambda job: job.cancel(check=False)), (lambda: None)
+        return submit, SubmititEngine.state, (lambda job: job.cancel(check=False)), (lambda: None)
     if kind == "ray":
         from drift.executors.ray_cluster import ray_session
 
@@ -134,13 +127,7 @@ def _engine(kind: str, executor: Any, folder: Path):  # noqa: ANN202
                             max_retries=int(executor.ray.max_retries))(_ray_trial)  # fmt: skip
 
         def ray_state(ref: Any) -> str:
-            if not ray.wait([ref], timeout=0)[0]:
-                return "running"
-            try:
-                ray.get(ref)
-            except Exception:
-                return "failed"
-            return "done"
+            return ray_task_state(ray, ref)
 
         return ((lambda args: remote.remote(*args)), ray_state,
                 (lambda ref: ray.cancel(ref, force=True)),
