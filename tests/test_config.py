@@ -55,9 +55,11 @@ def test_old_run_config_loads_with_the_proposal_key(tmp_path) -> None:  # noqa: 
     assert dict(loaded.losses.stage2_weights) == {"trajectory": 1.0, "proposal": 0.1, "road": 0.2}
     old = OmegaConf.to_container(OmegaConf.create(_old_run_config(cfg)))
     assert config_hash(OmegaConf.create(old)) == config_hash(cfg)
-    # what drift gave before issue 14 (commit 3831aaa): a schema change that changes it makes
-    # every grid cell (cell.json) a "different config" and orphans runs/_train/<hash>/
-    assert config_hash(load_config("smoke")) == "9bcebbe23111"
+    # what drift gave before issue 14 (commit 3831aaa) was 9bcebbe23111: a schema change that
+    # changes it makes every grid cell (cell.json) a "different config" and orphans
+    # runs/_train/<hash>/. Changed once on purpose since: issue 18's data.synth.baseline_spacing_m
+    # (dense map baselines) changes the scenes, so runs trained on the old maps are another config
+    assert config_hash(load_config("smoke")) == "8e3c59f456d0"
 
 
 def test_a_stage_weight_names_proposal_or_a_loss() -> None:

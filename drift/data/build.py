@@ -46,6 +46,7 @@ def _run_job(
     out: str,
     annotate: Hook | None = None,
     annotate_config: dict | None = None,
+    source_config: dict | None = None,
 ) -> tuple[int, dict[str, float]]:
     """Worker: build one shard and write it (each worker writes its own files atomically);
     returns its scene count and the seconds this process spent per stage (drift.data.stages)."""
@@ -63,7 +64,7 @@ def _run_job(
         writer = CacheWriter(out)
         for name in sorted({s.map_name for s in scenes}):  # sources that find maps per shard
             if not writer.map_done(name):
-                writer.write_map(source.map_layers(name))
+                writer.write_map(source.map_layers(name, source_config or {}))
         writer.write_shard(job.index, scenes, images, stats)
     return len(scenes), take()
 
@@ -141,7 +142,7 @@ def build_cache(
     for folder in (out, out / "shards", out / "maps"):  # what a killed build was writing
         remove_stale_temps(folder)
     networks = {n for job in jobs for n in (job.network, *getattr(job, "fallbacks", ()))}
-    _write_maps(source, writer, networks)
+    _write_maps(source, writer, networks, source_config)
     # a shard is redone when it fails verification, or when a map its scenes use does (sources
     # that find their maps per shard rewrite them only from the shard)
     pending = [
@@ -160,7 +161,15 @@ def build_cache(
     )
     try:
         _run_pending(
-            source_name, pending, str(out), workers, bar, annotate, annotate_config, timings
+            source_name,
+            pending,
+            str(out),
+            workers,
+            bar,
+            annotate,
+            annotate_config,
+            timings,
+            source_config,
         )
     finally:
         bar.close()
@@ -188,12 +197,12 @@ def build_cache(
     return manifest
 
 
-def _write_maps(source: Any, writer: CacheWriter, networks: set) -> None:
+def _write_maps(source: Any, writer: CacheWriter, networks: set, config: dict) -> None:
     """The maps the planned shards use that are not written (and verified) yet."""
     for name in sorted(n for n in networks if n is not None):
         if not writer.map_done(name):
             with stage("setup"):
-                layers = source.map_layers(name)
+                layers = source.map_layers(name, config)
             with stage("write"):
                 writer.write_map(layers)
 
@@ -215,6 +224,7 @@ def _run_pending(
     annotate: Hook | None,
     annotate_config: dict | None,
     timings: dict[str, float],
+    source_config: dict | None = None,
 ) -> None:
     """The pending shards on the active executor (drift/executors/parallel.py): in this process
     (local, one worker or one shard), in a spawn pool (libsumo runs one simulation per process
@@ -233,7 +243,7 @@ def _run_pending(
         pending = sorted(pending, key=lambda job: -cost(job))  # stable: plan order among equals
     # absolute: a Ray or SLURM worker on another host does not start in this directory
     out = str(Path(out).resolve())
-    calls = [(source_name, job, out, annotate, annotate_config) for job in pending]
+    calls = [(source_name, job, out, annotate, annotate_config, source_config) for job in pending]
     for _, (built, seconds) in parallel_map(_run_job, calls, workers, name="drift-build"):
         bar.update(built)
         add(timings, seconds)

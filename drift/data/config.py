@@ -66,6 +66,10 @@ class SynthConfig:
     max_lateral_accel: float = ranged(4.0, POSITIVE)
     # annotated agents within this radius of the ego, per frame
     agent_radius_m: float = ranged(80.0, POSITIVE)
+    # m, largest gap between map baseline vertices (nuPlan's are 2–30 cm apart; NAVSIM's route
+    # correction reads the nearest vertex): 0 keeps SUMO's sparse shapes, as maps were before
+    # (drift/data/synth/sumo_map.py)
+    baseline_spacing_m: float = ranged(1.0, NONNEG)
 
 
 @dataclass

@@ -71,6 +71,22 @@ def polyline_arc_length(points: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(seg)])
 
 
+def densify_polyline(points: np.ndarray, max_spacing: float) -> np.ndarray:
+    """(P', D) the polyline with evenly spaced vertices inserted on every segment longer than
+    ``max_spacing``; its own vertices are kept and its shape is unchanged. ``max_spacing`` 0
+    returns it as it is."""
+    points = np.asarray(points, dtype=np.float64)
+    if max_spacing <= 0 or len(points) < 2:
+        return points
+    seg = np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1)
+    parts = np.maximum(np.ceil(seg / max_spacing).astype(np.int64), 1)
+    # vertex k of segment i is points[i] + (k / parts[i]) (points[i+1] - points[i]), k < parts[i]
+    start = np.repeat(np.arange(len(seg)), parts)
+    frac = (np.arange(parts.sum()) - np.repeat(np.cumsum(parts) - parts, parts)) / parts[start]
+    inner = points[start] + frac[:, None] * (points[start + 1] - points[start])
+    return np.concatenate([inner, points[-1:]], axis=0)
+
+
 # corner order of every oriented box in the code base: NAVSIM's BBCoordsIndex (nuPlan
 # OrientedBox.all_corners): front-left, rear-left, rear-right, front-right
 CORNER_ORDER = ("front_left", "rear_left", "rear_right", "front_right")

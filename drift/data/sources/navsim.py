@@ -30,7 +30,7 @@ class NavsimSource:
 
         return build_shard(job, keep)
 
-    def map_layers(self, name: str) -> MapLayers:
+    def map_layers(self, name: str, config: dict[str, Any]) -> MapLayers:
         from drift.data.navsim.source import loaded_map
 
         return loaded_map(name)

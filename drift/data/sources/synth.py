@@ -35,7 +35,8 @@ class SynthSource:
 
         return job_cost(job)
 
-    def map_layers(self, name: str) -> MapLayers:
-        from drift.data.synth.sim_inputs import network_index
+    def map_layers(self, name: str, config: dict[str, Any]) -> MapLayers:
+        """The network's layers as the build's ``config`` (SynthConfig fields) makes them."""
+        from drift.data.synth.sim_inputs import baseline_spacing, network_index
 
-        return network_index(name).layers
+        return network_index(name, baseline_spacing(config)).layers

@@ -12,12 +12,18 @@ import numpy as np
 from drift.data.synth.demand import DemandConfig
 from drift.data.synth.regions import Regions, build_regions
 from drift.data.synth.simulate import SimLog, simulate
-from drift.data.synth.sumo_map import NetworkIndex, build_network_index
+from drift.data.synth.sumo_map import BASELINE_SPACING_M, NetworkIndex, build_network_index
 
 
 @lru_cache(maxsize=8)
-def network_index(name: str) -> NetworkIndex:
-    return build_network_index(name)
+def network_index(name: str, baseline_spacing_m: float = BASELINE_SPACING_M) -> NetworkIndex:
+    return build_network_index(name, baseline_spacing_m=baseline_spacing_m)
+
+
+def baseline_spacing(synth: dict) -> float:
+    """The build's ``baseline_spacing_m``; a build.json from before the key kept SUMO's own
+    vertices (0)."""
+    return float(synth.get("baseline_spacing_m", 0.0))
 
 
 @lru_cache(maxsize=32)
@@ -69,7 +75,7 @@ class SimInputs:
 def simulation_inputs(network: str, split: str, synth: dict) -> SimInputs:
     """A network's index, regions, the split's edges, its walkways (walkers start and end on
     sidewalks inside the split's region), the first lane of every edge and the demand."""
-    ix = network_index(network)
+    ix = network_index(network, baseline_spacing(synth))
     regions = network_regions(network, synth["region_cell_m"], tuple(synth["split_fractions"]))
     edges = region_edges(network, split, synth)
     walk = [

@@ -9,6 +9,16 @@
 | INTERSECTION        | convex hull of junction shape ∪ its connectors (see note)        |
 | WALKWAY             | sidewalk lanes (pedestrian only), for the camera and pedestrians |
 
+Baseline paths: SUMO stores a straight lane as its two end points, while nuPlan's baseline paths
+have a vertex every 2–30 cm (motional/nuplan-devkit issue #89). NAVSIM's route correction picks
+the ego's roadblock by its lanes' nearest baseline *vertex* (< 3 m, navsim.md §3.14 step 1), so
+on SUMO's sparse shapes an ego in the middle of a long lane is judged off its route: the route is
+re-linked through a detour and the centerline runs backwards (3 of 100 smoke test scenes at the
+takeover; most closed-loop PDM-Closed episodes at some decision). Every lane and connector
+baseline therefore gets evenly spaced vertices at most ``baseline_spacing_m`` apart (default
+:data:`BASELINE_SPACING_M`, ``data.synth.baseline_spacing_m``; 0 keeps SUMO's own vertices, the
+maps built before). The shape is unchanged: lengths, interpolation and polygons are the same.
+
 Note (deliberate deviation, documented): NAVSIM's drivable set has no connector polygons, so a
 junction whose SUMO shape does not cover its internal lanes would make the human leave the
 drivable area inside every such junction, and a turning car's swept corners leave even the union
@@ -28,6 +38,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, MultiPolygon, Polygon
 
+from drift.data.geometry import densify_polyline
 from drift.data.map import (
     CROSSWALK,
     INTERSECTION,
@@ -47,6 +58,10 @@ MIN_CONNECTOR_LENGTH = 0.2  # m: a connection without an internal lane still get
 # SUMO lane widths stop at the lane markings; a real road surface (nuPlan's roadblock polygons)
 # reaches the curb. The roadblock (DAC drivable area) is the lanes' union grown by this margin.
 ROADBLOCK_MARGIN_M = 0.3
+# nuPlan's baselines have a vertex every 2–30 cm (nuplan-devkit issue #89); NAVSIM reads only the
+# nearest vertex (< 3 m) and linear interpolation between vertices, so any spacing well under 3 m
+# gives NAVSIM's answers; 1 m keeps maps and cached centerlines small (module docstring)
+BASELINE_SPACING_M = 1.0
 # Junction corners are rounded by curb radii that SUMO's shapes omit; the INTERSECTION polygon is
 # grown by this margin so a car's swept corners in a tight turn stay on the junction's surface.
 INTERSECTION_MARGIN_M = 1.0
@@ -111,10 +126,12 @@ def build_network_index(
     intersection_hull: bool = True,
     roadblock_margin_m: float = ROADBLOCK_MARGIN_M,
     intersection_margin_m: float = INTERSECTION_MARGIN_M,
+    baseline_spacing_m: float = BASELINE_SPACING_M,
 ) -> NetworkIndex:
     """Read a named network with sumolib and convert it (about 1 s for DRT).
 
     ``intersection_hull``: INTERSECTION = convex hull of (junction shape ∪ its connectors).
+    ``baseline_spacing_m``: the largest gap between baseline vertices (module docstring).
     Map ids are handed out in one fixed order (edges, then connectors, intersections,
     crosswalks), so the same network always gives the same map bytes.
     """
@@ -122,7 +139,7 @@ def build_network_index(
 
     path = network_path(name)
     net = sumolib.net.readNet(str(path), withInternal=True)
-    build = _IndexBuilder(net)
+    build = _IndexBuilder(net, baseline_spacing_m)
     build.edges(roadblock_margin_m)
     build.connectors()
     build.intersections(intersection_hull, intersection_margin_m)
@@ -169,8 +186,9 @@ def _proj_parameter(path: Path) -> str:
 class _IndexBuilder:
     """The state of one conversion: the id counter and the tables each stage fills in."""
 
-    def __init__(self, net: Any) -> None:
+    def __init__(self, net: Any, baseline_spacing_m: float = BASELINE_SPACING_M) -> None:
         self.net = net
+        self.baseline_spacing_m = baseline_spacing_m
         self.ids = iter(range(1, 10**9))  # decimal string ids like nuPlan's integer fids
         self.lanes: dict[str, Lane] = {}
         self.roadblocks: dict[str, Roadblock] = {}
@@ -236,7 +254,7 @@ class _IndexBuilder:
                 layer=LANE,
                 roadblock_id=roadblock_id,
                 polygon=_ring(poly),
-                centerline=shape,
+                centerline=densify_polyline(shape, self.baseline_spacing_m),
                 speed_limit_mps=float(lane.getSpeed()),
                 width=float(lane.getWidth()),
             )
@@ -325,7 +343,7 @@ class _IndexBuilder:
             layer=LANE_CONNECTOR,
             roadblock_id=rbc_id,
             polygon=_ring(poly),
-            centerline=shape,
+            centerline=densify_polyline(shape, self.baseline_spacing_m),
             speed_limit_mps=float(min(lane.getSpeed(), to_lane.getSpeed())),
             width=float(width),
             incoming=[from_id],
