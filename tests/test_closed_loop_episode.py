@@ -16,10 +16,17 @@ from tests.conftest import in_process
 SECONDS = 4.0  # short episodes: every test scene has this much logged future
 
 
-def _episode(cache: SceneCache, token: str, planner, mode: str = "reactive", seconds=SECONDS):  # noqa: ANN001, ANN202
+def _episode(
+    cache: SceneCache,
+    token: str,
+    planner,
+    mode: str = "reactive",
+    seconds=SECONDS,  # noqa: ANN001, ANN202
+    tracker=None,
+):  # noqa: ANN001
     from drift.closed_loop.episode import run_episode
 
-    return run_episode(cache, token, planner, mode, seconds)
+    return run_episode(cache, token, planner, mode, seconds, tracker=tracker)
 
 
 def _tokens(cache: SceneCache, n: int) -> list[str]:
@@ -32,21 +39,25 @@ def _tokens(cache: SceneCache, n: int) -> list[str]:
     return (first + rest)[:n]
 
 
+@pytest.mark.parametrize("tracker", ["perfect", "lqr"])
 @pytest.mark.parametrize("mode", ["log-replay", "reactive"])
-def test_logged_human_reproduces_its_log(drt_cache: SceneCache, mode: str) -> None:
-    """The logged human tracked by the LQR stays within 2 m of the logged rear-axle track, and
-    its episode has no infraction that the logged track itself has not."""
+def test_logged_human_reproduces_its_log(drt_cache: SceneCache, mode: str, tracker: str) -> None:
+    """The logged human in log playback (its default, perfect tracking) drives its logged
+    rear-axle track exactly; through the LQR it stays within 2 m of it. Either way its episode
+    has no infraction that the logged track itself has not."""
     from drift.closed_loop.metrics import episode_metrics
     from drift.closed_loop.planners import LoggedHuman
 
     token = _tokens(drt_cache, 1)[0]
-    record = _episode(drt_cache, token, LoggedHuman(), mode)
+    record = _episode(drt_cache, token, LoggedHuman(), mode,
+                      tracker=None if tracker == "perfect" else tracker)  # fmt: skip
+    assert record.tracker == tracker
     assert record.end_reason == "time", record.error
     assert len(record.states) == int(SECONDS / 0.1) + 1
     gap = np.linalg.norm(
         record.states[:, :2] - record.human_states[: len(record.states), :2], axis=1
     )
-    assert gap.max() < 2.0, gap.max()
+    assert gap.max() < (1e-9 if tracker == "perfect" else 2.0), gap.max()
     layers = drt_cache.map(drt_cache.scene(token).map_name)
     driven = episode_metrics(record, layers)
     logged = episode_metrics(_with_states(record, drt_cache.scene(token)), layers)

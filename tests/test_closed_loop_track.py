@@ -67,3 +67,27 @@ def test_state_vectors_and_bad_plans_refused() -> None:
         track_plan(state, np.full((8, 3), np.nan))
     with pytest.raises(DriftError, match="expected \\(n, 7\\)"):
         state_vectors(np.zeros((3, 3)))
+
+
+def test_perfect_tracking_follows_the_plan_exactly() -> None:
+    """nuPlan's perfect tracking: the ego is on the plan's interpolated poses at every 0.1 s step,
+    with the velocity, acceleration and yaw rate of that motion."""
+    from drift.closed_loop.track import perfect_track
+    from drift.scoring.constants import ANGULAR_VELOCITY, AX, HEADING, VX, VY, X, Y
+
+    state = np.zeros(11)
+    state[[X, Y, HEADING, VX]] = [10.0, -4.0, 0.5, 6.0]
+    t = 0.5 * np.arange(1, 9)
+    turning = np.column_stack([6.0 * t, np.zeros(8), 0.2 * t])  # 6 m/s, heading 0.2 rad/s
+    rows = perfect_track(state, turning)
+    assert rows.shape == (6, 11) and np.array_equal(rows[0], state)
+    c, s = np.cos(0.5), np.sin(0.5)
+    expected_x = 10.0 + c * 6.0 * 0.1 * np.arange(6)
+    assert np.allclose(rows[:, X], expected_x) and np.allclose(
+        rows[:, HEADING], 0.5 + 0.02 * np.arange(6)
+    )
+    assert np.allclose(rows[1:, ANGULAR_VELOCITY], 0.2)
+    assert np.allclose(np.hypot(rows[1:, VX], rows[1:, VY]), 6.0)
+    assert np.allclose(rows[:, Y], -4.0 + s * 6.0 * 0.1 * np.arange(6))  # rotated by the heading
+    straight = perfect_track(state, np.column_stack([6.0 * t, np.zeros(8), np.zeros(8)]))
+    assert np.allclose(straight[1:, VX], 6.0) and np.allclose(straight[2:, AX], 0.0)

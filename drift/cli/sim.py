@@ -39,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", default="reactive", choices=("reactive", "log-replay"),
                         help="the other agents react to the ego (SUMO), or replay the log")  # fmt: skip
     parser.add_argument("--seconds", type=float, default=15.0, help="episode length")
+    parser.add_argument("--tracker", default=None, choices=("lqr", "perfect"),
+                        help="how plans are driven: the scorer's LQR and bicycle, or perfect "
+                             "tracking along the plan (default: lqr; log playback for "
+                             "logged_human)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="a checkpoint's proposal noise")
     parser.add_argument("--limit", type=int, default=None, help="the first N scenes only")
     parser.add_argument("--out", required=True, help="output folder (resumes if interrupted)")
@@ -68,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = run_closed_loop(
             args.scenes, args.planner, args.out, args.mode, args.seconds, args.seed,
             planner_overrides, args.workers, args.limit, progress=not args.no_progress,
+            tracker=args.tracker,
         )  # fmt: skip
     if args.figures > 0:
         from pathlib import Path

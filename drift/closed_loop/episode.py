@@ -65,6 +65,31 @@ def _as_scene_states(rows: list[np.ndarray]) -> np.ndarray:
     return out
 
 
+def logged_states(cutter: Any, agent: int) -> np.ndarray:
+    """(n, 11) the logged vehicle's scorer states over all its rows (the scene cutter's ego
+    states, yaw rate from the heading): what log playback drives."""
+    from drift.closed_loop.track import STEP_S, state_vectors
+    from drift.scoring.constants import ANGULAR_VELOCITY, HEADING
+
+    out = state_vectors(cutter.ego_states(agent, cutter.agent_rows[agent], context=True))
+    if len(out) > 1:
+        out[:, ANGULAR_VELOCITY] = np.gradient(np.unwrap(out[:, HEADING]), STEP_S)
+    return out
+
+
+def driven_rows(planner: EpisodePlanner, tracker: str, state: np.ndarray, plan: np.ndarray,
+                decision: Decision) -> np.ndarray:  # fmt: skip
+    """(6, 11) the next 0.5 s driven from ``state`` along ``plan`` by ``tracker``: the LQR, or
+    perfect tracking (the planner's own 10 Hz trajectory where it has one, e.g. log playback)."""
+    from drift.closed_loop.track import perfect_track, track_plan
+
+    if tracker == "lqr":
+        return track_plan(state, plan)
+    if hasattr(planner, "trajectory"):
+        return planner.trajectory(decision, state)
+    return perfect_track(state, plan)
+
+
 def run_episode(
     cache: Any,
     token: str,
@@ -72,17 +97,23 @@ def run_episode(
     mode: str = "reactive",
     seconds: float = DEFAULT_SECONDS,
     seed: int = 0,
+    tracker: str | None = None,
 ) -> Any:
-    """The :class:`EpisodeRecord` (metrics.py) of ``planner`` driving scene ``token``."""
+    """The :class:`EpisodeRecord` (metrics.py) of ``planner`` driving scene ``token``;
+    ``tracker`` lqr | perfect (track.py), None for the planner's default (the LQR but for the
+    logged human's log playback)."""
     from drift.closed_loop.metrics import EpisodeRecord, red_connectors
     from drift.closed_loop.observe import LiveObserver, frame_box_dicts
     from drift.closed_loop.provenance import resolve
     from drift.closed_loop.sumo_run import LiveSim
-    from drift.closed_loop.track import initial_state, track_plan
+    from drift.closed_loop.track import TRACKERS, initial_state
     from drift.data.synth.camera import CameraModel
 
     if mode not in MODES:
         raise DriftError(f"closed loop: mode {mode!r}; use one of {', '.join(MODES)}")
+    tracker = tracker or getattr(planner, "default_tracker", "lqr")
+    if tracker not in TRACKERS:
+        raise DriftError(f"closed loop: tracker {tracker!r}; use one of {', '.join(TRACKERS)}")
     scene = cache.scene(token)
     ref, log, cutter = resolve(cache, token)
     layers = cache.map(scene.map_name)
@@ -96,6 +127,7 @@ def run_episode(
     agent = log.agent_names.index(ref.ego_id)
     track = cutter.rear_axle_track(agent)  # the logged ego's rear axle, a row per 0.1 s step
     first_step = int(log.row_step[cutter.agent_rows[agent][0]])
+    logged = logged_states(cutter, agent)
     states = [row for row in driven_history(scene)]
     boxes: list[list[dict]] = []
     red: list[set[str]] = []
@@ -116,14 +148,14 @@ def run_episode(
         for index in range(decisions):
             history = [frames[step + offset] for offset in HISTORY_FRAMES]
             live, images = observer.observe(_as_scene_states(states[-16:]), history, ref.ego_id)
-            decision = Decision(index, step, layers, track, first_step)
+            decision = Decision(index, step, layers, track, first_step, logged)
             try:
                 plan = check_plan(planner.plan(live, images, decision))
             except Exception as exc:  # any planner fault ends this episode, not the run
                 end_reason, error = "planner_error", f"{type(exc).__name__}: {exc}".strip()
                 break
             plans.append(plan)
-            tracked = track_plan(state, plan)
+            tracked = driven_rows(planner, tracker, state, plan, decision)
             for row in tracked[1 : DECISION_STEPS + 1]:
                 if reactive:
                     if not sim.ego_present(ref.ego_id):
@@ -150,7 +182,7 @@ def run_episode(
         token=token, planner=planner.name, mode=mode, seed=int(seed), states=driven,
         boxes=boxes, red_connectors=red, route_lane_ids=list(scene.route_lane_ids),
         human_states=human, plans=np.asarray(plans).reshape(-1, 8, 3), end_reason=end_reason,
-        error=error,
+        error=error, tracker=tracker,
     )  # fmt: skip
 
 

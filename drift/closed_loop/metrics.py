@@ -93,6 +93,7 @@ class EpisodeRecord:
     plans: np.ndarray = field(default_factory=lambda: np.zeros((0, 8, 3)))
     end_reason: str = "time"  # "time", "route_end", "log_end", "planner_error", ...
     error: str = ""
+    tracker: str = "lqr"  # how plans were driven: lqr | perfect (track.py)
     dt: float = 0.1  # navsim.md §3.1: 10 Hz
 
 

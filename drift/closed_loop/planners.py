@@ -38,6 +38,7 @@ class Decision:
     layers: Any  # the map (drift/data/map.py MapLayers): privileged planners only
     logged_track: np.ndarray | None = None  # (n, 3) the logged ego's rear-axle track
     logged_first_step: int = 0  # the recorded step of logged_track[0]
+    logged_states: np.ndarray | None = None  # (n, 11) its scorer states, row for row
 
 
 class EpisodePlanner(Protocol):
@@ -70,9 +71,24 @@ class AgentPlanner:
 
 
 class LoggedHuman:
-    """The logged ego's next 4 s from its re-simulated track, local to the driven pose."""
+    """The logged ego's next 4 s from its re-simulated track, local to the driven pose.
+
+    Its default tracker is ``perfect``: log playback, the ego takes the logged states themselves
+    at every 0.1 s step (:meth:`trajectory`), as nuPlan replays its expert with the log-future
+    planner and perfect tracking; ``--tracker lqr`` drives the same plans through the LQR."""
 
     name = "logged_human"
+    default_tracker = "perfect"
+
+    def trajectory(self, decision: Decision, state: np.ndarray) -> np.ndarray:
+        """(6, 11) the logged states of the next 0.5 s, row 0 the driven ``state``."""
+        if decision.logged_states is None:
+            raise DriftError("logged_human needs the logged ego states of the episode")
+        now = decision.step - decision.logged_first_step
+        rows = np.minimum(now + np.arange(STEPS_PER_POSE + 1), len(decision.logged_states) - 1)
+        out = np.array(decision.logged_states[rows], dtype=np.float64)
+        out[0] = state
+        return out
 
     def plan(self, scene: Scene, images: np.ndarray, decision: Decision) -> np.ndarray:
         track = decision.logged_track

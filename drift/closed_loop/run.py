@@ -34,7 +34,7 @@ SUMMARY_COLUMNS = (
 
 
 def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, seed: int,
-             overrides: list[str], out: str) -> str:  # fmt: skip
+             overrides: list[str], out: str, tracker: str | None = None) -> str:  # fmt: skip
     """One episode in a worker: run, score, write its two files; returns the token."""
     import libsumo
 
@@ -46,11 +46,11 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
     start = time.perf_counter()
     cache = SceneCache(scenes_dir)
     planner = _planner(spec, seed, overrides)
-    record = run_episode(cache, token, planner, mode, seconds, seed)
+    record = run_episode(cache, token, planner, mode, seconds, seed, tracker)
     metrics = episode_metrics(record, cache.map(cache.scene(token).map_name))
     metrics["score"] = closed_loop_score(metrics)
     summary = {"token": token, "planner": record.planner, "mode": mode, "seed": seed,
-               "seconds": seconds, "end_reason": record.end_reason, "error": record.error,
+               "seconds": seconds, "tracker": record.tracker, "end_reason": record.end_reason, "error": record.error,
                "steps": int(len(record.states) - 1), "sumo": libsumo.getVersion()[1],
                "wall_s": time.perf_counter() - start, **metrics}  # fmt: skip
     folder = Path(out) / EPISODES
@@ -70,10 +70,10 @@ def _crash_record(call: tuple, exit_code: int | None) -> None:
     reason and exit code; summaries count it in end_reasons, not in the means."""
     from drift.closed_loop.episode import write_episode
 
-    scenes_dir, token, spec, mode, seconds, seed, overrides, out = call
+    scenes_dir, token, spec, mode, seconds, seed, overrides, out, tracker = call
     write_episode(Path(out) / EPISODES / f"{token}.json", {
         "token": token, "planner": spec, "mode": mode, "seed": seed, "seconds": seconds,
-        "end_reason": "simulator_crash",
+        "tracker": tracker, "end_reason": "simulator_crash",
         "error": f"the episode's process died (exit code {exit_code}): SUMO crashed",
     })  # fmt: skip
 
@@ -101,8 +101,10 @@ def run_closed_loop(
     workers: int = 1,
     limit: int | None = None,
     progress: bool = True,
+    tracker: str | None = None,
 ) -> dict[str, Any]:
-    """Every (or the first ``limit``) scene of the cache driven by ``planner``; the summary."""
+    """Every (or the first ``limit``) scene of the cache driven by ``planner``; the summary.
+    ``tracker``: lqr | perfect, None for the planner's default (drift/closed_loop/track.py)."""
     from drift.closed_loop.episode import MODES
     from drift.closed_loop.isolate import isolated_map
     from drift.closed_loop.planners import make_planner
@@ -113,6 +115,10 @@ def run_closed_loop(
         raise DriftError(f"--mode {mode}: use one of {', '.join(MODES)}")
     if not seconds > 0:
         raise DriftError(f"--seconds {seconds}: need a positive episode length")
+    from drift.closed_loop.track import TRACKERS
+
+    if tracker is not None and tracker not in TRACKERS:
+        raise DriftError(f"--tracker {tracker}: use one of {', '.join(TRACKERS)}")
     from drift.closed_loop.episode import build_request
 
     cache = SceneCache(scenes_dir)
@@ -125,7 +131,7 @@ def run_closed_loop(
     (out / EPISODES).mkdir(parents=True, exist_ok=True)
     pending = [t for t in tokens if not (out / EPISODES / f"{t}.json").exists()]
     calls = [(str(Path(scenes_dir).resolve()), t, planner, mode, float(seconds), int(seed),
-              list(overrides or []), str(out.resolve())) for t in pending]  # fmt: skip
+              list(overrides or []), str(out.resolve()), tracker) for t in pending]  # fmt: skip
     with tqdm(total=len(tokens), initial=len(tokens) - len(pending), desc=f"episodes {planner}",
               unit="episode", disable=not progress) as bar:  # fmt: skip
         if str(active().kind) == "local":  # a SUMO crash ends its episode, not the run
@@ -153,7 +159,8 @@ def write_summary(out: Path, tokens: list[str], planner: str, mode: str, seconds
         writer.writerow(["" if row.get(c) is None else row.get(c) for c in columns])
     atomic_write_bytes(out / "episodes.csv", buffer.getvalue().encode())
     summary: dict[str, Any] = {"planner": planner, "mode": mode, "seconds": seconds,
-                               "seed": seed, "episodes": len(rows)}  # fmt: skip
+                               "seed": seed, "episodes": len(rows),
+                               "trackers": sorted({str(r.get("tracker")) for r in rows})}  # fmt: skip
     for column in SUMMARY_COLUMNS:
         values = np.asarray([r[column] for r in rows if r.get(column) is not None], float)
         low, high = bootstrap_ci(values)

@@ -9,6 +9,12 @@ included, so the controller's filter state carries over as it would in one long 
 
 At the first decision this is the scorer's simulation of the same plan, bit for bit over the
 first 0.5 s when ``time_us`` is the scene's timestamp (tests/test_closed_loop_track.py).
+
+``perfect`` tracking (:func:`perfect_track`, nuPlan's PerfectTrackingController) moves the ego
+exactly along the plan instead, sampled at 10 Hz: what a plan is worth without the controller's
+lag. It is the logged human's default (log playback, drift/closed_loop/planners.py), since the
+LQR lags a logged braking or turn by up to 2 m over 15 s and turns the human's own path into
+infractions it never had (docs/closed_loop.md).
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import numpy as np
 
 from drift.data.scene import CURRENT_FRAME, Scene
 from drift.errors import DriftError
-from drift.scoring.constants import AX, AY, HEADING, STATE_SIZE, VX, VY, X, Y
+from drift.scoring.constants import ANGULAR_VELOCITY, AX, AY, HEADING, STATE_SIZE, VX, VY, X, Y
 from drift.scoring.metric_cache import ego_state_vector
 from drift.scoring.reference.simulation import (
     agent_proposal_states,
@@ -25,6 +31,8 @@ from drift.scoring.reference.simulation import (
     simulate_proposals,
 )
 
+TRACKERS = ("lqr", "perfect")
+STEP_S = 0.1  # navsim.md §3.1: 10 Hz
 PLAN_INTERVAL_S = 0.5  # navsim.md §1.4: 8 poses at 0.5 s
 PLAN_POSES = 8  # navsim.md §1.4
 DECISION_STEPS = 5  # 0.5 s of 0.1 s steps between two decisions (NAVSIM's 2 Hz planning)
@@ -70,3 +78,41 @@ def track_plan(state: np.ndarray, plan_local: np.ndarray, time_us: int = 0) -> n
     poses = local_to_global_poses(plan, state[[X, Y, HEADING]])
     reference = agent_proposal_states(state, int(time_us), poses, PLAN_INTERVAL_S)
     return simulate_proposals(reference[None], state)[0, : DECISION_STEPS + 1]
+
+
+def poses_to_states(poses: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """(n, 11) scorer states along global (n, 3) rear-axle poses at 0.1 s steps, row 0 = the
+    state ``first``: body-frame velocity and acceleration and the yaw rate by finite differences
+    (backward, so row k uses only rows ≤ k), steering 0 (no bicycle behind the motion)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    out = np.zeros((len(poses), STATE_SIZE))
+    out[0] = first
+    heading = np.unwrap(poses[:, 2])
+    for k in range(1, len(poses)):
+        d = (poses[k, :2] - poses[k - 1, :2]) / STEP_S
+        c, s = np.cos(poses[k, 2]), np.sin(poses[k, 2])
+        out[k, [X, Y, HEADING]] = poses[k]
+        out[k, VX], out[k, VY] = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        out[k, AX] = (out[k, VX] - out[k - 1, VX]) / STEP_S
+        out[k, ANGULAR_VELOCITY] = (heading[k] - heading[k - 1]) / STEP_S
+        out[k, AY] = out[k, VX] * out[k, ANGULAR_VELOCITY]
+    return out
+
+
+def perfect_track(state: np.ndarray, plan_local: np.ndarray) -> np.ndarray:
+    """(6, 11) the ego moved exactly along ``plan_local`` for 0.5 s at 10 Hz; row 0 is ``state``.
+
+    The plan's poses (now, 0.5 … 4.0 s) are interpolated linearly in x, y and unwrapped heading,
+    as nuPlan's InterpolatedTrajectory samples a plan for its PerfectTrackingController."""
+    state = np.asarray(state, dtype=np.float64)
+    plan = np.asarray(plan_local, dtype=np.float64)
+    if state.shape != (STATE_SIZE,) or plan.shape != (PLAN_POSES, 3):
+        raise DriftError(f"perfect tracking: state {state.shape}, plan {plan.shape}; expected "
+                         f"({STATE_SIZE},) and ({PLAN_POSES}, 3)")  # fmt: skip
+    poses = np.concatenate([state[None, [X, Y, HEADING]],
+                            local_to_global_poses(plan, state[[X, Y, HEADING]])])  # fmt: skip
+    poses[:, 2] = np.unwrap(poses[:, 2])
+    knots = PLAN_INTERVAL_S * np.arange(PLAN_POSES + 1)
+    times = STEP_S * np.arange(DECISION_STEPS + 1)
+    sampled = np.column_stack([np.interp(times, knots, poses[:, i]) for i in range(3)])
+    return poses_to_states(sampled, state)
