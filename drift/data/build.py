@@ -160,17 +160,8 @@ def build_cache(
         disable=not progress,
     )
     try:
-        _run_pending(
-            source_name,
-            pending,
-            str(out),
-            workers,
-            bar,
-            annotate,
-            annotate_config,
-            timings,
-            source_config,
-        )
+        shard_args = (annotate, annotate_config, timings, source_config)
+        _run_pending(source_name, pending, str(out), workers, bar, *shard_args)
     finally:
         bar.close()
     header = {

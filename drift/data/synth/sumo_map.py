@@ -24,6 +24,9 @@ junction whose SUMO shape does not cover its internal lanes would make the human
 drivable area inside every such junction, and a turning car's swept corners leave even the union
 of shape and turning strips. The INTERSECTION polygon is therefore the convex hull of the junction
 shape and its connector polygons (``intersection_hull=False`` keeps the plain union).
+
+About 400 lines: one conversion, every NAVSIM layer from one SUMO net, whose stages share one id
+counter and one set of tables (``_IndexBuilder``).
 """
 
 from __future__ import annotations
