@@ -35,6 +35,7 @@ from drift.scoring.reference.pdm_score import _v2_metrics, score_proposals_v1, s
 V1_KEYS = ("no_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance")
 STEPS = 41  # navsim.md §3.1: the scorer's 4 s at 10 Hz
 V2_FRAMES = 9  # navsim.md §3.5: 2 Hz frames 0 … 4.0 s
+NAVSIM_RULES = {"dac_tolerance_m": 0.0, "red_light_entry": False}  # the scorer's DAC and TLC
 
 
 def _scene_boxes(scene) -> list[list[dict]]:  # noqa: ANN001
@@ -75,7 +76,8 @@ def test_a_four_second_episode_scores_as_the_scorer_does(scored_cache: Path) -> 
     """The human's 4 s, simulated as the scorer does, and six plans that break it, as episodes
     with the scene's own boxes: NC, DAC, DDC, comfort (v1 windows) and raw progress equal PDMS's
     sub-metrics, TTC and TLC EPDMS's; the logged human states equal the scorer's metrics of them.
-    Every metric takes both values somewhere, so the equality is not one of 1s."""
+    Every metric takes both values somewhere, so the equality is not one of 1s. (With NAVSIM's
+    DAC and TLC rules; closed loop's own tolerance and red-light entry are tested below.)"""
     cache = SceneCache(scored_cache)
     below_one = dict.fromkeys((*V1_KEYS, "comfort", "time_to_collision"), 0)
     for token in cache.tokens[::2]:  # 6 of the 12 scenes: each metric still meets both values
@@ -84,7 +86,8 @@ def test_a_four_second_episode_scores_as_the_scorer_does(scored_cache: Path) -> 
         v1_cache, v2_cache = from_scene(scene, layers), from_scene(scene, layers, "v2")
         for name, plan in _plans(scene).items():
             result = score_v1(v1_cache, plan)
-            metrics = episode_metrics(_episode(scene, result.simulated), layers, "v1")
+            metrics = episode_metrics(_episode(scene, result.simulated), layers, "v1",
+                                      **NAVSIM_RULES)  # fmt: skip
             v2 = _v2_metrics(v2_cache, result.simulated[None], v2_cache.observation, False)
             case = f"{token} {name}"
             for key in (*V1_KEYS, "comfort"):
@@ -100,7 +103,7 @@ def test_a_four_second_episode_scores_as_the_scorer_does(scored_cache: Path) -> 
                               ("driving_direction_compliance", "driving_direction")):  # fmt: skip
                 assert (metrics[f"first_{kind}_s"] is None) == (metrics[key] == 1.0), case
         logged = state_vectors(scene.ego_states[CURRENT_STATE : CURRENT_STATE + STEPS])
-        metrics = episode_metrics(_episode(scene, logged), layers, "v1")
+        metrics = episode_metrics(_episode(scene, logged), layers, "v1", **NAVSIM_RULES)
         scorer = score_proposals_v1(v1_cache, logged[None])
         for key in (*V1_KEYS, "comfort"):
             assert metrics[key] == scorer[key][0], (token, "logged", key)
@@ -145,9 +148,55 @@ def test_red_light_on_the_route_met_by_the_ego_is_an_infraction(scored_cache: Pa
             metrics = episode_metrics(_episode(scene, states, red_connectors=early), layers)
             assert metrics["traffic_light_compliance"] == 1.0
             assert metrics["first_red_light_s"] is None
+            # red from the step after the ego entered on green: no violation in closed loop
+            # (the light changed while it crossed), one under NAVSIM's any-step rule
+            entered = touch.index(True)
+            late = [{cid} if t > entered else set() for t in range(STEPS)]
+            record = _episode(scene, states, red_connectors=late)
+            assert episode_metrics(record, layers)["traffic_light_compliance"] == 1.0
+            assert (
+                episode_metrics(record, layers, **NAVSIM_RULES)["traffic_light_compliance"] == 0.0
+            )
             checked += 1
             break
     assert checked >= 1
+
+
+def test_drivable_area_tolerates_nuplans_threshold(scored_cache: Path) -> None:
+    """The human's 4 s pushed sideways step by step: NAVSIM's DAC fails as soon as a corner is
+    off the drivable area, closed loop's only once one is more than 0.3 m off (nuPlan's
+    max_violation_threshold), and some offsets lie in between."""
+    from drift.closed_loop.metrics import DAC_TOLERANCE_M
+
+    cache = SceneCache(scored_cache)
+    scene = cache.scene(cache.tokens[0])
+    layers = cache.map(scene.map_name)
+    human = score_v1(from_scene(scene, layers), scene.human_trajectory()).simulated
+    left = np.array([-np.sin(human[0, HEADING]), np.cos(human[0, HEADING])])
+    drivable = shapely.union_all([Polygon(p) for p in _drivable(layers, human)])
+    between = 0
+    for offset in np.linspace(0.0, 6.0, 61):
+        states = human.copy()
+        states[:, [X, Y]] += offset * left
+        worst = max(float(max(shapely.distance(drivable, shapely.points(c))))
+                    for c in ego_corners(states))  # fmt: skip
+        record = _episode(scene, states)
+        tolerant = episode_metrics(record, layers)["drivable_area_compliance"]
+        strict = episode_metrics(record, layers, **NAVSIM_RULES)["drivable_area_compliance"]
+        assert tolerant == float(worst <= DAC_TOLERANCE_M), offset
+        assert strict <= tolerant
+        between += strict == 0.0 and tolerant == 1.0
+    assert between >= 1
+
+
+def _drivable(layers, states):  # noqa: ANN001, ANN202
+    """The episode map's drivable polygons (ROADBLOCK, INTERSECTION, CARPARK)."""
+    from drift.closed_loop.metrics import episode_map
+    from drift.data.map import DRIVABLE_LAYERS
+
+    episode = episode_map(layers, states, [])
+    return [p for p, t in zip(episode.map_polygons, episode.map_types, strict=True)
+            if t in DRIVABLE_LAYERS]  # fmt: skip
 
 
 def _straight(state: np.ndarray, steps: int, speed: float) -> np.ndarray:
@@ -162,8 +211,11 @@ def _straight(state: np.ndarray, steps: int, speed: float) -> np.ndarray:
 
 def test_constant_velocity_leaving_the_road_and_a_stopped_ego(scored_cache: Path) -> None:
     """15 s straight on at the takeover speed, no other agents: where a corner leaves the
-    map's drivable area (checked here on its union), DAC is 0 from that step and the score 0;
-    an ego that never moves makes no progress against the human's and scores 0."""
+    map's drivable area by more than nuPlan's 0.3 m (checked here on its union), DAC is 0 from
+    that step and the score 0; an ego that never moves makes no progress against the human's
+    and scores 0."""
+    from drift.closed_loop.metrics import DAC_TOLERANCE_M
+
     cache = SceneCache(scored_cache)
     steps, off_road = 151, 0
     for token in cache.tokens[:6]:
@@ -175,7 +227,7 @@ def test_constant_velocity_leaving_the_road_and_a_stopped_ego(scored_cache: Path
                           red_connectors=[set() for _ in range(steps)], mode="reactive")  # fmt: skip
         metrics = episode_metrics(record, layers)
         area = layers.drivable_area()
-        outside = [not all(area.contains(shapely.Point(c)) for c in box)
+        outside = [max(area.distance(shapely.Point(c)) for c in box) > DAC_TOLERANCE_M
                    for box in ego_corners(states)]  # fmt: skip
         if not any(outside):
             assert metrics["drivable_area_compliance"] == 1.0

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import shapely
 from shapely.geometry import Polygon
 
 from drift.closed_loop.frames import AgentFrame
@@ -47,6 +48,9 @@ MIN_PROGRESS_RATIO = 0.2
 # max_overspeed_value_threshold = 2.23 m/s (~5 mph)
 MAX_OVERSPEED_MPS = 2.23
 TTC_LOOKAHEAD = max(M.TTC_OFFSETS)  # navsim.md §3.10: observation steps t + 9 are needed
+# nuPlan drivable_area_compliance_statistics.yaml: max_violation_threshold = 0.3 m, the distance
+# a corner may stray off the drivable area (NAVSIM's DAC has none: dac_tolerance_m=0)
+DAC_TOLERANCE_M = 0.3
 # nuPlan docs/nuplan_metrics_aggeregation.md: weights of the weighted average in a scenario score
 CLS_WEIGHTS = {
     "progress_ratio": 5.0,  # ego_progress_along_expert_route
@@ -196,7 +200,7 @@ def _red_lights(layers: MapLayers, record: EpisodeRecord) -> list[tuple[list[str
     return out
 
 
-def _first_red_light(states: np.ndarray, red_lights: list) -> float | None:
+def _first_red_light(states: np.ndarray, red_lights: list) -> int | None:
     """The first step whose ego polygon meets a red-light polygon (TLC's test, navsim.md §4.1)."""
     corners = ego_corners(states)
     for t, (_, polygons) in enumerate(red_lights):
@@ -204,6 +208,44 @@ def _first_red_light(states: np.ndarray, red_lights: list) -> float | None:
         if any(ego.intersects(Polygon(p)) for p in polygons):
             return t
     return None
+
+
+def _connector_overlaps(layers: MapLayers, route: set[str], states: np.ndarray) -> list[set]:
+    """Per step, the route connectors the ego polygon meets (red or not)."""
+    ids = sorted((c for c in route if c in layers.lanes and layers.lanes[c].layer == LANE_CONNECTOR),
+                 key=str)  # fmt: skip
+    polygons = [Polygon(layers.lanes[c].polygon) for c in ids]
+    out = []
+    for quad in ego_corners(states):
+        ego = Polygon(quad)
+        out.append({c for c, p in zip(ids, polygons, strict=True) if ego.intersects(p)})
+    return out
+
+
+def first_red_light_entry(
+    layers: MapLayers, record: EpisodeRecord, states: np.ndarray
+) -> int | None:
+    """The first step at which the ego enters a route connector that is red at that step (closed
+    loop's red-light rule): over 15 s a light turns red while the ego is still crossing on its
+    green or yellow, which NAVSIM's 4 s test (on a red connector at any step) calls running it.
+    An ego on a red connector at the takeover has not entered it."""
+    route = set(record.route_lane_ids)
+    on = _connector_overlaps(layers, route, states)
+    for t in range(1, len(on)):
+        if (on[t] - on[t - 1]) & record.red_connectors[t]:
+            return t
+    return None
+
+
+def _outside_distance(smap: M.ScoringMap, states: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """(T,) the largest distance of an ego corner from the drivable area at each of ``steps``
+    (0 elsewhere): nuPlan's drivable-area violation."""
+    drivable = shapely.union_all([smap.polygons[i] for i in smap.drivable_index])
+    out = np.zeros(len(states))
+    corners = ego_corners(states)
+    for t in steps:
+        out[t] = float(max(shapely.distance(drivable, shapely.points(corners[t]))))
+    return out
 
 
 def _lane_speed_limit(layers: MapLayers, lane_id: str) -> float:
@@ -245,7 +287,11 @@ def _progress(line: np.ndarray, poses: np.ndarray) -> float:
 
 
 def episode_metrics(
-    record: EpisodeRecord, layers: MapLayers, comfort_version: str = "v2"
+    record: EpisodeRecord,
+    layers: MapLayers,
+    comfort_version: str = "v2",
+    dac_tolerance_m: float = DAC_TOLERANCE_M,
+    red_light_entry: bool = True,
 ) -> dict[str, Any]:
     """The metrics of one episode (floats; ``first_<kind>_s`` the time of the first infraction
     of each kind in seconds from the takeover, None when there is none).
@@ -255,7 +301,10 @@ def episode_metrics(
     along the corrected route's centerline, and its ratio to the logged human's over the same
     time is nuPlan's ego_progress_along_expert_route. ``comfort_version`` "v2" uses nuPlan's
     filter windows (8 / 15 steps), the meaningful choice over 15 s; "v1" fits one window over
-    all T steps, which is the scorer's PDMS comfort when T = 41.
+    all T steps, which is the scorer's PDMS comfort when T = 41. ``dac_tolerance_m``: how far
+    a corner may stray off the drivable area (nuPlan's 0.3 m; 0 is NAVSIM's DAC);
+    ``red_light_entry``: a red light counts when the ego enters a red connector (True), or
+    whenever it is on one (NAVSIM's TLC).
     """
     states = _check(record)
     dt = float(record.dt)
@@ -288,10 +337,16 @@ def episode_metrics(
     floor = SCORE_PROGRESS_THRESHOLD_M
     ratio = min(1.0, max(ego_same, floor) / max(human_progress, floor))
 
-    red_step = _first_red_light(states, red_lights)
+    if red_light_entry:
+        red_step = first_red_light_entry(layers, record, states)
+    else:
+        red_step = _first_red_light(states, red_lights)
+    off = areas[0, :, NON_DRIVABLE_AREA].astype(bool)
+    if dac_tolerance_m > 0 and off.any():
+        off = _outside_distance(smap, states, np.flatnonzero(off)) > dac_tolerance_m
     first = {
         "collision": _index_time(int(collision_idx[0]), dt),
-        "drivable_area": _first_time(areas[0, :, NON_DRIVABLE_AREA], dt),
+        "drivable_area": _first_time(off, dt),
         "driving_direction": _first_time(
             _oncoming_windows(states, areas[0]) >= M.DDC_COMPLIANCE, dt
         ),
@@ -300,11 +355,11 @@ def episode_metrics(
     }
     out: dict[str, Any] = {
         "no_at_fault_collisions": float(nc[0]),
-        "drivable_area_compliance": float(M.drivable_area_compliance(areas)[0]),
+        "drivable_area_compliance": float(not off.any()),
         "driving_direction_compliance": float(
             M.driving_direction_compliance(batch, areas, None)[0]
         ),
-        "traffic_light_compliance": float(M.traffic_light_compliance(observation, batch)[0]),
+        "traffic_light_compliance": float(red_step is None),
         "ego_makes_progress": float(ratio >= MIN_PROGRESS_RATIO),
         "no_planner_error": float(record.end_reason != "planner_error"),
         "time_to_collision": ttc,
