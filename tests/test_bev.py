@@ -179,7 +179,9 @@ def test_planner_inputs_follow_the_encoder() -> None:
 GOLDEN_TRAJECTORY_SUM = -6.34275872586295
 GOLDEN_PROPOSALS_ABS_SUM = 71.53736356087029
 GOLDEN_FIRST_POSE = [3.738574504852295, 1.5985324382781982, -0.7466028928756714]
-GOLDEN_HASHES = {"smoke": "9bcebbe23111", "cpu": "43d73ba221d6", "paper": "cf6f1063c6f0"}
+# issue 18 changed smoke and cpu on purpose (data.synth.baseline_spacing_m: dense map baselines
+# change the scenes; they were 9bcebbe23111 and 43d73ba221d6); paper (navsim) is unchanged
+GOLDEN_HASHES = {"smoke": "8e3c59f456d0", "cpu": "41c0d03528b3", "paper": "cf6f1063c6f0"}
 
 
 def test_camera_models_and_config_hashes_are_unchanged() -> None:

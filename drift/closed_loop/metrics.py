@@ -212,14 +212,10 @@ def _first_red_light(states: np.ndarray, red_lights: list) -> int | None:
 
 def _connector_overlaps(layers: MapLayers, route: set[str], states: np.ndarray) -> list[set]:
     """Per step, the route connectors the ego polygon meets (red or not)."""
-    ids = sorted((c for c in route if c in layers.lanes and layers.lanes[c].layer == LANE_CONNECTOR),
-                 key=str)  # fmt: skip
-    polygons = [Polygon(layers.lanes[c].polygon) for c in ids]
-    out = []
-    for quad in ego_corners(states):
-        ego = Polygon(quad)
-        out.append({c for c, p in zip(ids, polygons, strict=True) if ego.intersects(p)})
-    return out
+    polygons = {c: Polygon(layers.lanes[c].polygon) for c in sorted(route, key=str)
+                if c in layers.lanes and layers.lanes[c].layer == LANE_CONNECTOR}  # fmt: skip
+    egos = [Polygon(quad) for quad in ego_corners(states)]
+    return [{c for c, p in polygons.items() if ego.intersects(p)} for ego in egos]
 
 
 def first_red_light_entry(
