@@ -8,7 +8,7 @@ title: Open loop against closed loop
 kind: comparison
 reference: drift
 split: test
-closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30}   # 420 episodes, ~20 min on 2 cores (smoke)
+closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30}   # 420 episodes; smoke: 24 min on 2 cores, build included
 cells:
   - {name: human, label: Human (logged path), agent: human, privileged: true}
   - {name: pdm_closed, label: PDM-Closed, agent: pdm_closed, privileged: true}
