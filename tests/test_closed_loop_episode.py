@@ -148,6 +148,8 @@ def test_drift_sim_bad_input_is_one_line(drt_cache: SceneCache, tmp_path: Path) 
     assert "logged_human" in result.stderr and "Traceback" not in result.stderr
 
 
+# slow (65 s): .ci/run drives the whole closed_loop grid on the smoke profile and checks its report
+@pytest.mark.slow
 def test_closed_loop_grid_writes_the_comparison_and_correlation(
     tmp_path: Path, drt_cache: SceneCache, scored_cache: Path
 ) -> None:
