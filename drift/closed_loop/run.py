@@ -50,9 +50,9 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
     metrics = episode_metrics(record, cache.map(cache.scene(token).map_name))
     metrics["score"] = closed_loop_score(metrics)
     summary = {"token": token, "planner": record.planner, "mode": mode, "seed": seed,
-               "seconds": seconds, "tracker": record.tracker, "end_reason": record.end_reason, "error": record.error,
-               "steps": int(len(record.states) - 1), "sumo": libsumo.getVersion()[1],
-               "wall_s": time.perf_counter() - start, **metrics}  # fmt: skip
+               "seconds": seconds, "tracker": record.tracker, "end_reason": record.end_reason,
+               "error": record.error, "steps": int(len(record.states) - 1),
+               "sumo": libsumo.getVersion()[1], "wall_s": time.perf_counter() - start, **metrics}  # fmt: skip
     folder = Path(out) / EPISODES
     steps = [np.full(len(b), i) for i, b in enumerate(record.boxes)]
     rows = [[x[k] for k in ("x", "y", "heading", "length", "width")] for b in record.boxes

@@ -215,7 +215,7 @@ def _run_pending(
     annotate: Hook | None,
     annotate_config: dict | None,
     timings: dict[str, float],
-    source_config: dict | None = None,
+    source_config: dict,
 ) -> None:
     """The pending shards on the active executor (drift/executors/parallel.py): in this process
     (local, one worker or one shard), in a spawn pool (libsumo runs one simulation per process
