@@ -75,6 +75,16 @@ def test_no_matching_ego_is_one_line(
     assert "\n" not in str(info.value)
 
 
+def test_cache_of_another_sumo_version_is_refused_up_front(
+    tiny_cache: SceneCache, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The build's SUMO version (manifest "software") is checked before any re-simulation."""
+    monkeypatch.setitem(tiny_cache.manifest, "software", {"sumo": "0.0.1"})
+    with pytest.raises(DriftError, match=r"built with SUMO 0\.0\.1, this is SUMO \d") as info:
+        resolve(tiny_cache, FOLLOWED)
+    assert "\n" not in str(info.value) and "eclipse-sumo==0.0.1" in str(info.value)
+
+
 @pytest.mark.parametrize(
     "name",
     [

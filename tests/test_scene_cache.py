@@ -140,6 +140,27 @@ def test_rebuild_into_a_dir_of_another_request_is_refused(
     assert (tmp_path / "c" / "manifest.json").read_bytes() == before
 
 
+def test_build_records_the_sumo_version(tmp_path: Path, small_cache: Path) -> None:
+    """build.json and the manifest name the SUMO that simulated; a build.json from before the
+    key resumes as the same request, a build of another SUMO version is refused untouched."""
+    from drift.data.synth.simulate import sumo_version
+
+    request = json.loads((small_cache / "build.json").read_text())
+    assert request["software"] == {"sumo": sumo_version()}
+    assert SceneCache(small_cache).manifest["software"] == {"sumo": sumo_version()}
+    assert sumo_version()[0].isdigit()  # "1.28.0", not libsumo's "SUMO 1.28.0"
+    out = _copy(small_cache, tmp_path)
+    del request["software"]
+    (out / "build.json").write_text(json.dumps(request))
+    assert build_tiny(out, **SMALL)["content_hash"] == SceneCache(small_cache).content_hash
+    request["software"] = {"sumo": "0.0.1"}
+    (out / "build.json").write_text(json.dumps(request))
+    before = (out / "manifest.json").read_bytes()
+    with pytest.raises(DriftError, match=r"software: \{'sumo': '0\.0\.1'\}"):
+        build_tiny(out, **SMALL)
+    assert (out / "manifest.json").read_bytes() == before
+
+
 def _damage(path: Path, mode: str) -> None:
     data = path.read_bytes()
     path.write_bytes(

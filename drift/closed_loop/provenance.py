@@ -23,7 +23,7 @@ from drift.data.synth.demand import EGO_TYPE
 from drift.data.synth.regions import SPLITS
 from drift.data.synth.scenes import TIMESTAMP_BASE_US, SceneCutter
 from drift.data.synth.sim_inputs import simulation_inputs
-from drift.data.synth.simulate import STEP_LENGTH, SimLog
+from drift.data.synth.simulate import STEP_LENGTH, SimLog, sumo_version
 from drift.data.synth.source import demand_seed, simulation_seed
 from drift.errors import DriftError
 
@@ -147,9 +147,15 @@ def resolve(cache: SceneCache, token: str) -> tuple[SimRef, SimLog, SceneCutter]
     numbers with other seeds): pass 1 is tried first, pass 2 when no ego matches, and the exact
     ego match is the check that the right simulation was found. Simulates with libsumo in this
     process: call it before a LiveSim starts (libsumo runs one simulation per process)."""
-    import libsumo
 
     synth = source_config(cache)
+    built_with = cache.manifest.get("software", {}).get("sumo")  # None: a build before the key
+    if built_with is not None and built_with != sumo_version():
+        raise DriftError(
+            f"{cache.root}: built with SUMO {built_with}, this is SUMO {sumo_version()}: "
+            "its logs re-simulate only under the same version; install "
+            f"eclipse-sumo=={built_with} or rebuild the cache"
+        )
     scene = cache.scene(token)
     if scene.source != "synth":
         raise DriftError(
@@ -180,5 +186,5 @@ def resolve(cache: SceneCache, token: str) -> tuple[SimRef, SimLog, SceneCutter]
     raise DriftError(
         f"scene {token}: no vehicle of the re-simulated log {scene.log_name} (build passes 1 "
         f"and 2) has the scene's ego states at step {step}; was the cache built with another "
-        f"SUMO version (this is {libsumo.getVersion()[1]}) or another synth config?"
+        f"SUMO version (this is {sumo_version()}) or another synth config?"
     )

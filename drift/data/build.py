@@ -110,12 +110,16 @@ def build_cache(
         "annotate": hook_name(annotate),
         "annotate_config": recorded_config(annotate, annotate_config),
     }
+    if hasattr(source, "software"):  # e.g. synth's SUMO version: part of what the scenes are
+        request["software"] = source.software()
     request_path = out / "build.json"
     if request_path.exists():
         try:
             previous = json.loads(request_path.read_text())
         except ValueError:
             previous = None
+        if isinstance(previous, dict) and "software" in request and "software" not in previous:
+            previous = {**previous, "software": request.get("software")}  # a build before the key
         if previous != request:
             raise DriftError(
                 f"{out}: holds a build of another request ({_diff(previous, request)}); "
@@ -174,7 +178,9 @@ def build_cache(
             "source_config",
             "annotate",
             "annotate_config",
+            "software",
         )
+        if k in request
     }
     with stage("write"):
         manifest = writer.finalize(header, len(jobs))

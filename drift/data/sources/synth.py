@@ -35,6 +35,14 @@ class SynthSource:
 
         return job_cost(job)
 
+    def software(self) -> dict[str, str]:
+        """What the scenes depend on beyond the config: SUMO's version. A log re-simulates bit
+        for bit only under the SUMO that built it (closed_loop/provenance.py), and a resumed build
+        under another SUMO would mix shards of two simulators (build.py refuses it)."""
+        from drift.data.synth.simulate import sumo_version
+
+        return {"sumo": sumo_version()}
+
     def map_layers(self, name: str, config: dict[str, Any]) -> MapLayers:
         """The network's layers as the build's ``config`` (SynthConfig fields) makes them."""
         from drift.data.synth.sim_inputs import baseline_spacing, network_index

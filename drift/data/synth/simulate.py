@@ -143,6 +143,15 @@ def sumo_args(network: str, files: list[Path], seed: int, end: float) -> list[st
     ]  # fmt: skip
 
 
+def sumo_version() -> str:
+    """The SUMO that simulates here, e.g. ``"1.28.0"`` (libsumo says ``"SUMO 1.28.0"``; the
+    eclipse-sumo wheel of that version installs it). A log re-simulates bit for bit only under
+    the version that built it."""
+    import libsumo
+
+    return libsumo.getVersion()[1].removeprefix("SUMO").strip()
+
+
 def vehicle_dims(libsumo, vehicle_id: str) -> tuple[float, float, float]:  # noqa: ANN001 (libsumo module)
     """Length, width, height of a vehicle: its demand type's (demand.py), else SUMO's with a
     1.5 m height; the recorded log and the live frames (closed loop) take them from here."""
