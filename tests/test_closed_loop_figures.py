@@ -2,7 +2,8 @@
 
 Two constant-velocity episodes of 3 s on drt_cache, then: the picks are the worst and the best
 score, the figure is a PNG of its fixed size (rows × PANEL_IN at DPI), drawing again gives the
-same bytes, the strip's moments include the first infraction, a missing episode is one line.
+same bytes, the strip's moments include the first infraction, a missing episode is one line;
+the .npz holds each box's type and each step's red lights, and one from before them still draws.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from drift.closed_loop.figures import (
     pick_episodes,
 )
 from drift.data.cache import SceneCache
+from drift.data.scene import AGENT_TYPES
 from drift.errors import DriftError
 from drift.experiments.report.figures import DPI, PANEL_IN
 
@@ -77,3 +79,36 @@ def test_missing_episode_is_one_line(drt_cache: SceneCache, episodes: Path, tmp_
         episode_figure(drt_cache.root, episodes, ["nope"], tmp_path / "x.png")
     with pytest.raises(DriftError, match="no episode files"):
         pick_episodes(tmp_path)
+
+
+def test_npz_holds_box_types_and_red_lights_per_step(drt_cache: SceneCache, episodes: Path) -> None:
+    reds = 0
+    for token in drt_cache.tokens[:2]:
+        with np.load(episodes / "episodes" / f"{token}.npz") as data:  # no pickle needed
+            arrays = {k: np.asarray(data[k]) for k in data.files}
+        steps = len(arrays["states"])
+        assert arrays["box_kind"].shape == arrays["box_step"].shape == arrays["boxes"][:, 0].shape
+        assert set(arrays["box_kind"].tolist()) <= set(range(len(AGENT_TYPES)))
+        walkers = arrays["box_kind"] == AGENT_TYPES.index("pedestrian")
+        assert (arrays["boxes"][walkers, 3] < 1.0).all()  # SUMO's pedestrians are 0.215 m long
+        assert arrays["red_step"].shape == arrays["red_lane"].shape
+        assert ((arrays["red_step"] >= 0) & (arrays["red_step"] < steps)).all()
+        lanes = drt_cache.map(drt_cache.scene(token).map_name).lanes
+        assert all(str(lane) in lanes for lane in arrays["red_lane"])
+        reds += len(arrays["red_lane"])
+    assert reds > 0  # DRT's signals: some connector is red at some step
+
+
+def test_npz_from_before_types_and_lights_still_draws(
+    drt_cache: SceneCache, episodes: Path, tmp_path: Path
+) -> None:
+    token = drt_cache.tokens[0]
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / f"{token}.json").write_bytes((episodes / "episodes" / f"{token}.json").read_bytes())
+    with np.load(episodes / "episodes" / f"{token}.npz") as data:
+        kept = {k: data[k] for k in ("states", "plans", "human", "box_step", "boxes")}
+    np.savez(old / f"{token}.npz", **kept)
+    png = episode_figure(drt_cache.root, old, [token], tmp_path / "old.png")
+    new = episode_figure(drt_cache.root, episodes, [token], tmp_path / "new.png")
+    assert png.stat().st_size > 0 and png.read_bytes() != new.read_bytes()

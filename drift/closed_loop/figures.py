@@ -6,7 +6,8 @@ the takeover pose (heading up) and the same window for every panel of a row, so 
 reads left to right: the map, the driven path (solid up to the moment, faint after), the logged
 human's path (dashed) and box at the moment (outline), the plan of every decision so far (thin;
 the current one bold), the ego box, the other agents' boxes at the moment with two faded boxes
-0.5 s and 1 s before, and the first infraction (a star) once it has happened. ``pick_episodes``
+0.5 s and 1 s before, the lane connectors red at the moment, and the first infraction (a star)
+once it has happened. ``pick_episodes``
 chooses the worst, the median and the best score; ``episode_gif`` animates one episode at each
 decision (Pillow, a matplotlib dependency). Inputs: ``OUT/episodes/<token>.{json,npz}`` as
 drift/closed_loop/run.py writes them; the maps: the scene cache's MapLayers.
@@ -28,7 +29,7 @@ from drift.closed_loop.run import EPISODES
 from drift.data.atomic import atomic_open
 from drift.data.cache import SceneCache
 from drift.data.geometry import box_corners, global_to_local, local_to_global
-from drift.data.scene import EGO_LENGTH, EGO_WIDTH, REAR_AXLE_TO_CENTER, Scene
+from drift.data.scene import AGENT_TYPES, EGO_LENGTH, EGO_WIDTH, REAR_AXLE_TO_CENTER, Scene
 from drift.data.show import COLORS, draw_map, plt
 from drift.errors import DriftError
 from drift.experiments.report.figures import DPI, PANEL_IN, save_png
@@ -40,9 +41,10 @@ LEGEND_IN = 0.35  # extra height for the legend under the figure
 MARGIN_M = 8.0  # the window keeps every path this far from its edge
 MIN_SPAN_M = 40.0  # the window is at least this wide and tall (an ego that stops)
 TRAIL_STEPS = (10, 5)  # the others' faded boxes 1 s and 0.5 s before the moment
-# the .npz keeps no agent type: SUMO's default pedestrian is 0.215 m long, its bicycle 1.6 m
-# (SUMO vType defaults), so a box shorter than this is drawn as a pedestrian
+# an .npz from before box_kind keeps no agent type: SUMO's default pedestrian is 0.215 m long,
+# its bicycle 1.6 m (SUMO vType defaults), so there a box shorter than this is a pedestrian
 PEDESTRIAN_MAX_LENGTH_M = 1.0
+PEDESTRIAN = AGENT_TYPES.index("pedestrian")
 PLAN_COLOR = "#9467bd"
 INFRACTION_COLOR = "#ffbf00"
 GIF_FPS = 4  # frames a second: one frame per decision, twice real time
@@ -58,6 +60,9 @@ class _Episode:
     box_step: np.ndarray  # (N,)
     boxes: np.ndarray  # (N, 5) x, y, heading, length, width (box centre)
     scene: Scene
+    box_kind: np.ndarray | None = None  # (N,) AGENT_TYPES index; None in an older .npz
+    red_step: np.ndarray | None = None  # (M,) with red_lane: the red connectors per step
+    red_lane: np.ndarray | None = None  # (M,) lane connector ids; None in an older .npz
 
 
 def _episode_folder(episode_dir: str | Path) -> Path:
@@ -71,8 +76,11 @@ def _load(folder: Path, token: str, cache: SceneCache) -> _Episode:
     json_path, npz_path = folder / f"{token}.json", folder / f"{token}.npz"
     if not json_path.exists() or not npz_path.exists():
         raise DriftError(f"{folder}: no episode {token} (need {token}.json and {token}.npz)")
-    with np.load(npz_path) as data:
+    with np.load(npz_path) as data:  # allow_pickle stays False: a file never runs code
         arrays = {k: np.asarray(data[k]) for k in ("states", "plans", "human", "box_step", "boxes")}
+        for key in ("box_kind", "red_step", "red_lane"):  # episodes before these keys lack them
+            if key in data:
+                arrays[key] = np.asarray(data[key])
     return _Episode(token, json.loads(json_path.read_text()), scene=cache.scene(token), **arrays)
 
 
@@ -176,13 +184,39 @@ def _fill(fig: Any, axes: list[Any]) -> None:
             ax.set_ylim(mid - half, mid + half)
 
 
-def _draw_moment(ax: Any, ep: _Episode, plans: list[np.ndarray], step: int,
-                 window: tuple) -> list[Any]:  # fmt: skip
-    """The moment ``step``: driven path, plans so far, boxes, infraction; the artists drawn."""
+def _red_lights(ax: Any, ep: _Episode, layers: Any, step: int, window: tuple) -> list[Any]:
+    """The lane connectors red at ``step`` near the window (as draw_map draws those of t = 0)."""
+    if ep.red_step is None or ep.red_lane is None:
+        return []
+    origin = ep.states[0, :3]
+    x0, x1, y0, y1 = window
+    centre, reach = np.array([(x0 + x1) / 2, (y0 + y1) / 2]), max(x1 - x0, y1 - y0)
+    made: list[Any] = []
+    for lane in ep.red_lane[ep.red_step == step]:
+        if str(lane) in layers.lanes:
+            line = _plot(layers.lanes[str(lane)].centerline, origin)
+            if np.abs(line - centre).max(axis=1).min() > reach:
+                continue
+            made += ax.plot(line[:, 0], line[:, 1], color=COLORS["red"], lw=1.0, alpha=0.75,
+                            zorder=5, label="red lane connector (now)")  # fmt: skip
+    return made
+
+
+def _walkers(ep: _Episode, rows: np.ndarray) -> np.ndarray:
+    """(k,) bool: which of the boxes ``ep.boxes[rows]`` are pedestrians."""
+    if ep.box_kind is not None:
+        return ep.box_kind[rows] == PEDESTRIAN
+    return ep.boxes[rows, 3] < PEDESTRIAN_MAX_LENGTH_M
+
+
+def _draw_moment(ax: Any, ep: _Episode, plans: list[np.ndarray], step: int, window: tuple,
+                 layers: Any) -> list[Any]:  # fmt: skip
+    """The moment ``step``: driven path, plans so far, boxes, red lights, infraction; the
+    artists drawn."""
     origin = ep.states[0, :3]
     x0, x1, y0, y1 = window
     reach = max(x1 - x0, y1 - y0)
-    made: list[Any] = []
+    made: list[Any] = _red_lights(ax, ep, layers, step, window)
     driven = _plot(ep.states[:, :2], origin)
     made += ax.plot(driven[step:, 0], driven[step:, 1], color=COLORS["ego"], lw=1.0, alpha=0.3,
                     zorder=11)  # fmt: skip
@@ -197,10 +231,10 @@ def _draw_moment(ax: Any, ep: _Episode, plans: list[np.ndarray], step: int,
                         zorder=13 if bold else 11.5,
                         label="plan (now; earlier thin)" if bold else None)  # fmt: skip
     for back, alpha in zip((*TRAIL_STEPS, 0), (0.12, 0.25, 1.0), strict=True):
-        at = ep.boxes[ep.box_step == step - back] if step - back >= 0 else ep.boxes[:0]
-        near = np.abs(_plot(at[:, :2], origin) - [(x0 + x1) / 2, (y0 + y1) / 2]).max(axis=1)
-        at = at[near < reach]
-        walker = at[:, 3] < PEDESTRIAN_MAX_LENGTH_M
+        rows = np.flatnonzero(ep.box_step == step - back) if step - back >= 0 else np.zeros(0, int)
+        near = np.abs(_plot(ep.boxes[rows, :2], origin) - [(x0 + x1) / 2, (y0 + y1) / 2])
+        rows = rows[near.max(axis=1) < reach]
+        at, walker = ep.boxes[rows], _walkers(ep, rows)
         edge = "black" if back == 0 else "none"
         for kind, rows in (("vehicle", at[~walker]), ("pedestrian", at[walker])):
             made += _patches(ax, rows, origin, facecolor=COLORS[kind], edgecolor=edge, lw=0.4,
@@ -274,9 +308,10 @@ def episode_figure(scenes_dir: str | Path, episode_dir: str | Path, tokens: list
         steps = _moments(ep)
         axes = row.subplots(1, MOMENTS, squeeze=False)[0]
         for ax, step in zip(axes, steps, strict=False):
-            _draw_static(ax, ep, layers, window, lights=step == 0)
+            # an older .npz has no lights per step: the scene's lights of t = 0 instead
+            _draw_static(ax, ep, layers, window, lights=step == 0 and ep.red_step is None)
             if plans:
-                _draw_moment(ax, ep, plans, step, window)
+                _draw_moment(ax, ep, plans, step, window, layers)
             ax.set_title(_panel_title(ep, step), fontsize=8)
         for ax in axes[len(steps) :]:
             ax.axis("off")
@@ -314,7 +349,8 @@ def pick_episodes(episode_dir: str | Path, n: int = 3) -> list[str]:
 def episode_gif(scenes_dir: str | Path, episode_dir: str | Path, token: str,
                 out_gif: str | Path, fps: int = GIF_FPS) -> Path:  # fmt: skip
     """One episode animated, a frame per decision (0.5 s) and the last step, one PANEL_IN panel
-    as :func:`episode_figure` draws it (the map without the t = 0 lights). Needs Pillow."""
+    as :func:`episode_figure` draws it (the red lights of each moment; an older .npz without
+    them: none). Needs Pillow."""
     try:
         from PIL import Image
     except ImportError:
@@ -327,13 +363,14 @@ def episode_gif(scenes_dir: str | Path, episode_dir: str | Path, token: str,
         raise DriftError(f"{token}: the episode has no decision to animate")
     window = _window(ep, plans)
     fig, ax = plt.subplots(figsize=PANEL_IN, dpi=DPI, layout="constrained")
-    _draw_static(ax, ep, cache.map(ep.scene.map_name), window, lights=False)
+    layers = cache.map(ep.scene.map_name)
+    _draw_static(ax, ep, layers, window, lights=False)
     fig.suptitle("\n".join(_summary(ep)), fontsize=7)
     _fill(fig, [ax])
     last = len(ep.states) - 1
     frames = []
     for step in sorted({*range(0, last + 1, DECISION_STEPS), last}):
-        made = _draw_moment(ax, ep, plans, step, window)
+        made = _draw_moment(ax, ep, plans, step, window, layers)
         ax.set_title(_panel_title(ep, step), fontsize=8)
         fig.canvas.draw()
         frames.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB"))

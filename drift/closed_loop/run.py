@@ -1,8 +1,9 @@
 """drift-sim's library function: drive every scene of a cache closed loop, score, aggregate.
 
 Layout of ``out``: ``episodes/<token>.json`` (one episode's metrics, end reason, planner, mode,
-SUMO version) and ``episodes/<token>.npz`` (the driven states, the plans, the logged ego and the other agents'
-boxes x, y, heading, length, width per 0.1 s step, for figures),
+SUMO version) and ``episodes/<token>.npz`` (the driven states, the plans, the logged ego, the
+other agents' boxes and types and the red connectors per 0.1 s step, for figures:
+``episode_arrays``),
 written atomically per episode, so a killed run continues at the first missing episode; then
 ``episodes.csv`` (one row per scene) and ``summary.json`` (means, infraction rates and the
 closed-loop score, each with a seeded bootstrap 95 % interval, drift/scoring/evaluate.py).
@@ -54,15 +55,34 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
                "error": record.error, "steps": int(len(record.states) - 1),
                "sumo": libsumo.getVersion()[1], "wall_s": time.perf_counter() - start, **metrics}  # fmt: skip
     folder = Path(out) / EPISODES
-    steps = [np.full(len(b), i) for i, b in enumerate(record.boxes)]
-    rows = [[x[k] for k in ("x", "y", "heading", "length", "width")] for b in record.boxes
-            for x in b]  # fmt: skip
     with atomic_open(folder / f"{token}.npz") as handle:
         np.savez(handle, states=record.states, plans=record.plans, human=record.human_states,
-                 box_step=np.concatenate(steps).astype(np.int32) if steps else np.zeros(0, np.int32),
-                 boxes=np.asarray(rows, np.float64).reshape(-1, 5))  # fmt: skip
+                 **episode_arrays(record))  # fmt: skip
     write_episode(folder / f"{token}.json", summary)  # last: an episode with it is done
     return token
+
+
+def episode_arrays(record: Any) -> dict[str, np.ndarray]:
+    """The others and the lights of an EpisodeRecord per 0.1 s step, flat for an ``.npz`` that
+    loads without pickle: ``box_step`` (N,) int32 and ``boxes`` (N, 5) x, y, heading, length,
+    width (box centre); ``box_kind`` (N,) int8, an index of drift.data.scene.AGENT_TYPES;
+    ``red_step`` (M,) int32 and ``red_lane`` (M,) str, the red lane connectors of each
+    step (metrics.py ``red_connectors``; every red connector of the map, not only the route's)."""
+    from drift.data.scene import AGENT_TYPES
+
+    box_step = [i for i, b in enumerate(record.boxes) for _ in b]
+    rows = [[x[k] for k in ("x", "y", "heading", "length", "width")] for b in record.boxes
+            for x in b]  # fmt: skip
+    kinds = [AGENT_TYPES.index(x["type"]) for b in record.boxes for x in b]
+    red_step = [i for i, red in enumerate(record.red_connectors) for _ in red]
+    red_lane = [lane for red in record.red_connectors for lane in sorted(red)]
+    return {
+        "box_step": np.asarray(box_step, np.int32),
+        "boxes": np.asarray(rows, np.float64).reshape(-1, 5),
+        "box_kind": np.asarray(kinds, np.int8),
+        "red_step": np.asarray(red_step, np.int32),
+        "red_lane": np.asarray(red_lane, dtype=np.str_),
+    }
 
 
 def _crash_record(call: tuple, exit_code: int | None) -> None:
