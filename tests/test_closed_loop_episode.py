@@ -66,6 +66,33 @@ def test_logged_human_reproduces_its_log(drt_cache: SceneCache, mode: str, track
         assert driven[key] >= logged[key], key
 
 
+def test_replanning_at_10_hz_asks_every_step(drt_cache: SceneCache) -> None:
+    """nuPlan's closed loop replans every 0.1 s step: at 10 Hz the planner is asked 10 times a
+    second, its first step is the 2 Hz episode's (the same plan from the same state), and the
+    logged human through the LQR stays within 2 m of its log at either rate. (Replanning does not
+    take the LQR's lag away: 0.75 m at both rates on this scene; docs/closed_loop.md.)"""
+    from drift.closed_loop.episode import run_episode
+    from drift.closed_loop.planners import LoggedHuman
+    from drift.errors import DriftError
+
+    token = _tokens(drt_cache, 1)[0]
+    records = {}
+    for hz in (2.0, 10.0):
+        record = run_episode(drt_cache, token, LoggedHuman(), "log-replay", SECONDS,
+                             tracker="lqr", decision_hz=hz)  # fmt: skip
+        assert record.end_reason == "time", record.error
+        assert len(record.states) == int(SECONDS / 0.1) + 1 and record.decision_hz == hz
+        assert len(record.plans) == int(SECONDS * hz)
+        human = record.human_states[: len(record.states), :2]
+        assert np.linalg.norm(record.states[:, :2] - human, axis=1).max() < 2.0
+        records[hz] = record
+    assert np.array_equal(records[2.0].states[:2], records[10.0].states[:2])
+    assert np.array_equal(records[2.0].plans[0], records[10.0].plans[0])
+    assert not np.array_equal(records[2.0].states, records[10.0].states)
+    with pytest.raises(DriftError, match="decision rate 3 Hz; use one of 2, 5, 10"):
+        run_episode(drt_cache, token, LoggedHuman(), "log-replay", SECONDS, decision_hz=3.0)
+
+
 def _with_states(record, scene):  # noqa: ANN001, ANN202
     """The record with the scene's logged ego (its 10 Hz states from now on) as the driven one:
     the logged track scored in the same world."""

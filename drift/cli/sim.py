@@ -1,7 +1,8 @@
 """drift-sim: drive a planner closed loop in SUMO on every scene of an embedded cache (issue 18).
 
 Each scene's simulation is re-run as it was built, the planner takes over the ego at the
-scene's time and drives for --seconds (default 15), replanning every 0.5 s; the others react
+scene's time and drives for --seconds (default 15), replanning every 0.5 s (--decision-hz 2,
+NAVSIM's; 10 replans every step, as nuPlan's closed loop); the others react
 (--mode reactive) or follow the original simulation (--mode log-replay). Per-episode metrics go
 to OUT/episodes/, the table to OUT/episodes.csv, means and intervals to OUT/summary.json
 (docs/closed_loop.md). A killed run continues at the first missing episode.
@@ -43,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="how plans are driven: the scorer's LQR and bicycle, or perfect "
                              "tracking along the plan (default: lqr; log playback for "
                              "logged_human)")  # fmt: skip
+    parser.add_argument("--decision-hz", type=float, default=2.0, choices=(2.0, 5.0, 10.0),
+                        help="how often the planner is asked; between two decisions its plan "
+                             "is tracked (2: NAVSIM's 0.5 s; 10: every 0.1 s step, as nuPlan)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="a checkpoint's proposal noise")
     parser.add_argument("--limit", type=int, default=None, help="the first N scenes only")
     parser.add_argument("--out", required=True, help="output folder (resumes if interrupted)")
@@ -72,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = run_closed_loop(
             args.scenes, args.planner, args.out, args.mode, args.seconds, args.seed,
             planner_overrides, args.workers, args.limit, progress=not args.no_progress,
-            tracker=args.tracker,
+            tracker=args.tracker, decision_hz=args.decision_hz,
         )  # fmt: skip
     if args.figures > 0:
         from pathlib import Path

@@ -31,6 +31,10 @@ from drift.errors import DriftError
 
 MODES = ("reactive", "log-replay")
 DECISION_STEPS = 5  # a decision every 0.5 s of 0.1 s steps (NAVSIM's 2 Hz planning)
+# decision rates (Hz) a run may ask for: a whole number of 0.1 s steps that divides 0.5 s.
+# 2 is NAVSIM's (the open-loop scorer tracks one plan for 4 s); nuPlan's closed loop replans at
+# 10 Hz, every simulation step (nuplan-devkit simulation_time_controller, 0.1 s interval)
+DECISION_HZ = (2.0, 5.0, 10.0)
 HISTORY_FRAMES = (-15, -10, -5, 0)  # the 4 camera frames' steps relative to now (−1.5 … 0 s)
 DEFAULT_SECONDS = 15.0
 
@@ -77,6 +81,14 @@ def logged_states(cutter: Any, agent: int) -> np.ndarray:
     return out
 
 
+def decision_steps(decision_hz: float) -> int:
+    """0.1 s steps between two decisions at ``decision_hz`` (one of DECISION_HZ)."""
+    if float(decision_hz) not in DECISION_HZ:
+        raise DriftError(f"closed loop: decision rate {decision_hz:g} Hz; use one of "
+                         f"{', '.join(f'{hz:g}' for hz in DECISION_HZ)}")  # fmt: skip
+    return int(round(10.0 / float(decision_hz)))
+
+
 def driven_rows(planner: EpisodePlanner, tracker: str, state: np.ndarray, plan: np.ndarray,
                 decision: Decision) -> np.ndarray:  # fmt: skip
     """(6, 11) the next 0.5 s driven from ``state`` along ``plan`` by ``tracker``: the LQR, or
@@ -98,10 +110,13 @@ def run_episode(
     seconds: float = DEFAULT_SECONDS,
     seed: int = 0,
     tracker: str | None = None,
+    decision_hz: float = 2.0,
 ) -> Any:
     """The :class:`EpisodeRecord` (metrics.py) of ``planner`` driving scene ``token``;
     ``tracker`` lqr | perfect (track.py), None for the planner's default (the LQR but for the
-    logged human's log playback)."""
+    logged human's log playback); ``decision_hz`` one of DECISION_HZ: the planner is asked every
+    ``decision_steps(decision_hz)`` steps and the first that many steps of its tracked plan are
+    driven (at 2 Hz, NAVSIM's, every plan is tracked 0.5 s)."""
     from drift.closed_loop.metrics import EpisodeRecord, red_connectors
     from drift.closed_loop.observe import LiveObserver, frame_box_dicts
     from drift.closed_loop.provenance import resolve
@@ -114,6 +129,7 @@ def run_episode(
     tracker = tracker or getattr(planner, "default_tracker", "lqr")
     if tracker not in TRACKERS:
         raise DriftError(f"closed loop: tracker {tracker!r}; use one of {', '.join(TRACKERS)}")
+    every = decision_steps(decision_hz)
     scene = cache.scene(token)
     ref, log, cutter = resolve(cache, token)
     layers = cache.map(scene.map_name)
@@ -123,7 +139,7 @@ def run_episode(
     observer = LiveObserver(scene, cutter, layers, camera, ghost=not reactive,
                             agent_radius=float(request["source_config"]["agent_radius_m"]))  # fmt: skip
     steps = int(round(seconds / 0.1))
-    decisions = math.ceil(steps / DECISION_STEPS)
+    decisions = math.ceil(steps / every)
     agent = log.agent_names.index(ref.ego_id)
     track = cutter.rear_axle_track(agent)  # the logged ego's rear axle, a row per 0.1 s step
     first_step = int(log.row_step[cutter.agent_rows[agent][0]])
@@ -135,7 +151,9 @@ def run_episode(
     end_reason, error = "time", ""
     with LiveSim(ref, request["source_config"], extra_s=seconds + 1.0) as sim:
         frames: dict[int, AgentFrame] = {}
-        for offset in HISTORY_FRAMES:
+        # the history of a decision off the 0.5 s grid starts off it too: every step's frame
+        before = HISTORY_FRAMES if every == DECISION_STEPS else range(HISTORY_FRAMES[0], 1)
+        for offset in before:
             sim.step_to(ref.step + offset)
             frames[ref.step + offset] = sim.frame()
         if reactive:
@@ -156,7 +174,7 @@ def run_episode(
                 break
             plans.append(plan)
             tracked = driven_rows(planner, tracker, state, plan, decision)
-            for row in tracked[1 : DECISION_STEPS + 1]:
+            for row in tracked[1 : every + 1]:
                 if reactive:
                     if not sim.ego_present(ref.ego_id):
                         end_reason = "route_end"
@@ -168,13 +186,13 @@ def run_episode(
                 states.append(row)
                 boxes.append(frame_box_dicts(frame, ref.log_name, ref.ego_id))
                 red.append(red_connectors(cutter, frame))
-                if (step - ref.step) % DECISION_STEPS == 0:
-                    frames[step] = frame
+                if (step - ref.step) % math.gcd(every, DECISION_STEPS) == 0:
+                    frames[step] = frame  # a later decision's history may use it
                 if len(boxes) > steps:
                     break
             if end_reason != "time" or len(boxes) > steps:
                 break
-            state = tracked[DECISION_STEPS]
+            state = tracked[every]
     driven = np.asarray(states[NUM_PAST_STATES:])  # from the takeover on (row 0 = now)
     human_rows = np.arange(len(driven)) + (ref.step - first_step)
     human = track[np.minimum(human_rows, len(track) - 1)]
@@ -182,7 +200,7 @@ def run_episode(
         token=token, planner=planner.name, mode=mode, seed=int(seed), states=driven,
         boxes=boxes, red_connectors=red, route_lane_ids=list(scene.route_lane_ids),
         human_states=human, plans=np.asarray(plans).reshape(-1, 8, 3), end_reason=end_reason,
-        error=error, tracker=tracker,
+        error=error, tracker=tracker, decision_hz=float(decision_hz),
     )  # fmt: skip
 
 

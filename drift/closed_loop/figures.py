@@ -106,11 +106,16 @@ def _moments(ep: _Episode, count: int = MOMENTS) -> list[int]:
     return sorted(set(steps))
 
 
+def _every(ep: _Episode) -> int:
+    """Steps between two decisions of the episode (an episode file before the key: 2 Hz)."""
+    return int(round(10.0 / float(ep.info.get("decision_hz", 2.0))))
+
+
 def _plans_global(ep: _Episode) -> list[np.ndarray]:
     """Each decision's plan in the global frame, its decision pose first (9, 3)."""
     out = []
     for d, plan in enumerate(ep.plans):
-        step = d * DECISION_STEPS
+        step = d * _every(ep)
         if step >= len(ep.states):
             break
         pose = ep.states[step, :3]
@@ -222,10 +227,12 @@ def _draw_moment(ax: Any, ep: _Episode, plans: list[np.ndarray], step: int, wind
                     zorder=11)  # fmt: skip
     made += ax.plot(driven[: step + 1, 0], driven[: step + 1, 1], color=COLORS["ego"], lw=1.8,
                     zorder=12, label="driven")  # fmt: skip
-    current = min(step // DECISION_STEPS, len(plans) - 1)
+    current = min(step // _every(ep), len(plans) - 1)
     for d in range(current + 1):
-        line = _plot(plans[d], origin)
         bold = d == current
+        if not bold and d * _every(ep) % DECISION_STEPS:  # earlier plans: those of each 0.5 s
+            continue
+        line = _plot(plans[d], origin)
         made += ax.plot(line[:, 0], line[:, 1], color=PLAN_COLOR, lw=1.4 if bold else 0.6,
                         alpha=1.0 if bold else 0.45, marker="o" if bold else None, ms=2,
                         zorder=13 if bold else 11.5,

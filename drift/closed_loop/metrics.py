@@ -98,6 +98,7 @@ class EpisodeRecord:
     end_reason: str = "time"  # "time", "route_end", "log_end", "planner_error", ...
     error: str = ""
     tracker: str = "lqr"  # how plans were driven: lqr | perfect (track.py)
+    decision_hz: float = 2.0  # how often the planner was asked (episode.py DECISION_HZ)
     dt: float = 0.1  # navsim.md §3.1: 10 Hz
 
 

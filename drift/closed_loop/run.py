@@ -35,7 +35,8 @@ SUMMARY_COLUMNS = (
 
 
 def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, seed: int,
-             overrides: list[str], out: str, tracker: str | None = None) -> str:  # fmt: skip
+             overrides: list[str], out: str, tracker: str | None = None,
+             decision_hz: float = 2.0) -> str:  # fmt: skip
     """One episode in a worker: run, score, write its two files; returns the token."""
     import libsumo
 
@@ -47,11 +48,12 @@ def _episode(scenes_dir: str, token: str, spec: str, mode: str, seconds: float, 
     start = time.perf_counter()
     cache = SceneCache(scenes_dir)
     planner = _planner(spec, seed, overrides)
-    record = run_episode(cache, token, planner, mode, seconds, seed, tracker)
+    record = run_episode(cache, token, planner, mode, seconds, seed, tracker, decision_hz)
     metrics = episode_metrics(record, cache.map(cache.scene(token).map_name))
     metrics["score"] = closed_loop_score(metrics)
     summary = {"token": token, "planner": record.planner, "mode": mode, "seed": seed,
-               "seconds": seconds, "tracker": record.tracker, "end_reason": record.end_reason,
+               "seconds": seconds, "tracker": record.tracker, "decision_hz": record.decision_hz,
+               "end_reason": record.end_reason,
                "error": record.error, "steps": int(len(record.states) - 1),
                "sumo": libsumo.getVersion()[1], "wall_s": time.perf_counter() - start, **metrics}  # fmt: skip
     folder = Path(out) / EPISODES
@@ -90,10 +92,10 @@ def _crash_record(call: tuple, exit_code: int | None) -> None:
     reason and exit code; summaries count it in end_reasons, not in the means."""
     from drift.closed_loop.episode import write_episode
 
-    scenes_dir, token, spec, mode, seconds, seed, overrides, out, tracker = call
+    scenes_dir, token, spec, mode, seconds, seed, overrides, out, tracker, decision_hz = call
     write_episode(Path(out) / EPISODES / f"{token}.json", {
         "token": token, "planner": spec, "mode": mode, "seed": seed, "seconds": seconds,
-        "tracker": tracker, "end_reason": "simulator_crash",
+        "tracker": tracker, "decision_hz": decision_hz, "end_reason": "simulator_crash",
         "error": f"the episode's process died (exit code {exit_code}): SUMO crashed",
     })  # fmt: skip
 
@@ -122,10 +124,12 @@ def run_closed_loop(
     limit: int | None = None,
     progress: bool = True,
     tracker: str | None = None,
+    decision_hz: float = 2.0,
 ) -> dict[str, Any]:
     """Every (or the first ``limit``) scene of the cache driven by ``planner``; the summary.
-    ``tracker``: lqr | perfect, None for the planner's default (drift/closed_loop/track.py)."""
-    from drift.closed_loop.episode import MODES
+    ``tracker``: lqr | perfect, None for the planner's default (drift/closed_loop/track.py);
+    ``decision_hz``: how often the planner is asked (episode.py DECISION_HZ; 2, NAVSIM's)."""
+    from drift.closed_loop.episode import MODES, decision_steps
     from drift.closed_loop.isolate import isolated_map
     from drift.closed_loop.planners import make_planner
     from drift.data.cache import SceneCache
@@ -139,6 +143,7 @@ def run_closed_loop(
 
     if tracker is not None and tracker not in TRACKERS:
         raise DriftError(f"--tracker {tracker}: use one of {', '.join(TRACKERS)}")
+    decision_steps(decision_hz)  # a bad rate is one line before any episode
     from drift.closed_loop.episode import build_request
 
     cache = SceneCache(scenes_dir)
@@ -151,7 +156,8 @@ def run_closed_loop(
     (out / EPISODES).mkdir(parents=True, exist_ok=True)
     pending = [t for t in tokens if not (out / EPISODES / f"{t}.json").exists()]
     calls = [(str(Path(scenes_dir).resolve()), t, planner, mode, float(seconds), int(seed),
-              list(overrides or []), str(out.resolve()), tracker) for t in pending]  # fmt: skip
+              list(overrides or []), str(out.resolve()), tracker, float(decision_hz))
+             for t in pending]  # fmt: skip
     with tqdm(total=len(tokens), initial=len(tokens) - len(pending), desc=f"episodes {planner}",
               unit="episode", disable=not progress) as bar:  # fmt: skip
         if str(active().kind) == "local":  # a SUMO crash ends its episode, not the run
@@ -180,7 +186,10 @@ def write_summary(out: Path, tokens: list[str], planner: str, mode: str, seconds
     atomic_write_bytes(out / "episodes.csv", buffer.getvalue().encode())
     summary: dict[str, Any] = {"planner": planner, "mode": mode, "seconds": seconds,
                                "seed": seed, "episodes": len(rows),
-                               "trackers": sorted({str(r.get("tracker")) for r in rows})}  # fmt: skip
+                               "trackers": sorted({str(r.get("tracker")) for r in rows}),
+                               # an episode from before the key was planned at 2 Hz
+                               "decision_hz": sorted({float(r.get("decision_hz", 2.0))
+                                                      for r in rows})}  # fmt: skip
     for column in SUMMARY_COLUMNS:
         values = np.asarray([r[column] for r in rows if r.get(column) is not None], float)
         low, high = bootstrap_ci(values)
