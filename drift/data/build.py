@@ -114,17 +114,7 @@ def build_cache(
         request["software"] = source.software()
     request_path = out / "build.json"
     if request_path.exists():
-        try:
-            previous = json.loads(request_path.read_text())
-        except ValueError:
-            previous = None
-        if isinstance(previous, dict) and "software" in request and "software" not in previous:
-            previous = {**previous, "software": request.get("software")}  # a build before the key
-        if previous != request:
-            raise DriftError(
-                f"{out}: holds a build of another request ({_diff(previous, request)}); "
-                "use another --out or delete the directory"
-            )
+        _check_same_request(out, request)
         if (out / "manifest.json").exists():
             # make's rule: a finished cache counts as done only while it verifies; a rerun
             # rebuilds what fails (a shard or map missing, truncated, altered; a marker or the
@@ -192,6 +182,22 @@ def build_cache(
             manifest = writer.finalize(header, len(jobs), extra)
     add(timings, take())
     return manifest
+
+
+def _check_same_request(out: Path, request: dict) -> None:
+    """A DriftError unless ``out/build.json`` holds ``request`` (a build.json from before the
+    ``software`` key counts as built with this software)."""
+    try:
+        previous = json.loads((out / "build.json").read_text())
+    except ValueError:
+        previous = None
+    if isinstance(previous, dict) and "software" in request and "software" not in previous:
+        previous = {**previous, "software": request["software"]}
+    if previous != request:
+        raise DriftError(
+            f"{out}: holds a build of another request ({_diff(previous, request)}); "
+            "use another --out or delete the directory"
+        )
 
 
 def _write_maps(source: Any, writer: CacheWriter, networks: set, config: dict) -> None:
