@@ -8,7 +8,10 @@ title: Open loop against closed loop
 kind: comparison
 reference: drift
 split: test
-closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30}   # 420 episodes; smoke: 24 min on 2 cores, build included
+# 420 episodes on 30 test scenes spread over the split (every len/30-th: each network keeps its
+# share; the cache's first 30 would all be one network); smoke: 24 min on 2 cores, build included
+# (measured with select: first, as reports/closed_loop-smoke.* was made)
+closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30, select: spread}
 cells:
   - {name: human, label: Human (logged path), agent: human, privileged: true}
   - {name: pdm_closed, label: PDM-Closed, agent: pdm_closed, privileged: true}

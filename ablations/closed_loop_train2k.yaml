@@ -13,7 +13,9 @@ title: Open loop against closed loop (cpu model, 2,000 train scenes)
 kind: comparison
 reference: drift
 split: test
-closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30}   # 420 episodes
+# 420 episodes on the split's first 30 scenes (all Berlin, DRT: the cache's order follows its
+# shards), as reports/closed_loop_train2k.* was made; closed_loop.yaml spreads them instead
+closed_loop: {modes: [reactive, log-replay], seconds: 15, scenes: 30, select: first}
 cells:
   - {name: human, label: Human (logged path), agent: human, privileged: true}
   - {name: pdm_closed, label: PDM-Closed, agent: pdm_closed, privileged: true}

@@ -71,6 +71,10 @@ def test_component_table_cells_share_training(tmp_path: Path, drt_cache: SceneCa
         ("name: x\ncells:\n  - {name: a, train: [model.nope=1]}\n", "cell 'a'"),
         ("name: x\ncells:\n  - {name: a, agent: nobody}\n", "unknown agent"),
         ("name: x\nkind: wrong\ncells:\n  - {name: a}\n", "kind 'wrong'"),
+        (
+            "name: x\nclosed_loop: {scenes: 3, select: random}\ncells:\n  - {name: a}\n",
+            "closed_loop.select: one of first, spread",
+        ),
     ],
 )
 def test_bad_grid_is_one_line_exit_2(

@@ -223,3 +223,22 @@ def test_bench_prints_episodes_per_minute(drt_cache: SceneCache, tmp_path: Path)
     report = json.loads(out.read_text())
     assert report["episodes"] == 1 and report["episodes_per_minute"] > 0
     assert report["episode_median_s"] > 0 and report["machine"]["usable_cpus"] >= 1
+
+
+def test_spread_selection_keeps_each_networks_share() -> None:
+    """A cache's order follows its shards (one network each): ``first`` takes the head of that
+    order, ``spread`` every len/N-th scene, so each network keeps its share to one scene."""
+    from drift.closed_loop.run import pick_scenes
+    from drift.errors import DriftError
+
+    tokens = [f"DRT-{i}" for i in range(56)] + [f"A10KW-{i}" for i in range(25)]
+    tokens += [f"bs3d-{i}" for i in range(17)] + [f"fkk_in-{i}" for i in range(2)]
+    assert pick_scenes(tokens, 30, "first") == tokens[:30]
+    spread = pick_scenes(tokens, 30, "spread")
+    assert len(set(spread)) == 30 and spread == sorted(spread, key=tokens.index)
+    for network, count in (("DRT", 56), ("A10KW", 25), ("bs3d", 17)):
+        share = sum(t.startswith(network + "-") for t in spread)
+        assert abs(share - 30 * count / len(tokens)) <= 1, (network, share)
+    assert pick_scenes(tokens, None, "spread") == pick_scenes(tokens, 500, "spread") == tokens
+    with pytest.raises(DriftError, match="--select random: use one of first, spread"):
+        pick_scenes(tokens, 3, "random")

@@ -48,7 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="how often the planner is asked; between two decisions its plan "
                              "is tracked (2: NAVSIM's 0.5 s; 10: every 0.1 s step, as nuPlan)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="a checkpoint's proposal noise")
-    parser.add_argument("--limit", type=int, default=None, help="the first N scenes only")
+    parser.add_argument("--limit", type=int, default=None, help="N scenes only (see --select)")
+    parser.add_argument("--select", default="first", choices=("first", "spread"),
+                        help="with --limit: the cache's first N scenes, or N spread evenly over "
+                             "it (every len/N-th: each network keeps its share)")  # fmt: skip
     parser.add_argument("--out", required=True, help="output folder (resumes if interrupted)")
     parser.add_argument("--workers", type=int, default=1, help="episode processes, at least 1")
     parser.add_argument("--figures", type=int, default=0, metavar="N",
@@ -76,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = run_closed_loop(
             args.scenes, args.planner, args.out, args.mode, args.seconds, args.seed,
             planner_overrides, args.workers, args.limit, progress=not args.no_progress,
-            tracker=args.tracker, decision_hz=args.decision_hz,
+            tracker=args.tracker, decision_hz=args.decision_hz, select=args.select,
         )  # fmt: skip
     if args.figures > 0:
         from pathlib import Path

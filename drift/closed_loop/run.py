@@ -26,6 +26,11 @@ from drift.data.atomic import atomic_write_bytes, atomic_write_json
 from drift.errors import DriftError
 
 EPISODES = "episodes"
+# how ``limit`` scenes are taken from a cache: its first N, or N spread evenly over its order.
+# A cache's order follows its shards, and a shard holds one network, so the first 30 scenes of
+# the cpu test split are all Berlin's (DRT); "spread" takes every (len / N)-th scene, a
+# systematic sample that keeps each network's share (to one scene)
+SELECTIONS = ("first", "spread")
 # the per-episode numbers the summary averages (metrics.py names them)
 SUMMARY_COLUMNS = (
     "score", "no_at_fault_collisions", "drivable_area_compliance",
@@ -112,6 +117,17 @@ def _planner(spec: str, seed: int, overrides: list[str]) -> Any:
     return _PLANNERS[key]
 
 
+def pick_scenes(tokens: list[str], limit: int | None, select: str = "first") -> list[str]:
+    """``limit`` of ``tokens`` (all when None or 0) by ``select`` (SELECTIONS), in cache order."""
+    if select not in SELECTIONS:
+        raise DriftError(f"--select {select}: use one of {', '.join(SELECTIONS)}")
+    if not limit or limit >= len(tokens):
+        return list(tokens)
+    if select == "first":
+        return list(tokens[:limit])
+    return [tokens[(i * len(tokens)) // limit] for i in range(limit)]
+
+
 def run_closed_loop(
     scenes_dir: str | Path,
     planner: str,
@@ -125,10 +141,12 @@ def run_closed_loop(
     progress: bool = True,
     tracker: str | None = None,
     decision_hz: float = 2.0,
+    select: str = "first",
 ) -> dict[str, Any]:
     """Every (or the first ``limit``) scene of the cache driven by ``planner``; the summary.
     ``tracker``: lqr | perfect, None for the planner's default (drift/closed_loop/track.py);
-    ``decision_hz``: how often the planner is asked (episode.py DECISION_HZ; 2, NAVSIM's)."""
+    ``decision_hz``: how often the planner is asked (episode.py DECISION_HZ; 2, NAVSIM's);
+    ``select``: which ``limit`` scenes (:func:`pick_scenes`)."""
     from drift.closed_loop.episode import MODES, decision_steps
     from drift.closed_loop.isolate import isolated_map
     from drift.closed_loop.planners import make_planner
@@ -151,7 +169,7 @@ def run_closed_loop(
         raise DriftError(f"{scenes_dir}: closed loop needs an embedded (synth) cache; NAVSIM's "
                          "logs cannot be re-simulated")  # fmt: skip
     make_planner(planner, seed, overrides)  # a bad planner is one line before any episode
-    tokens = cache.tokens[:limit] if limit else cache.tokens
+    tokens = pick_scenes(cache.tokens, limit, select)
     out = Path(out)
     (out / EPISODES).mkdir(parents=True, exist_ok=True)
     pending = [t for t in tokens if not (out / EPISODES / f"{t}.json").exists()]

@@ -237,7 +237,7 @@ def drive_cell(task: Task, scenes: Path, train_dir: Path | None, progress: bool)
         out[mode] = run_closed_loop(
             scenes, planner, task.root / "closed_loop" / mode, mode, spec.seconds,
             task.cell.predict_seed, list(task.cell.inference), limit=spec.scenes or None,
-            progress=progress,
+            progress=progress, select=spec.select,
         )  # fmt: skip
     return out
 

@@ -8,7 +8,7 @@ A grid file::
     reference: full         # rows get a paired bootstrap interval of their difference to it
     split: test             # the split every cell is scored on
     proposals: true         # also diagnose every cell's proposals (drift/scoring/proposals.py)
-    closed_loop: {modes: [reactive], seconds: 15, scenes: 50}   # also drive every cell in SUMO
+    closed_loop: {modes: [reactive], seconds: 15, scenes: 50, select: spread}   # drive in SUMO too
     cells:
       - {name: full, label: Full DRIFT}
       - {name: mean48, label: Mean of 48 proposals, from: full,
@@ -40,7 +40,7 @@ GRID_KEYS = {
     "name", "title", "kind", "reference", "split", "cells", "paper_table", "x_label", "proposals",
     "closed_loop",
 }  # fmt: skip
-CLOSED_LOOP_KEYS = {"modes", "seconds", "scenes"}
+CLOSED_LOOP_KEYS = {"modes", "seconds", "scenes", "select"}
 CELL_KEYS = {
     "name", "label", "train", "from", "inference", "predict_seed", "agent", "privileged",
     "latency", "x",
@@ -56,7 +56,8 @@ class ClosedLoopSpec:
 
     modes: tuple[str, ...] = ("reactive",)  # reactive | log-replay
     seconds: float = 15.0  # episode length
-    scenes: int = 0  # the first N scenes of the split (0: all)
+    scenes: int = 0  # N scenes of the split (0: all), chosen by ``select``
+    select: str = "first"  # first N, or N spread evenly over the split (run.SELECTIONS)
 
 
 @dataclass(frozen=True)
@@ -140,13 +141,14 @@ def _overrides(value: Any, where: str) -> tuple[str, ...]:
 
 
 def _closed_loop(value: Any, where: str) -> ClosedLoopSpec | None:
-    """The ``closed_loop`` mapping ({modes, seconds, scenes}; ``true`` takes the defaults)."""
+    """The ``closed_loop`` mapping ({modes, seconds, scenes, select}; ``true`` takes the
+    defaults)."""
     if value is None or value is False:
         return None
     if value is True:
         return ClosedLoopSpec()
     if not isinstance(value, dict):
-        raise ConfigError(f"{where}: a mapping {{modes, seconds, scenes}} or true")
+        raise ConfigError(f"{where}: a mapping {{modes, seconds, scenes, select}} or true")
     unknown = sorted(set(value) - CLOSED_LOOP_KEYS)
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; valid: "
@@ -161,7 +163,12 @@ def _closed_loop(value: Any, where: str) -> ClosedLoopSpec | None:
     scenes = value.get("scenes", 0)
     if isinstance(scenes, bool) or not isinstance(scenes, int) or scenes < 0:
         raise ConfigError(f"{where}.scenes: a scene count ≥ 0 (0: all), got {scenes!r}")
-    return ClosedLoopSpec(tuple(dict.fromkeys(modes)), float(seconds), scenes)
+    from drift.closed_loop.run import SELECTIONS
+
+    select = value.get("select", "first")
+    if select not in SELECTIONS:
+        raise ConfigError(f"{where}.select: one of {', '.join(SELECTIONS)}, got {select!r}")
+    return ClosedLoopSpec(tuple(dict.fromkeys(modes)), float(seconds), scenes, select)
 
 
 def load_grid(name_or_path: str | Path) -> Grid:
