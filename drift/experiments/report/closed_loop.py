@@ -11,7 +11,7 @@ metrics.py, modelled on nuPlan's CLS) on the same scenes, and measures the agree
 
 Means are over training seeds and scenes; intervals of a mean are the two-stage bootstrap of
 drift/experiments/report/stats.py. The scenes are those every cell has both scores for (the
-first ``closed_loop.scenes`` of the split).
+``closed_loop.scenes`` the grid drove, chosen by ``closed_loop.select``).
 """
 
 from __future__ import annotations
