@@ -117,6 +117,27 @@ def test_same_seed_same_episode(drt_cache: SceneCache) -> None:
     assert first.boxes == second.boxes
 
 
+def test_episode_on_the_shortened_log_equals_the_whole_logs(
+    drt_cache: SceneCache, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An episode re-simulates its log only to its end plus the last plan's horizon
+    (episode.LOG_AFTER_EPISODE_S); on the whole 150 s log it is the very same episode."""
+    import drift.closed_loop.episode as episode
+    import drift.closed_loop.provenance as provenance
+    from drift.closed_loop.planners import LoggedHuman
+
+    token = _tokens(drt_cache, 1)[0]
+    provenance._last.clear()
+    short = _episode(drt_cache, token, LoggedHuman(), "reactive", tracker="lqr")
+    provenance._last.clear()
+    monkeypatch.setattr(episode, "LOG_AFTER_EPISODE_S", 1e6)  # past the run's end: all of it
+    whole = _episode(drt_cache, token, LoggedHuman(), "reactive", tracker="lqr")
+    assert np.array_equal(short.states, whole.states)
+    assert np.array_equal(short.plans, whole.plans)
+    assert np.array_equal(short.human_states, whole.human_states)
+    assert short.boxes == whole.boxes and short.red_connectors == whole.red_connectors
+
+
 def test_planner_fault_ends_the_episode_not_the_run(drt_cache: SceneCache) -> None:
     class Broken:
         name = "broken"

@@ -64,6 +64,36 @@ def test_every_scene_resolves_and_recuts_bit_for_bit(tiny_cache: SceneCache) -> 
         assert np.array_equal(images, tiny_cache.images(token)), token
 
 
+def test_a_log_recorded_only_past_the_episode_is_the_whole_logs_head(
+    tiny_cache: SceneCache,
+) -> None:
+    """resolve(..., seconds_after) records the simulation only that far past the scene: the
+    same ego and step, every recorded row the whole log's, and enough rows for the episode."""
+    import drift.closed_loop.provenance as provenance
+
+    token = FOLLOWED
+    provenance._last.clear()
+    ref, log, cutter = resolve(tiny_cache, token)
+    full_rows = {a: log.row_state[r].copy() for a, r in cutter.agent_rows.items()}
+    full_steps = len(log.step_start) - 1
+    provenance._last.clear()
+    short_ref, short, short_cutter = resolve(tiny_cache, token, seconds_after=5.0)
+    assert short_ref == ref
+    assert len(short.step_start) - 1 == ref.step + 1 + 50 + 2 < full_steps  # 2: context rows
+    n = short.step_start[-1]
+    assert np.array_equal(short.row_state, log.row_state[:n])
+    assert np.array_equal(short.row_agent, log.row_agent[:n])
+    assert short.tl_states == log.tl_states[: len(short.tl_states)]
+    agent = short.agent_names.index(ref.ego_id)
+    track = short_cutter.rear_axle_track(agent)
+    assert np.array_equal(track, cutter.rear_axle_track(agent)[: len(track)])
+    assert np.array_equal(short.row_state[short_cutter.agent_rows[agent]],
+                          full_rows[agent][: len(short_cutter.agent_rows[agent])])  # fmt: skip
+    # the held short log serves a shorter request; a longer one re-simulates
+    assert resolve(tiny_cache, token, seconds_after=2.0)[1] is short
+    assert resolve(tiny_cache, token, seconds_after=8.0)[1] is not short
+
+
 def test_no_matching_ego_is_one_line(
     tiny_cache: SceneCache, monkeypatch: pytest.MonkeyPatch
 ) -> None:

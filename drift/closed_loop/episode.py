@@ -37,6 +37,7 @@ DECISION_STEPS = 5  # a decision every 0.5 s of 0.1 s steps (NAVSIM's 2 Hz plann
 DECISION_HZ = (2.0, 5.0, 10.0)
 HISTORY_FRAMES = (-15, -10, -5, 0)  # the 4 camera frames' steps relative to now (−1.5 … 0 s)
 DEFAULT_SECONDS = 15.0
+LOG_AFTER_EPISODE_S = 6.0  # the 4 s plan horizon (navsim.md §1.4) + 2 s margin
 
 
 def build_request(cache: Any) -> dict:
@@ -131,7 +132,9 @@ def run_episode(
         raise DriftError(f"closed loop: tracker {tracker!r}; use one of {', '.join(TRACKERS)}")
     every = decision_steps(decision_hz)
     scene = cache.scene(token)
-    ref, log, cutter = resolve(cache, token)
+    # the log as far as the episode reads it: its steps, the last plan's 4 s of logged future
+    # (logged_human) and a margin for the tracks' central differences
+    ref, log, cutter = resolve(cache, token, seconds + LOG_AFTER_EPISODE_S)
     layers = cache.map(scene.map_name)
     request = build_request(cache)
     camera = CameraModel.cam_f0(int(request["image_width"]))

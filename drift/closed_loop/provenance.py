@@ -12,6 +12,7 @@ states equal the scene's exactly.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass
 
@@ -99,18 +100,23 @@ def source_config(cache: SceneCache) -> dict:
     return cache.manifest["source_config"]
 
 
-_last: dict[tuple, tuple[SimLog, SceneCutter]] = {}  # the last re-simulation (see _simulated)
+# the last re-simulation (see _simulated): its log, cutter and how far it was recorded
+_last: dict[tuple, tuple[SimLog, SceneCutter, float | None]] = {}
 
 
-def _simulated(network: str, split: str, sim_seed: int, synth: dict) -> tuple[SimLog, SceneCutter]:
+def _simulated(network: str, split: str, sim_seed: int, synth: dict,
+               stop_s: float | None = None) -> tuple[SimLog, SceneCutter]:  # fmt: skip
     """The log and cutter of one simulation, re-run unless it is the one resolved last: the
     scenes of a cache come in runs from one log, and a log is seconds of SUMO (design §0); only
-    one is kept, as a log of the cpu profile holds hundreds of MB. Callers must not change it."""
+    one is kept, as a log of the cpu profile holds hundreds of MB. Callers must not change it.
+    ``stop_s``: record only the first ``stop_s`` seconds (None: the whole log; a held log
+    recorded at least as far serves the call)."""
     key = (network, split, sim_seed, json.dumps(synth, sort_keys=True))
-    if key not in _last:
+    held = _last.get(key)
+    if held is None or not (held[2] is None or (stop_s is not None and held[2] >= stop_s)):
         _last.clear()
         inputs = simulation_inputs(network, split, synth)
-        log = inputs.simulate(network, sim_seed)
+        log = inputs.simulate(network, sim_seed, stop_s)
         cutter = SceneCutter(
             log,
             inputs.index,
@@ -119,8 +125,8 @@ def _simulated(network: str, split: str, sim_seed: int, synth: dict) -> tuple[Si
             synth["warmup_s"],
             synth["allow_turnarounds"],
         )
-        _last[key] = (log, cutter)
-    return _last[key]
+        _last[key] = (log, cutter, stop_s)
+    return _last[key][0], _last[key][1]
 
 
 def match_ego(cutter: SceneCutter, scene: Scene, step: int) -> tuple[int, np.ndarray] | None:
@@ -140,8 +146,14 @@ def match_ego(cutter: SceneCutter, scene: Scene, step: int) -> tuple[int, np.nda
     return None
 
 
-def resolve(cache: SceneCache, token: str) -> tuple[SimRef, SimLog, SceneCutter]:
+def resolve(cache: SceneCache, token: str,
+            seconds_after: float | None = None) -> tuple[SimRef, SimLog, SceneCutter]:  # fmt: skip
     """The simulation and ego of scene ``token``, its re-simulated log and the log's cutter.
+
+    ``seconds_after``: the log is recorded only up to that long after the scene's time (None:
+    the whole run). SUMO runs configured as for the whole run, so every recorded step is the
+    build's; closed loop asks for its episode plus the last plan's 4 s, and saves the rest of a
+    360 s cpu-profile run (tests/test_closed_loop_sim.py).
 
     A log name holds the attempt but not the pass (build_shard's pass 2 reuses the attempt
     numbers with other seeds): pass 1 is tried first, pass 2 when no ego matches, and the exact
@@ -164,10 +176,15 @@ def resolve(cache: SceneCache, token: str) -> tuple[SimRef, SimLog, SceneCutter]
         )
     name = parse_log_name(scene.log_name)
     step = scene_step(scene)
+    # recorded steps 0 … n − 1 are the states after 1 … n SUMO steps (simulate.py _record); at
+    # least the scene's 5 s future (the ego match) and 2 steps more (ego_states' context rows)
+    after = None if seconds_after is None else math.ceil(seconds_after / STEP_LENGTH - 1e-9)
+    stop_s = None if after is None else (
+        step + 1 + max(after, NUM_STATES - NUM_PAST_STATES - 1) + 2) * STEP_LENGTH  # fmt: skip
     shard_seed = demand_seed(name.split, name.seed, name.index)
     for balanced in (True, False):
         sim_seed = simulation_seed(shard_seed, name.network, name.attempt, balanced)
-        log, cutter = _simulated(name.network, name.split, sim_seed, synth)
+        log, cutter = _simulated(name.network, name.split, sim_seed, synth, stop_s)
         hit = match_ego(cutter, scene, step)
         if hit is not None:
             ref = SimRef(

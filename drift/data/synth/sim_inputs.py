@@ -57,7 +57,8 @@ class SimInputs:
     demand: DemandConfig
     warmup_s: float
 
-    def simulate(self, network: str, seed: int) -> SimLog:
+    def simulate(self, network: str, seed: int, stop_s: float | None = None) -> SimLog:
+        """The simulation of ``network`` with ``seed``, recorded up to ``stop_s`` (None: all)."""
         ix = self.index
         return simulate(
             network,
@@ -69,6 +70,7 @@ class SimInputs:
             self.first_lane,
             self.demand,
             self.warmup_s,
+            stop_s,
         )
 
 

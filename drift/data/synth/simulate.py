@@ -66,8 +66,11 @@ def simulate(
     first_lane: dict[str, str],
     demand: DemandConfig,
     warmup_s: float,
+    stop_s: float | None = None,
 ) -> SimLog:
-    """Simulate ``warmup_s + demand.duration_s`` seconds and record every step."""
+    """Simulate ``warmup_s + demand.duration_s`` seconds and record every step; with ``stop_s``,
+    only the first ``stop_s`` of them (SUMO configured as for the whole run, so every recorded
+    step is the whole run's, bit for bit: closed loop's re-simulation of one scene stops there)."""
     import libsumo
     from libsumo import constants as tc
 
@@ -88,7 +91,8 @@ def simulate(
         collect = gc.isenabled()  # the loop makes no reference cycles: no collector passes
         gc.disable()  # over its millions of short-lived result objects
         try:
-            return _record(libsumo, tc, network, int(round(end / STEP_LENGTH)))
+            stop = end if stop_s is None else min(end, stop_s)
+            return _record(libsumo, tc, network, int(round(stop / STEP_LENGTH)))
         finally:
             if collect:
                 gc.enable()
