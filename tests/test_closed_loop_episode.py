@@ -117,6 +117,8 @@ def test_same_seed_same_episode(drt_cache: SceneCache) -> None:
     assert first.boxes == second.boxes
 
 
+@pytest.mark.slow  # 19 s (two re-simulations of a 150 s DRT run); the fast check of the same
+# mechanism is test_closed_loop_sim.py's shortened log equal to the whole log's head
 def test_episode_on_the_shortened_log_equals_the_whole_logs(
     drt_cache: SceneCache, monkeypatch: pytest.MonkeyPatch
 ) -> None:
