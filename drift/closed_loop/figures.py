@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from drift.closed_loop.episode import DECISION_STEPS
+from drift.closed_loop.episode import DECISION_STEPS, decision_steps
 from drift.closed_loop.metrics import INFRACTIONS
 from drift.closed_loop.run import EPISODES
 from drift.data.atomic import atomic_open
@@ -108,7 +108,7 @@ def _moments(ep: _Episode, count: int = MOMENTS) -> list[int]:
 
 def _every(ep: _Episode) -> int:
     """Steps between two decisions of the episode (an episode file before the key: 2 Hz)."""
-    return int(round(10.0 / float(ep.info.get("decision_hz", 2.0))))
+    return decision_steps(ep.info.get("decision_hz", 2.0))
 
 
 def _plans_global(ep: _Episode) -> list[np.ndarray]:
@@ -238,10 +238,10 @@ def _draw_moment(ax: Any, ep: _Episode, plans: list[np.ndarray], step: int, wind
                         zorder=13 if bold else 11.5,
                         label="plan (now; earlier thin)" if bold else None)  # fmt: skip
     for back, alpha in zip((*TRAIL_STEPS, 0), (0.12, 0.25, 1.0), strict=True):
-        rows = np.flatnonzero(ep.box_step == step - back) if step - back >= 0 else np.zeros(0, int)
-        near = np.abs(_plot(ep.boxes[rows, :2], origin) - [(x0 + x1) / 2, (y0 + y1) / 2])
-        rows = rows[near.max(axis=1) < reach]
-        at, walker = ep.boxes[rows], _walkers(ep, rows)
+        idx = np.flatnonzero(ep.box_step == step - back) if step - back >= 0 else np.zeros(0, int)
+        near = np.abs(_plot(ep.boxes[idx, :2], origin) - [(x0 + x1) / 2, (y0 + y1) / 2])
+        idx = idx[near.max(axis=1) < reach]
+        at, walker = ep.boxes[idx], _walkers(ep, idx)
         edge = "black" if back == 0 else "none"
         for kind, rows in (("vehicle", at[~walker]), ("pedestrian", at[walker])):
             made += _patches(ax, rows, origin, facecolor=COLORS[kind], edgecolor=edge, lw=0.4,

@@ -113,7 +113,9 @@ def _simulated(network: str, split: str, sim_seed: int, synth: dict,
     recorded at least as far serves the call)."""
     key = (network, split, sim_seed, json.dumps(synth, sort_keys=True))
     held = _last.get(key)
-    if held is None or not (held[2] is None or (stop_s is not None and held[2] >= stop_s)):
+    recorded = None if held is None else held[2]  # how far the held log goes (None: all of it)
+    covers = held is not None and (recorded is None or (stop_s is not None and recorded >= stop_s))
+    if not covers:
         _last.clear()
         inputs = simulation_inputs(network, split, synth)
         log = inputs.simulate(network, sim_seed, stop_s)
@@ -159,7 +161,6 @@ def resolve(cache: SceneCache, token: str,
     numbers with other seeds): pass 1 is tried first, pass 2 when no ego matches, and the exact
     ego match is the check that the right simulation was found. Simulates with libsumo in this
     process: call it before a LiveSim starts (libsumo runs one simulation per process)."""
-
     synth = source_config(cache)
     built_with = cache.manifest.get("software", {}).get("sumo")  # None: a build before the key
     if built_with is not None and built_with != sumo_version():
