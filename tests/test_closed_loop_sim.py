@@ -89,9 +89,39 @@ def test_a_log_recorded_only_past_the_episode_is_the_whole_logs_head(
     assert np.array_equal(track, cutter.rear_axle_track(agent)[: len(track)])
     assert np.array_equal(short.row_state[short_cutter.agent_rows[agent]],
                           full_rows[agent][: len(short_cutter.agent_rows[agent])])  # fmt: skip
-    # the held short log serves a shorter request; a longer one re-simulates
+    # the held short log serves a shorter request; a longer one re-simulates the whole log
+    # (the log's scenes come in a run), which then serves every request
     assert resolve(tiny_cache, token, seconds_after=2.0)[1] is short
-    assert resolve(tiny_cache, token, seconds_after=8.0)[1] is not short
+    whole = resolve(tiny_cache, token, seconds_after=8.0)[1]
+    assert whole is not short and len(whole.step_start) - 1 == full_steps
+    assert resolve(tiny_cache, token, seconds_after=30.0)[1] is whole
+
+
+def test_a_log_resolves_with_the_pass_that_held_its_egos_first(
+    tiny_cache: SceneCache, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A log's build pass is remembered: its next scene simulates that pass alone, so the
+    scenes of a pass-2 log keep the held log instead of re-simulating pass 1 each time."""
+    import drift.closed_loop.provenance as provenance
+
+    seeds: list[int] = []  # the simulations _simulated was asked for
+    real = provenance._simulated
+
+    def counted(network, split, sim_seed, synth, stop_s=None):  # noqa: ANN001, ANN202
+        seeds.append(sim_seed)
+        return real(network, split, sim_seed, synth, stop_s)
+
+    monkeypatch.setattr(provenance, "_simulated", counted)
+    provenance._last.clear()
+    ref = resolve(tiny_cache, FOLLOWED)[0]
+    assert provenance._balanced_of[tiny_cache.scene(FOLLOWED).log_name] == ref.balanced
+    provenance._balanced_of[ref.log_name] = not ref.balanced  # a wrong hint is tried first,
+    seeds.clear()
+    assert resolve(tiny_cache, FOLLOWED)[0] == ref  # and the log still resolves
+    assert len(seeds) == 2 and seeds[0] != ref.sim_seed == seeds[1]
+    seeds.clear()
+    assert resolve(tiny_cache, FOLLOWED)[0] == ref  # the hint corrected: one simulation asked
+    assert seeds == [ref.sim_seed]
 
 
 def test_no_matching_ego_is_one_line(

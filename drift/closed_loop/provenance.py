@@ -102,6 +102,9 @@ def source_config(cache: SceneCache) -> dict:
 
 # the last re-simulation (see _simulated): its log, cutter and how far it was recorded
 _last: dict[tuple, tuple[SimLog, SceneCutter, float | None]] = {}
+# per log name, the build pass (balanced or not) whose simulation held its egos: tried first
+# next time, so the scenes of a pass-2 log do not re-simulate pass 1 (and lose the held log) each
+_balanced_of: dict[str, bool] = {}
 
 
 def _simulated(network: str, split: str, sim_seed: int, synth: dict,
@@ -110,11 +113,15 @@ def _simulated(network: str, split: str, sim_seed: int, synth: dict,
     scenes of a cache come in runs from one log, and a log is seconds of SUMO (design §0); only
     one is kept, as a log of the cpu profile holds hundreds of MB. Callers must not change it.
     ``stop_s``: record only the first ``stop_s`` seconds (None: the whole log; a held log
-    recorded at least as far serves the call)."""
+    recorded at least as far serves the call; asked further, the simulation is recorded whole)."""
     key = (network, split, sim_seed, json.dumps(synth, sort_keys=True))
     held = _last.get(key)
     recorded = None if held is None else held[2]  # how far the held log goes (None: all of it)
     covers = held is not None and (recorded is None or (stop_s is not None and recorded >= stop_s))
+    if held is not None and not covers:
+        # the same simulation asked for further: its scenes come in a run (a cache's order,
+        # closed_loop.select first), so it is recorded whole once rather than again per scene
+        stop_s = None
     if not covers:
         _last.clear()
         inputs = simulation_inputs(network, split, synth)
@@ -183,11 +190,13 @@ def resolve(cache: SceneCache, token: str,
     stop_s = None if after is None else (
         step + 1 + max(after, NUM_STATES - NUM_PAST_STATES - 1) + 2) * STEP_LENGTH  # fmt: skip
     shard_seed = demand_seed(name.split, name.seed, name.index)
-    for balanced in (True, False):
+    first = _balanced_of.get(scene.log_name, True)
+    for balanced in (first, not first):
         sim_seed = simulation_seed(shard_seed, name.network, name.attempt, balanced)
         log, cutter = _simulated(name.network, name.split, sim_seed, synth, stop_s)
         hit = match_ego(cutter, scene, step)
         if hit is not None:
+            _balanced_of[scene.log_name] = balanced
             ref = SimRef(
                 network=name.network,
                 split=name.split,
