@@ -66,6 +66,31 @@ def test_logged_human_reproduces_its_log(drt_cache: SceneCache, mode: str, track
         assert driven[key] >= logged[key], key
 
 
+@pytest.mark.parametrize("mode", ["log-replay", pytest.param("reactive", marks=pytest.mark.slow)])
+def test_logged_human_ends_where_its_log_ends(drt_cache: SceneCache, mode: str) -> None:
+    """An episode longer than the logged ego's track (its vehicle arrived) ends there with
+    log_end, its last state the log's last pose, instead of holding that pose in the lane while
+    the logged traffic behind drives into it."""
+    from drift.closed_loop.metrics import episode_metrics
+    from drift.closed_loop.planners import LoggedHuman
+    from drift.closed_loop.provenance import resolve
+
+    def remaining_s(token: str) -> float:  # the logged ego's track after the scene's step
+        ref, log, cutter = resolve(drt_cache, token)  # one log: simulated once, then held
+        agent = log.agent_names.index(ref.ego_id)
+        first = int(log.row_step[cutter.agent_rows[agent][0]])
+        return (len(cutter.rear_axle_track(agent)) - 1 - (ref.step - first)) * 0.1
+
+    left, token = min((remaining_s(t), t) for t in drt_cache.tokens)
+    assert left < 12.0, left  # the fixture has egos that arrive soon after their scene
+    record = _episode(drt_cache, token, LoggedHuman(), mode, seconds=left + 1.0)
+    assert record.end_reason == "log_end", (record.end_reason, record.error)
+    assert len(record.states) == round(left / 0.1) + 1
+    assert np.allclose(record.states[-1, :2], record.human_states[-1, :2], atol=1e-9)
+    metrics = episode_metrics(record, drt_cache.map(drt_cache.scene(token).map_name))
+    assert metrics["no_at_fault_collisions"] == 1.0 and metrics["time_to_collision"] == 1.0
+
+
 def test_replanning_at_10_hz_asks_every_step(drt_cache: SceneCache) -> None:
     """nuPlan's closed loop replans every 0.1 s step: at 10 Hz the planner is asked 10 times a
     second, its first step is the 2 Hz episode's (the same plan from the same state), and the

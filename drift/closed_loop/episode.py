@@ -147,6 +147,7 @@ def run_episode(
     track = cutter.rear_axle_track(agent)  # the logged ego's rear axle, a row per 0.1 s step
     first_step = int(log.row_step[cutter.agent_rows[agent][0]])
     logged = logged_states(cutter, agent)
+    follows_log = bool(getattr(planner, "follows_log", False))  # planners.py LoggedHuman
     states = [row for row in driven_history(scene)]
     boxes: list[list[dict]] = []
     red: list[set[str]] = []
@@ -178,6 +179,9 @@ def run_episode(
             plans.append(plan)
             tracked = driven_rows(planner, tracker, state, plan, decision)
             for row in tracked[1 : every + 1]:
+                if follows_log and step + 1 - first_step >= len(track):
+                    end_reason = "log_end"  # the logged ego has no later row: it arrived
+                    break
                 if reactive:
                     if not sim.ego_present(ref.ego_id):
                         end_reason = "route_end"

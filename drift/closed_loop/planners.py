@@ -79,6 +79,11 @@ class LoggedHuman:
 
     name = "logged_human"
     default_tracker = "perfect"
+    # its plans exist only while the logged ego's track lasts: the episode ends with "log_end"
+    # where the logged vehicle left the simulation (it arrived), as nuPlan's expert replay ends
+    # with its log; held at its last pose it would stand in the lane, and in log-replay the
+    # logged traffic behind it, which never saw it stop, drives into it
+    follows_log = True
 
     def trajectory(self, decision: Decision, state: np.ndarray) -> np.ndarray:
         """(6, 11) the logged states of the next 0.5 s, row 0 the driven ``state``."""
