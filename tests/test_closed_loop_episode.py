@@ -165,6 +165,25 @@ def test_episode_on_the_shortened_log_equals_the_whole_logs(
     assert short.boxes == whole.boxes and short.red_connectors == whole.red_connectors
 
 
+def test_a_crashed_episode_counts_in_end_reasons_not_in_the_means(tmp_path: Path) -> None:
+    """A SUMO crash's episode file (no metrics, no tracker: the planner's default) is counted in
+    the summary's end_reasons and left out of every mean and of the trackers list."""
+    from drift.closed_loop.run import EPISODES, SUMMARY_COLUMNS, _crash_record, write_summary
+
+    (tmp_path / EPISODES).mkdir()
+    driven = {"token": "a", "tracker": "lqr", "end_reason": "time", "decision_hz": 2.0,
+              **dict.fromkeys(SUMMARY_COLUMNS, 1.0)}  # fmt: skip
+    (tmp_path / EPISODES / "a.json").write_text(json.dumps(driven))
+    _crash_record(("scenes", "b", "pdm_closed", "reactive", 15.0, 0, [], str(tmp_path), None,
+                   2.0), -11)  # fmt: skip
+    summary = write_summary(tmp_path, ["a", "b"], "pdm_closed", "reactive", 15.0, 0)
+    assert summary["end_reasons"] == {"simulator_crash": 1, "time": 1}
+    assert summary["trackers"] == ["lqr"]
+    assert summary["score"]["mean"] == 1.0 and summary["score"]["n"] == 1
+    crashed = json.loads((tmp_path / EPISODES / "b.json").read_text())
+    assert "SUMO crashed" in crashed["error"] and "exit code -11" in crashed["error"]
+
+
 def test_planner_fault_ends_the_episode_not_the_run(drt_cache: SceneCache) -> None:
     class Broken:
         name = "broken"

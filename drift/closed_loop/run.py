@@ -204,7 +204,10 @@ def write_summary(out: Path, tokens: list[str], planner: str, mode: str, seconds
     atomic_write_bytes(out / "episodes.csv", buffer.getvalue().encode())
     summary: dict[str, Any] = {"planner": planner, "mode": mode, "seconds": seconds,
                                "seed": seed, "episodes": len(rows),
-                               "trackers": sorted({str(r.get("tracker")) for r in rows}),
+                               # a crashed episode's file names no tracker (None: the
+                               # planner's default, resolved only where the planner loads)
+                               "trackers": sorted({str(r["tracker"]) for r in rows
+                                                   if r.get("tracker") is not None}),
                                # an episode from before the key was planned at 2 Hz
                                "decision_hz": sorted({float(r.get("decision_hz", 2.0))
                                                       for r in rows})}  # fmt: skip
