@@ -4,6 +4,7 @@ PDM-Closed, the same seed gives the same episode), planner faults, and drift-sim
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -242,6 +243,42 @@ def test_drift_sim_bad_input_is_one_line(drt_cache: SceneCache, tmp_path: Path) 
     assert "logged_human" in result.stderr and "Traceback" not in result.stderr
 
 
+def test_drift_sim_refuses_to_resume_over_episodes_of_other_settings(
+    drt_cache: SceneCache, tmp_path: Path
+) -> None:
+    """An --out holding an episode of another length is refused in one line, untouched."""
+    held = tmp_path / "x" / "episodes" / f"{drt_cache.tokens[0]}.json"
+    held.parent.mkdir(parents=True)
+    held.write_text(json.dumps({"token": drt_cache.tokens[0], "mode": "reactive",
+                                "seconds": 10.0, "seed": 0, "end_reason": "time"}))  # fmt: skip
+    before = held.read_bytes()
+    result = in_process("drift.cli.sim", "--scenes", str(drt_cache.root), "--planner",
+                        "constant_velocity", "--limit", "1", "--out", str(tmp_path / "x"))  # fmt: skip
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert "seconds=10.0" in result.stderr and "15.0" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    assert held.read_bytes() == before and not (tmp_path / "x" / "summary.json").exists()
+
+
+def test_a_cell_driven_under_another_closed_loop_key_is_not_done(tmp_path: Path) -> None:
+    """A grid's cell is done only for the closed_loop key its episodes were driven by: a summary
+    from before the spec was recorded, or of other scenes, select or length, is driven again."""
+    from drift.experiments.grid.ablate import CLOSED_LOOP_SPEC, Task, spec_record
+    from drift.experiments.grid.grid import Cell, ClosedLoopSpec
+
+    spec = ClosedLoopSpec(modes=("reactive",), seconds=15.0, scenes=30, select="spread")
+    task = Task(Cell("cv", "CV", agent="constant_velocity"), 0, None, tmp_path, closed_loop=spec)
+    summary = {"cell": "cv", "closed_loop": {"reactive": {}}}
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    assert not task.done  # driven before the spec was kept
+    summary[CLOSED_LOOP_SPEC] = spec_record(task)
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    assert task.done
+    for other in ({"select": "first"}, {"scenes": 20}, {"seconds": 10.0}):
+        moved = Task(task.cell, 0, None, tmp_path, closed_loop=dataclasses.replace(spec, **other))
+        assert not moved.done, other
+
+
 # slow (65 s): .ci/run drives the whole closed_loop grid on the smoke profile and checks its report
 @pytest.mark.slow
 def test_closed_loop_grid_writes_the_comparison_and_correlation(
@@ -279,6 +316,16 @@ def test_closed_loop_grid_writes_the_comparison_and_correlation(
     assert again.returncode == 0, again.stderr[-2000:]
     rebuilt = (tmp_path / "again" / "cl-smoke.md").read_text()
     assert rebuilt.split("![")[0].rstrip() == report.split("![")[0].rstrip()
+    # a changed closed_loop key drives the cells again, reusing the episodes it shares
+    episodes = tmp_path / "runs" / "cl-smoke" / "mlp" / "seed_0" / "closed_loop" / "reactive"
+    kept = {p.name: p.stat().st_mtime_ns for p in (episodes / "episodes").glob("*.json")}
+    grid.write_text(grid.read_text().replace("scenes: 3}", "scenes: 4}"))
+    result = ablate(tmp_path, drt_cache.root, scored_cache, "--jobs", "1", grid=str(grid))
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((episodes.parents[1] / "summary.json").read_text())
+    assert summary["closed_loop"]["reactive"]["episodes"] == 4
+    assert summary["closed_loop_spec"]["scenes"] == 4
+    assert all((episodes / "episodes" / n).stat().st_mtime_ns == t for n, t in kept.items())
 
 
 def test_bench_prints_episodes_per_minute(drt_cache: SceneCache, tmp_path: Path) -> None:

@@ -173,6 +173,9 @@ def run_closed_loop(
     out = Path(out)
     (out / EPISODES).mkdir(parents=True, exist_ok=True)
     pending = [t for t in tokens if not (out / EPISODES / f"{t}.json").exists()]
+    check_resumed(out, [t for t in tokens if t not in set(pending)],
+                  {"mode": mode, "seconds": float(seconds), "seed": int(seed),
+                   "decision_hz": float(decision_hz), "tracker": tracker})  # fmt: skip
     calls = [(str(Path(scenes_dir).resolve()), t, planner, mode, float(seconds), int(seed),
               list(overrides or []), str(out.resolve()), tracker, float(decision_hz))
              for t in pending]  # fmt: skip
@@ -187,6 +190,28 @@ def run_closed_loop(
             for _ in parallel_map(_episode, calls, workers, name="closed-loop"):
                 bar.update(1)
     return write_summary(out, tokens, planner, mode, seconds, seed)
+
+
+def check_resumed(out: Path, tokens: list[str], asked: dict[str, Any]) -> None:
+    """A resumed run's episode files were driven as this run asks (mode, seconds, seed, decision
+    rate, and the tracker where both name one), or a one-line DriftError: a run is never
+    silently summarised over episodes of other settings."""
+    for token in tokens:
+        path = out / EPISODES / f"{token}.json"
+        try:
+            held = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            raise DriftError(f"{path}: unreadable episode file ({exc}); delete it to rerun "
+                             "the episode") from None  # fmt: skip
+        held.setdefault("decision_hz", 2.0)  # a file from before the key was planned at 2 Hz
+        for key, value in asked.items():
+            if key == "tracker" and (value is None or held.get(key) is None):
+                continue  # None: the planner's default, which the episode file resolved
+            if held.get(key) != value:
+                raise DriftError(
+                    f"{path}: an episode driven with {key}={held.get(key)!r}, this run asks "
+                    f"{value!r}; use another --out or delete {out / EPISODES}"
+                )
 
 
 def write_summary(out: Path, tokens: list[str], planner: str, mode: str, seconds: float,

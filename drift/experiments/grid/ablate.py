@@ -65,7 +65,21 @@ class Task:
         summary = json.loads(path.read_text())
         if self.diagnose and "proposals" not in summary:
             return False
-        return self.closed_loop is None or "closed_loop" in summary
+        return self.closed_loop is None or (
+            "closed_loop" in summary and summary.get(CLOSED_LOOP_SPEC) == spec_record(self)
+        )
+
+
+CLOSED_LOOP_SPEC = "closed_loop_spec"  # summary.json: the grid's closed_loop key it was driven by
+
+
+def spec_record(task: Task) -> dict[str, Any]:
+    """The closed-loop spec a cell's episodes were driven by, as summary.json keeps it: a grid
+    whose closed_loop key changed (scenes, select, seconds, modes) drives the cell again, its
+    episodes of the same scenes and settings reused (drift/closed_loop/run.py resumes)."""
+    spec = task.closed_loop
+    return {"modes": list(spec.modes), "seconds": float(spec.seconds),
+            "scenes": int(spec.scenes), "select": spec.select}  # fmt: skip
 
 
 def cell_config(cell: Cell, profile: str, overrides: list[str], seed: int) -> DictConfig:
@@ -171,9 +185,12 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
         summary = json.loads(done.read_text())
         if task.diagnose and "proposals" not in summary:
             summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
-        if task.closed_loop is not None and "closed_loop" not in summary:
+        if task.closed_loop is not None and (
+            "closed_loop" not in summary or summary.get(CLOSED_LOOP_SPEC) != spec_record(task)
+        ):
             summary["closed_loop"] = drive_cell(task, scenes, _train_dir(task, runs, splits),
                                                 progress)  # fmt: skip
+            summary[CLOSED_LOOP_SPEC] = spec_record(task)
         atomic_write_json(done, summary)
         return
     train_dir = None
@@ -209,6 +226,7 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
             summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
         if task.closed_loop is not None:
             summary["closed_loop"] = drive_cell(task, scenes, train_dir, progress)
+            summary[CLOSED_LOOP_SPEC] = spec_record(task)
     if train_dir is not None:
         times = train_dir / "train_time.json"
         summary["train_time"] = json.loads(times.read_text()) if times.exists() else {}
