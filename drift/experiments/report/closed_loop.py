@@ -108,21 +108,19 @@ def comparison_table(experiment: Experiment) -> Table | None:
         csv_rows.append(record)
     seconds = experiment.grid.get("closed_loop", {})
     seconds = seconds.get("seconds", 15) if isinstance(seconds, dict) else 15
-    return Table(
-        title="Open-loop PDMS against closed-loop driving",
-        caption=(
-            f"Scores ×100 on {len(tokens)} scenes shared by every row. PDMS: NAVSIM v1, open loop "
-            f"(a 4 s plan against non-reactive traffic). CL score: {seconds:g} s episodes in "
-            "SUMO, the planner replanning every 0.5 s, scored as nuPlan's closed-loop score "
-            "(docs/closed_loop.md); reactive: SUMO's drivers react to the ego; log-replay: they "
-            "follow the original simulation. Infractions: an at-fault collision, leaving the "
-            "drivable area, driving against traffic or through a red light. A scene where any "
-            "row's episode crashed SUMO (no metrics; summary.json counts it in end_reasons) is "
-            "left out of every row. † privileged "
-            "(map, route, agents; the human row drives the logged path)."
-        ),
-        header=header, rows=rows, csv_rows=csv_rows,
+    caption = (
+        f"Scores ×100 on {len(tokens)} scenes shared by every row. PDMS: NAVSIM v1, open loop "
+        f"(a 4 s plan against non-reactive traffic). CL score: {seconds:g} s episodes in "
+        "SUMO, the planner replanning every 0.5 s, scored as nuPlan's closed-loop score "
+        "(docs/closed_loop.md); reactive: SUMO's drivers react to the ego; log-replay: they "
+        "follow the original simulation. Infractions: an at-fault collision, leaving the "
+        "drivable area, driving against traffic or through a red light. A scene where any "
+        "row's episode crashed SUMO (no metrics; summary.json counts it in end_reasons) is "
+        "left out of every row. † privileged "
+        "(map, route, agents; the human row drives the logged path)."
     )  # fmt: skip
+    return Table(title="Open-loop PDMS against closed-loop driving", caption=caption,
+                 header=header, rows=rows, csv_rows=csv_rows, notes=[caption])  # fmt: skip
 
 
 def _rank_correlations(pdms: np.ndarray, cl: np.ndarray) -> tuple[float, float]:
@@ -195,18 +193,18 @@ def correlation_table(experiment: Experiment) -> Table | None:
                          **{f"{k}_high": v[1] for k, v in found.items() if "ci95" in k}})  # fmt: skip
     if not rows:
         return None
+    caption = (
+        "Rank correlation between open-loop PDMS and the closed-loop score. Across planners: "
+        "Spearman's ρ and Kendall's τ of the planners' means (every row of the table above, "
+        "privileged ones included); per scene: Spearman's ρ of (scene, planner) pairs. "
+        f"95% intervals: {CORRELATION_SAMPLES} resamples of the scenes, every mean "
+        "recomputed. With a handful of planners an interval across planners is wide."
+    )  # fmt: skip
     return Table(
-        title="Does open-loop PDMS rank closed-loop driving?",
-        caption=(
-            "Rank correlation between open-loop PDMS and the closed-loop score. Across planners: "
-            "Spearman's ρ and Kendall's τ of the planners' means (every row of the table above, "
-            "privileged ones included); per scene: Spearman's ρ of (scene, planner) pairs. "
-            f"95% intervals: {CORRELATION_SAMPLES} resamples of the scenes, every mean "
-            "recomputed. With a handful of planners an interval across planners is wide."
-        ),
+        title="Does open-loop PDMS rank closed-loop driving?", caption=caption,
         header=["Mode", "Planners", "Scenes", "Spearman ρ", "95% CI", "Kendall τ", "95% CI",
-                "Per-scene ρ", "95% CI"],  # fmt: skip
-        rows=rows, csv_rows=csv_rows,
+                "Per-scene ρ", "95% CI"],
+        rows=rows, csv_rows=csv_rows, notes=[caption],
     )  # fmt: skip
 
 
