@@ -28,6 +28,9 @@ from drift.data.scene import AGENT_TYPES
 from drift.errors import DriftError
 from drift.experiments.report.figures import DPI, PANEL_IN
 
+# one worker: the module's episodes (a SUMO re-simulation, 26 s) are driven once, not per worker
+pytestmark = pytest.mark.xdist_group("test_closed_loop_figures")
+
 
 @pytest.fixture(scope="module")
 def episodes(drt_cache: SceneCache, tmp_path_factory: pytest.TempPathFactory) -> Path:
