@@ -115,3 +115,11 @@ def test_npz_from_before_types_and_lights_still_draws(
     png = episode_figure(drt_cache.root, old, [token], tmp_path / "old.png")
     new = episode_figure(drt_cache.root, episodes, [token], tmp_path / "new.png")
     assert png.stat().st_size > 0 and png.read_bytes() != new.read_bytes()
+
+
+def test_a_checkpoint_is_named_without_its_machines_path() -> None:
+    from drift.closed_loop.planners import planner_label
+
+    run = "checkpoint:/home/someone/runs/_train/cpu/71d25a032bc3/41c0d03528b3/seed_0"
+    assert planner_label(run) == "checkpoint:…/41c0d03528b3/seed_0"
+    assert planner_label("pdm_closed") == "pdm_closed"

@@ -25,6 +25,7 @@ import numpy as np
 
 from drift.closed_loop.episode import DECISION_STEPS, decision_steps
 from drift.closed_loop.metrics import INFRACTIONS
+from drift.closed_loop.planners import planner_label
 from drift.closed_loop.run import EPISODES
 from drift.data.atomic import atomic_open
 from drift.data.cache import SceneCache
@@ -278,7 +279,8 @@ def _summary(ep: _Episode) -> list[str]:
     hit = _infraction(ep)
     duration = i.get("duration_s", STEP_S * (len(ep.states) - 1))
     return [
-        f"{ep.token}  {i.get('planner', '?')} ({i.get('mode', '?')}), {duration:.1f} s",
+        f"{ep.token}  {planner_label(i.get('planner', '?'))} ({i.get('mode', '?')}), "
+        f"{duration:.1f} s",
         f"score {i.get('score', math.nan):.3f}, end: {i.get('end_reason', '?')}",
         f"progress {i.get('ego_progress_m', math.nan):.0f} m "
         f"({i.get('progress_ratio', math.nan):.0%} of the human's)",

@@ -17,6 +17,7 @@ driven pose. torch is imported by the checkpoint planner only.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -166,6 +167,15 @@ class CheckpointPlanner:
         with torch.no_grad():
             out = self.model.propose(batch, noise=noise)
         return out["trajectory"][0].numpy().astype(np.float64)
+
+
+def planner_label(planner: str) -> str:
+    """A planner as figures and titles name it: a checkpoint by its run's last two folders (its config
+    hash and seed), not the absolute path of the machine that drove it."""
+    if not planner.startswith(CHECKPOINT_PREFIX):
+        return planner
+    run = Path(planner[len(CHECKPOINT_PREFIX) :])
+    return f"{CHECKPOINT_PREFIX}…/{run.parent.name}/{run.name}"
 
 
 def make_planner(spec: str, seed: int = 0, overrides: list[str] | None = None) -> EpisodePlanner:
