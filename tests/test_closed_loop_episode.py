@@ -331,11 +331,13 @@ def test_closed_loop_grid_writes_the_comparison_and_correlation(
 def test_bench_prints_episodes_per_minute(drt_cache: SceneCache, tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     result = in_process("drift.cli.bench", "closed-loop", "--scenes", str(drt_cache.root),
-                        "--episodes", "1", "--seconds", "1", "--json", str(out))  # fmt: skip
+                        "--episodes", "1", "--seconds", "1", "--select", "spread", "--json",
+                        str(out))  # fmt: skip
     assert result.returncode == 0, result.stderr
-    assert "episodes/min" in result.stdout
+    assert "episodes/min" in result.stdout and "spread scenes" in result.stdout
     report = json.loads(out.read_text())
     assert report["episodes"] == 1 and report["episodes_per_minute"] > 0
+    assert report["select"] == "spread"
     assert report["episode_median_s"] > 0 and report["machine"]["usable_cpus"] >= 1
 
 

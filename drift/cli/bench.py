@@ -187,9 +187,10 @@ def _add_closed_loop(sub: argparse._SubParsersAction) -> None:
     closed = add_command(
         sub, "closed-loop", "closed-loop episodes per minute (drift-sim)",
         "drift-bench closed-loop --scenes data/synth/smoke-test --episodes 4",
-        description="Run closed-loop episodes of a planner on the first scenes of an embedded "
-        "cache into a temporary folder (drift/closed_loop/bench.py) and print episodes per "
-        "minute and the median episode time, with the machine.",
+        description="Run closed-loop episodes of a planner on scenes of an embedded cache "
+        "(the first, or spread as the closed_loop grid takes them) into a temporary folder "
+        "(drift/closed_loop/bench.py) and print episodes per minute and the median episode "
+        "time, with the machine.",
     )  # fmt: skip
     closed.add_argument("--scenes", required=True, help="embedded (synth) scene cache")
     closed.add_argument("--planner", default="constant_velocity", help="as drift-sim --planner")
@@ -198,6 +199,9 @@ def _add_closed_loop(sub: argparse._SubParsersAction) -> None:
     closed.add_argument("--mode", default="reactive", choices=("reactive", "log-replay"),
                         help="as drift-sim --mode")  # fmt: skip
     closed.add_argument("--workers", type=int, default=1, help="episode processes")
+    closed.add_argument("--select", default="first", choices=("first", "spread"),
+                        help="as drift-sim --select: first scenes share their logs' "
+                        "re-simulation, spread ones (the grid's) mostly do not")  # fmt: skip
     closed.add_argument("--json", dest="json_out", default=None, help="also write the report here")
 
 
@@ -500,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.episodes < 1:
             raise DriftError(f"--episodes {args.episodes}: at least 1")
         report = bench_closed_loop(args.scenes, args.planner, args.episodes, args.seconds,
-                                   args.mode, args.workers)  # fmt: skip
+                                   args.mode, args.workers, args.select)  # fmt: skip
         print(format_closed_loop(report))
         if args.json_out:
             from drift.data.atomic import atomic_write_json
