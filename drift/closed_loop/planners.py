@@ -170,8 +170,8 @@ class CheckpointPlanner:
 
 
 def planner_label(planner: str) -> str:
-    """A planner as figures and titles name it: a checkpoint by its run's last two folders (its config
-    hash and seed), not the absolute path of the machine that drove it."""
+    """A planner as figures and titles name it: a checkpoint by its run's last two folders (its
+    config hash and seed), not the absolute path of the machine that drove it."""
     if not planner.startswith(CHECKPOINT_PREFIX):
         return planner
     run = Path(planner[len(CHECKPOINT_PREFIX) :])

@@ -173,7 +173,8 @@ def run_closed_loop(
     out = Path(out)
     (out / EPISODES).mkdir(parents=True, exist_ok=True)
     pending = [t for t in tokens if not (out / EPISODES / f"{t}.json").exists()]
-    check_resumed(out, [t for t in tokens if t not in set(pending)],
+    waiting = set(pending)
+    check_resumed(out, [t for t in tokens if t not in waiting],
                   {"mode": mode, "seconds": float(seconds), "seed": int(seed),
                    "decision_hz": float(decision_hz), "tracker": tracker})  # fmt: skip
     calls = [(str(Path(scenes_dir).resolve()), t, planner, mode, float(seconds), int(seed),

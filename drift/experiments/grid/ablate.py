@@ -65,9 +65,7 @@ class Task:
         summary = json.loads(path.read_text())
         if self.diagnose and "proposals" not in summary:
             return False
-        return self.closed_loop is None or (
-            "closed_loop" in summary and summary.get(CLOSED_LOOP_SPEC) == spec_record(self)
-        )
+        return self.closed_loop is None or driven_as_asked(self, summary)
 
 
 CLOSED_LOOP_SPEC = "closed_loop_spec"  # summary.json: the grid's closed_loop key it was driven by
@@ -80,6 +78,11 @@ def spec_record(task: Task) -> dict[str, Any]:
     spec = task.closed_loop
     return {"modes": list(spec.modes), "seconds": float(spec.seconds),
             "scenes": int(spec.scenes), "select": spec.select}  # fmt: skip
+
+
+def driven_as_asked(task: Task, summary: dict[str, Any]) -> bool:
+    """The cell's summary has closed-loop results driven by the grid's current closed_loop key."""
+    return "closed_loop" in summary and summary.get(CLOSED_LOOP_SPEC) == spec_record(task)
 
 
 def cell_config(cell: Cell, profile: str, overrides: list[str], seed: int) -> DictConfig:
@@ -185,9 +188,7 @@ def run_task(task: Task, grid: Grid, splits: Splits, runs: Path, progress: bool)
         summary = json.loads(done.read_text())
         if task.diagnose and "proposals" not in summary:
             summary["proposals"] = diagnose_split(task.root, grid.split, scenes, progress)
-        if task.closed_loop is not None and (
-            "closed_loop" not in summary or summary.get(CLOSED_LOOP_SPEC) != spec_record(task)
-        ):
+        if task.closed_loop is not None and not driven_as_asked(task, summary):
             summary["closed_loop"] = drive_cell(task, scenes, _train_dir(task, runs, splits),
                                                 progress)  # fmt: skip
             summary[CLOSED_LOOP_SPEC] = spec_record(task)
